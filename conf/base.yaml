@@ -1,0 +1,58 @@
+# Shared defaults of every imap config: the schema. A key that is not here is an error.
+name: base
+seed: 0
+device: cpu
+run_dir: runs            # runs go to ${run_dir}/<name>__<seed>__<timestamp>/
+resume: null             # a run directory to resume from
+
+env:
+  scenes: train          # a scene, a split (train | eval) or a list
+  interaction: true      # take / put
+  open_close: false      # open / close (beyond the paper)
+  max_steps: 400         # episode length (the original's 400)
+  num_envs: 12           # parallel envs (the original's 12)
+  num_workers: 2         # worker processes the envs are spread over
+  camera:
+    width: 80
+    height: 80
+    fovy_deg: 90.0
+    eye_height: 1.5
+  reach: 1.5
+  move_step: 0.25
+  rotate_deg: 30.0
+  look_deg: 15.0
+
+reward:
+  alpha: 1.0             # weight of R_int (new interactions)
+  beta: 0.2              # weight of R_nav (new cells)
+  voxel_gain: 0.0        # weight of newly observed object voxels (needs mapping)
+
+model:
+  channels: [32, 64, 32]
+  kernels: [8, 4, 3]
+  strides: [4, 2, 1]
+  hidden: 512
+  head_hidden: 512
+  masked_actions: false  # sample from MaskedCategorical over action_mask
+
+train:
+  frames: 1000000
+  steps_per_env: 256     # rollout length per env per batch
+  epochs: 4
+  minibatch: 128
+  lr: 1.0e-4
+  entropy_coef: 0.01
+  critic_coef: 0.5
+  gamma: 0.99
+  lmbda: 0.95
+  clip: 0.2
+  max_grad_norm: 0.5
+  anneal_lr: false
+  eval_every: 2560       # frames between evaluations (the original: every 2,560 steps)
+  eval_episodes: 8
+  eval_scenes: eval
+  checkpoint_every: 1    # batches between checkpoints
+
+rollout:                 # `imap-train` without a trainer: a random-policy rollout that writes images
+  steps: 60
+  image_every: 10

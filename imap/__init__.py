@@ -1,0 +1,1 @@
+"""imap: interactive exploration for object-level mapping."""

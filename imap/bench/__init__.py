@@ -1,0 +1,1 @@
+"""Benchmarks (``python -m imap.bench.<name>``)."""

@@ -1,0 +1,292 @@
+"""Benchmark of the per-object mapper against one global Open3D TSDF volume.
+
+Run ``python -m imap.bench.mapping``. Builds a SAPIEN scene with 9 primitives on a floor, renders
+frames from a camera orbiting the objects at 80x80 and 160x160 (rendering is not timed), warms
+up, then times :meth:`PanopticMapper.integrate` per frame, and, on the same frames, integration
+into a single ``VoxelBlockGrid`` over the whole frame at the object voxel size. Prints a table and,
+as the last line, a JSON summary.
+
+The scene helper :class:`PrimitiveScene` is also used by the mapping tests.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import numpy as np
+
+from imap.mapping import Frame, MappingConfig, ObjectState, PanopticMapper, primitive_mesh
+
+
+def look_at(eye, target, up=(0.0, 0.0, 1.0)) -> np.ndarray:
+    """4x4 pose of a SAPIEN camera entity (x forward, y left, z up) at ``eye`` looking at ``target``."""
+    eye = np.asarray(eye, np.float64)
+    fwd = np.asarray(target, np.float64) - eye
+    fwd /= np.linalg.norm(fwd)
+    up = np.asarray(up, np.float64)
+    if abs(float(fwd @ up)) > 0.999:
+        up = np.array([1.0, 0.0, 0.0]) if abs(fwd[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    left = np.cross(up, fwd)
+    left /= np.linalg.norm(left)
+    T = np.eye(4)
+    T[:3, :3] = np.stack([fwd, left, np.cross(fwd, left)], axis=1)
+    T[:3, 3] = eye
+    return T
+
+
+def _rot_y(a: float) -> np.ndarray:
+    c, s = np.cos(a), np.sin(a)
+    T = np.eye(4)
+    T[0, 0], T[0, 2], T[2, 0], T[2, 2] = c, s, -s, c
+    return T
+
+
+class PrimitiveScene:
+    """A SAPIEN scene of kinematic primitives on a floor, with ground-truth meshes and poses.
+
+    Args:
+        floor_half: half extent of the square floor (a "background" id); 0 for no floor.
+
+    Examples:
+        >>> s = PrimitiveScene()                                     # doctest: +SKIP
+        >>> box = s.add_box([0.1, 0.06, 0.08], [0, 0, 0.08])         # doctest: +SKIP
+        >>> frame = s.render(eye=[0.8, 0, 0.6], target=[0, 0, 0.1])  # doctest: +SKIP
+    """
+
+    def __init__(self, floor_half: float = 3.0) -> None:
+        import sapien
+
+        from imap.sim.render import new_scene
+
+        self._sapien = sapien
+        self.scene = new_scene()
+        self.scene.set_ambient_light([0.45, 0.45, 0.45])
+        self.scene.add_directional_light([0.3, 0.2, -1.0], [0.7, 0.7, 0.7])
+        self.entities: dict[int, object] = {}
+        self.kinds: dict[int, str] = {}
+        self.meshes: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._cameras: dict[tuple[int, int, float], object] = {}
+        self.floor_id = None
+        if floor_half > 0:
+            b = self.scene.create_actor_builder()
+            hs = [floor_half, floor_half, 0.01]
+            b.add_box_visual(half_size=hs, material=self._material([0.55, 0.5, 0.45]))
+            self.floor_id = self._register(b.build_static(name="floor"), "background",
+                                           primitive_mesh("box", half_size=hs), np.eye(4) @ _translation(0, 0, -0.01))
+
+    @staticmethod
+    def _material(rgb):
+        import sapien
+
+        return sapien.render.RenderMaterial(base_color=[*rgb, 1.0])
+
+    def _register(self, entity, kind: str, mesh, T_world_obj: np.ndarray) -> int:
+        entity.set_pose(self._sapien.Pose(T_world_obj))
+        id = int(entity.per_scene_id)
+        self.entities[id] = entity
+        self.kinds[id] = kind
+        self.meshes[id] = mesh
+        return id
+
+    def add_box(self, half_size, position, yaw: float = 0.0, color=(0.8, 0.2, 0.2), kind: str = "object") -> int:
+        """A kinematic box centred at ``position``; returns its instance id."""
+        b = self.scene.create_actor_builder()
+        b.add_box_visual(half_size=list(half_size), material=self._material(color))
+        T = _translation(*position) @ _rot_z(yaw)
+        return self._register(b.build_kinematic(name=f"box{len(self.entities)}"), kind,
+                              primitive_mesh("box", half_size=half_size), T)
+
+    def add_sphere(self, radius: float, position, color=(0.2, 0.6, 0.3), kind: str = "object") -> int:
+        """A kinematic sphere centred at ``position``."""
+        b = self.scene.create_actor_builder()
+        b.add_sphere_visual(radius=radius, material=self._material(color))
+        return self._register(b.build_kinematic(name=f"sphere{len(self.entities)}"), kind,
+                              primitive_mesh("sphere", radius=radius), _translation(*position))
+
+    def add_cylinder(self, radius: float, half_length: float, position, upright: bool = True,
+                     color=(0.2, 0.3, 0.8), kind: str = "object") -> int:
+        """A kinematic cylinder (axis = local x, stood up along world z when ``upright``)."""
+        b = self.scene.create_actor_builder()
+        b.add_cylinder_visual(radius=radius, half_length=half_length, material=self._material(color))
+        T = _translation(*position) @ (_rot_y(-np.pi / 2) if upright else np.eye(4))
+        return self._register(b.build_kinematic(name=f"cyl{len(self.entities)}"), kind,
+                              primitive_mesh("cylinder", radius=radius, half_length=half_length), T)
+
+    def set_pose(self, id: int, T_world_obj: np.ndarray) -> None:
+        """Move object ``id`` (e.g. while it is carried)."""
+        self.entities[id].set_pose(self._sapien.Pose(np.asarray(T_world_obj, np.float64)))
+
+    def pose(self, id: int) -> np.ndarray:
+        return self.entities[id].pose.to_transformation_matrix().astype(np.float64)
+
+    def objects(self) -> dict[int, ObjectState]:
+        """Ground-truth states of all instances."""
+        return {id: ObjectState(self.pose(id), self.kinds[id]) for id in self.entities}
+
+    def camera(self, width: int = 80, height: int = 80, fovy_deg: float = 70.0):
+        key = (width, height, fovy_deg)
+        if key not in self._cameras:
+            self._cameras[key] = self.scene.add_camera(
+                f"cam{len(self._cameras)}", width, height, np.deg2rad(fovy_deg), 0.05, 10.0
+            )
+        return self._cameras[key]
+
+    def render(self, eye, target, width: int = 80, height: int = 80, fovy_deg: float = 70.0,
+               up=(0.0, 0.0, 1.0)) -> Frame:
+        """Render one :class:`Frame` from ``eye`` looking at ``target``."""
+        cam = self.camera(width, height, fovy_deg)
+        cam.set_entity_pose(self._sapien.Pose(look_at(eye, target, up)))
+        self.scene.update_render()
+        return Frame.from_sapien_camera(cam)
+
+
+def _translation(x: float, y: float, z: float) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, 3] = (x, y, z)
+    return T
+
+
+def _rot_z(a: float) -> np.ndarray:
+    c, s = np.cos(a), np.sin(a)
+    T = np.eye(4)
+    T[:2, :2] = [[c, -s], [s, c]]
+    return T
+
+
+def build_bench_scene() -> PrimitiveScene:
+    """Nine primitives of various sizes on a floor, within ~0.7 m of the origin."""
+    s = PrimitiveScene()
+    s.add_box([0.10, 0.06, 0.08], [0.0, 0.0, 0.08], yaw=0.3, color=(0.8, 0.2, 0.2))
+    s.add_box([0.05, 0.05, 0.05], [0.45, 0.2, 0.05], yaw=0.8, color=(0.9, 0.6, 0.1))
+    s.add_box([0.15, 0.10, 0.04], [-0.45, 0.3, 0.04], yaw=-0.4, color=(0.5, 0.2, 0.7))
+    s.add_box([0.04, 0.04, 0.15], [0.2, -0.5, 0.15], color=(0.1, 0.7, 0.7))
+    s.add_cylinder(0.05, 0.10, [-0.3, -0.35, 0.10], color=(0.2, 0.3, 0.8))
+    s.add_cylinder(0.08, 0.04, [0.55, -0.2, 0.04], color=(0.7, 0.7, 0.2))
+    s.add_cylinder(0.03, 0.12, [-0.6, -0.05, 0.03], upright=False, color=(0.9, 0.4, 0.6))
+    s.add_sphere(0.07, [0.25, 0.5, 0.07], color=(0.2, 0.6, 0.3))
+    s.add_sphere(0.04, [-0.15, 0.55, 0.04], color=(0.6, 0.3, 0.1))
+    return s
+
+
+def orbit_frames(scene: PrimitiveScene, n: int, size: int, radius: float = 1.6, height: float = 1.1):
+    """``n`` frames from a camera orbiting the origin (one full turn), with object states."""
+    out = []
+    for i in range(n):
+        a = 2 * np.pi * i / n
+        eye = [radius * np.cos(a), radius * np.sin(a), height + 0.15 * np.sin(3 * a)]
+        out.append((scene.render(eye, [0.0, 0.0, 0.05], size, size), scene.objects()))
+    return out
+
+
+class SingleVolume:
+    """Baseline: one global Open3D TSDF volume fed with the whole frame (standard Open3D pipeline)."""
+
+    def __init__(self, config: MappingConfig, block_count: int = 20000) -> None:
+        import open3d as o3d
+        import open3d.core as o3c
+
+        self._o3d, self._o3c = o3d, o3c
+        self.config = config
+        self.grid = o3d.t.geometry.VoxelBlockGrid(
+            ("tsdf", "weight", "color"), (o3c.float32, o3c.float32, o3c.float32), ((1), (1), (3)),
+            config.object_voxel_size, config.block_resolution, block_count, o3c.Device(config.device),
+        )
+
+    def integrate(self, frame: Frame) -> None:
+        o3d, o3c, c = self._o3d, self._o3c, self.config
+        depth = np.where((frame.depth_m > c.depth_min_m) & (frame.depth_m < c.depth_max_m), frame.depth_m, 0)
+        d = o3d.t.geometry.Image(o3c.Tensor.from_numpy(np.ascontiguousarray(depth[..., None], np.float32)))
+        col = o3d.t.geometry.Image(o3c.Tensor.from_numpy(frame.rgb.astype(np.float32) / 255.0))
+        K = o3c.Tensor(frame.K)
+        E = o3c.Tensor(np.linalg.inv(frame.T_world_cam))
+        keys = self.grid.compute_unique_block_coordinates(d, K, E, 1.0, c.depth_max_m, c.truncation_voxels)
+        self.grid.integrate(keys, d, col, K, E, 1.0, c.depth_max_m, c.truncation_voxels)
+
+
+def time_mapper(frames, config: MappingConfig, warmup: int = 10) -> tuple[float, PanopticMapper, dict]:
+    """Mean wall ms per frame of ``PanopticMapper.integrate`` (after a warm-up pass on a throwaway mapper)."""
+    warm = PanopticMapper(config)
+    for f, o in frames[:warmup]:
+        warm.integrate(f, o)
+    mapper = PanopticMapper(config)
+    times = []
+    for f, o in frames:
+        t = time.perf_counter()
+        mapper.integrate(f, o)
+        times.append(time.perf_counter() - t)
+    return float(np.mean(times) * 1e3), mapper, mapper.mean_stage_ms()
+
+
+def time_single(frames, config: MappingConfig, warmup: int = 10) -> float:
+    warm = SingleVolume(config)
+    for f, _ in frames[:warmup]:
+        warm.integrate(f)
+    vol = SingleVolume(config)
+    times = []
+    for f, _ in frames:
+        t = time.perf_counter()
+        vol.integrate(f)
+        times.append(time.perf_counter() - t)
+    return float(np.mean(times) * 1e3)
+
+
+def main(argv: list[str] | None = None) -> dict:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--frames", type=int, default=60, help="frames per orbit")
+    p.add_argument("--repeats", type=int, default=3, help="timed passes; the best is reported")
+    args = p.parse_args(argv)
+
+    scene = build_bench_scene()
+    frames = {size: orbit_frames(scene, args.frames, size) for size in (80, 160)}
+    config = MappingConfig()
+    variants = {
+        "default": config,
+        "no colour": MappingConfig(integrate_color=False),
+        "no free space": MappingConfig(free_space_voxel_size=0.0),
+        "world frame": MappingConfig(frame="world"),
+    }
+    rows = []
+    best: dict = {}
+    for size in (80, 160):
+        for name, cfg in variants.items():
+            if size == 160 and name != "default":
+                continue
+            runs = [time_mapper(frames[size], cfg) for _ in range(args.repeats)]
+            ms, mapper, stages = min(runs, key=lambda r: r[0])
+            visible = np.mean([len([i for i in np.unique(f.instance) if i != 0]) for f, _ in frames[size]])
+            rows.append((f"mapper {name}", size, ms, stages, visible, mapper))
+            if name == "default":
+                best[size] = (ms, mapper)
+        single = min(time_single(frames[size], config) for _ in range(args.repeats))
+        rows.append(("single global volume", size, single, None, None, None))
+        best[f"single_{size}"] = single
+
+    print(f"{'variant':<24}{'px':>5}{'ms/frame':>10}{'track':>8}{'integ':>8}{'manage':>8}{'ids/frame':>11}")
+    for name, size, ms, stages, visible, _ in rows:
+        st = "".join(f"{stages[k]:8.2f}" for k in ("tracking", "integration", "management")) if stages else " " * 24
+        vis = f"{visible:11.1f}" if visible is not None else ""
+        print(f"{name:<24}{size:>5}{ms:10.2f}{st}{vis}")
+    mapper = best[80][1]
+    obj = [s for s in mapper.submaps if s.kind != "background"]
+    per_obj = int(np.mean([s.memory_bytes for s in obj]))
+    print(f"submaps: {len(mapper.submaps)} ({len(obj)} objects), bytes per object submap {per_obj}, "
+          f"all grids {mapper.memory_bytes}, blocks per object {np.mean([s.num_blocks for s in obj]):.0f}, "
+          f"observed voxels {sum(s.observed_voxels for s in obj)}, free voxels {mapper.free_voxels}")
+    out = {
+        "bench": "mapping",
+        "ms_per_frame_80": round(best[80][0], 3),
+        "ms_per_frame_160": round(best[160][0], 3),
+        "single_volume_ms_80": round(best["single_80"], 3),
+        "ratio": round(best[80][0] / best["single_80"], 3),
+        "submap_bytes": per_obj,
+        "single_volume_ms_160": round(best["single_160"], 3),
+        "total_map_bytes": int(mapper.memory_bytes),
+    }
+    print(json.dumps(out))
+    return out
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,237 @@
+"""``KitchenEnv``: procedural SAPIEN kitchens as a batched, batch-locked TorchRL environment.
+
+Several kitchens live in one process (``num_envs``); each has its own local random generator, so
+the same seed and actions give identical observations in any process. Reward components are
+separate keys (``new_interaction``, ``new_cell``); ``reward`` defaults to
+``alpha * new_interaction + beta * new_cell`` (the paper's R_tot with α=1, β=0.2), and
+:class:`imap.transforms.InteractionNavigationReward` re-weights it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Mapping
+
+import numpy as np
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data import Binary, Bounded, Categorical, Composite, Unbounded
+from torchrl.envs import EnvBase
+
+from imap import keys
+from imap.sim.agent import CameraConfig
+from imap.sim.world import KitchenWorld, WorldConfig
+
+_INT_KEYS = (keys.INTERACTED_OBJECTS, keys.VISITED_CELLS, keys.REACHABLE_CELLS, keys.INTERACTABLE_OBJECTS)
+_FLOAT_KEYS = (keys.NEW_INTERACTION, keys.NEW_CELL)
+
+
+def world_config(config: WorldConfig | Mapping[str, Any] | None = None, **overrides) -> WorldConfig:
+    """Build a :class:`WorldConfig` from a dataclass, a mapping (e.g. a YAML section) and overrides.
+
+    Raises:
+        ValueError: for an unknown key (listing the valid ones) or an invalid value.
+    """
+    if isinstance(config, WorldConfig):
+        cfg = dataclasses.replace(config)
+        items = dict(overrides)
+    else:
+        cfg = WorldConfig()
+        items = {**dict(config or {}), **overrides}
+    valid = {f.name for f in dataclasses.fields(WorldConfig)}
+    cam_valid = {f.name for f in dataclasses.fields(CameraConfig)}
+    for key, value in items.items():
+        if key not in valid:
+            raise ValueError(f"unknown env option {key!r}; valid options: {', '.join(sorted(valid))}")
+        if key == "camera":
+            if isinstance(value, CameraConfig):
+                cam = value
+            else:
+                value = dict(value)
+                bad = set(value) - cam_valid
+                if bad:
+                    raise ValueError(f"unknown camera option(s) {sorted(bad)}; valid: {', '.join(sorted(cam_valid))}")
+                cam = dataclasses.replace(cfg.camera, **value)
+            cfg.camera = cam
+        else:
+            if key == "scenes" and not isinstance(value, str):
+                value = list(value)
+            setattr(cfg, key, value)
+    _check_types(cfg)
+    cfg.validate()
+    return cfg
+
+
+def _check_types(cfg: WorldConfig) -> None:
+    for f in dataclasses.fields(WorldConfig):
+        v = getattr(cfg, f.name)
+        default = getattr(WorldConfig(), f.name)
+        if isinstance(default, bool) and not isinstance(v, bool):
+            raise ValueError(f"env option {f.name} must be true/false, got {v!r}")
+        if isinstance(default, int) and not isinstance(default, bool) and (isinstance(v, bool) or not isinstance(v, int)):
+            raise ValueError(f"env option {f.name} must be an integer, got {v!r}")
+        if isinstance(default, float) and (isinstance(v, bool) or not isinstance(v, (int, float))):
+            raise ValueError(f"env option {f.name} must be a number, got {v!r}")
+    for name in ("width", "height"):
+        v = getattr(cfg.camera, name)
+        if isinstance(v, bool) or not isinstance(v, int):
+            raise ValueError(f"camera {name} must be an integer, got {v!r}")
+
+
+class KitchenEnv(EnvBase):
+    """Procedural articulated kitchens with a kinematic camera agent (take / put / open / close).
+
+    Args:
+        config: a :class:`~imap.sim.world.WorldConfig` or a mapping of its fields.
+        num_envs: kitchens in this process; ``batch_size = [num_envs]``. ``None`` makes an
+            unbatched env (``batch_size = []``), as gymnasium expects.
+        alpha / beta: weights of the default ``reward = alpha * new_interaction + beta * new_cell``.
+        device: torch device of the outputs.
+        seed: seed of the env's local generator (episode seeds are drawn from it).
+        **overrides: fields of ``config`` to override.
+
+    Examples:
+        >>> from torchrl.envs.utils import check_env_specs
+        >>> env = KitchenEnv({"scenes": "tiny_kitchen"}, num_envs=2, seed=0)  # doctest: +SKIP
+        >>> td = env.rollout(10)                                               # doctest: +SKIP
+        >>> td["next", "rgb"].shape                                            # doctest: +SKIP
+        torch.Size([2, 10, 3, 80, 80])
+    """
+
+    batch_locked = True
+
+    def __init__(self, config: WorldConfig | Mapping[str, Any] | None = None, num_envs: int | None = 1,
+                 alpha: float = 1.0, beta: float = 0.2, device: str | torch.device = "cpu", seed: int | None = None,
+                 **overrides):
+        if num_envs is not None and (isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1):
+            raise ValueError(f"num_envs must be a positive integer or None (unbatched), got {num_envs!r}")
+        cfg = world_config(config, **overrides)
+        self.cfg = cfg
+        self.batched = num_envs is not None
+        self.n = num_envs or 1
+        super().__init__(batch_size=torch.Size([self.n] if self.batched else []), device=device)
+        self.alpha, self.beta = float(alpha), float(beta)
+        self.worlds = [KitchenWorld(cfg) for _ in range(self.n)]
+        self.actions = cfg.actions
+        self._last: list[dict | None] = [None] * self.n
+        self._rng = torch.Generator()
+        self._rng.manual_seed(0 if seed is None else int(seed))
+        self._make_specs()
+
+    # ------------------------------------------------------------------ specs
+    def _make_specs(self) -> None:
+        B = tuple(self.batch_size)
+        c = self.cfg.camera
+        H, W = c.height, c.width
+        A = len(self.cfg.affordances)
+        n_act = len(self.actions)
+        dev = self.device
+        self.observation_spec = Composite(
+            {
+                keys.RGB: Bounded(0, 255, B + (3, H, W), dtype=torch.uint8, device=dev),
+                keys.DEPTH: Bounded(0.0, c.far * 2.0, B + (1, H, W), dtype=torch.float32, device=dev),
+                keys.INSTANCE: Bounded(0, self.cfg.max_ids - 1, B + (1, H, W), dtype=torch.int32, device=dev),
+                keys.AFFORDANCE: Bounded(0, 1, B + (A, H, W), dtype=torch.uint8, device=dev),
+                keys.ACTION_MASK: Binary(n=n_act, shape=B + (n_act,), dtype=torch.bool, device=dev),
+                keys.K: Unbounded(B + (3, 3), dtype=torch.float32, device=dev),
+                keys.T_WORLD_CAM: Unbounded(B + (4, 4), dtype=torch.float32, device=dev),
+                keys.T_WORLD_OBJ: Unbounded(B + (self.cfg.max_ids, 4, 4), dtype=torch.float32, device=dev),
+                keys.HELD_OBJECT: Bounded(0, self.cfg.max_ids - 1, B, dtype=torch.int64, device=dev),
+                keys.ACTION_SUCCESS: Binary(n=1, shape=B + (1,), dtype=torch.bool, device=dev),
+                **{k: Unbounded(B + (1,), dtype=torch.float32, device=dev) for k in _FLOAT_KEYS},
+                **{k: Bounded(0, 1_000_000, B + (1,), dtype=torch.int64, device=dev) for k in _INT_KEYS},
+            },
+            shape=B,
+            device=dev,
+        )
+        self.action_spec = Categorical(n_act, shape=B, dtype=torch.int64, device=dev)
+        self.reward_spec = Unbounded(B + (1,), dtype=torch.float32, device=dev)
+        self.full_done_spec = Composite(
+            {k: Categorical(2, B + (1,), dtype=torch.bool, device=dev) for k in (keys.DONE, keys.TERMINATED, keys.TRUNCATED)},
+            shape=B, device=dev,
+        )
+
+    # ------------------------------------------------------------------ TorchRL hooks
+    def _set_seed(self, seed: int | None) -> None:
+        self._rng.manual_seed(0 if seed is None else int(seed))
+
+    def _draw_seed(self) -> int:
+        return int(torch.randint(0, 2**31 - 1, (1,), generator=self._rng).item())
+
+    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
+        mask = None
+        if tensordict is not None and "_reset" in tensordict.keys():
+            mask = tensordict.get("_reset").reshape(-1).tolist()
+        for i, world in enumerate(self.worlds):
+            if mask is None or mask[i] or self._last[i] is None:
+                self._last[i] = world.reset(self._draw_seed())
+        return self._pack(self._last, with_reward=False)
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        action = tensordict.get(keys.ACTION)
+        if action.dtype.is_floating_point or action.dtype == torch.bool:
+            raise TypeError(f"action must be an integer tensor (indices into {list(self.actions)}), got {action.dtype}")
+        if tuple(action.shape) != tuple(self.batch_size):
+            raise ValueError(f"action must have shape {tuple(self.batch_size)} (one index per env), "
+                             f"got {tuple(action.shape)}")
+        acts = action.reshape(-1).tolist()
+        bad = [a for a in acts if not 0 <= a < len(self.actions)]
+        if bad:
+            raise ValueError(f"action out of range: {bad}; valid are 0..{len(self.actions) - 1} "
+                             f"({', '.join(f'{i}={a}' for i, a in enumerate(self.actions))})")
+        for i, (world, a) in enumerate(zip(self.worlds, acts)):
+            self._last[i] = world.step(a)
+        return self._pack(self._last, with_reward=True)
+
+    # ------------------------------------------------------------------ packing
+    def _pack(self, obs: list[dict], with_reward: bool) -> TensorDictBase:
+        def stack(key, dtype=None):
+            arr = np.stack([o[key] for o in obs]) if self.batched else np.asarray(obs[0][key])
+            t = torch.from_numpy(np.ascontiguousarray(arr) if arr.ndim else np.array(arr))
+            return t if dtype is None else t.to(dtype)
+
+        def column(key, dtype):
+            vals = [o[key] for o in obs]
+            t = torch.tensor(vals, dtype=dtype).unsqueeze(-1)
+            return t if self.batched else t[0]
+
+        out = {
+            keys.RGB: stack(keys.RGB),
+            keys.DEPTH: stack(keys.DEPTH),
+            keys.INSTANCE: stack(keys.INSTANCE),
+            keys.AFFORDANCE: stack(keys.AFFORDANCE),
+            keys.ACTION_MASK: stack(keys.ACTION_MASK),
+            keys.K: stack(keys.K),
+            keys.T_WORLD_CAM: stack(keys.T_WORLD_CAM),
+            keys.T_WORLD_OBJ: stack(keys.T_WORLD_OBJ),
+            keys.HELD_OBJECT: stack(keys.HELD_OBJECT, torch.int64),
+            keys.ACTION_SUCCESS: column(keys.ACTION_SUCCESS, torch.bool),
+            **{k: column(k, torch.float32) for k in _FLOAT_KEYS},
+            **{k: column(k, torch.int64) for k in _INT_KEYS},
+        }
+        truncated = column("truncated", torch.bool)
+        out[keys.TRUNCATED] = truncated
+        out[keys.TERMINATED] = torch.zeros_like(truncated)
+        out[keys.DONE] = truncated.clone()
+        if with_reward:
+            out[keys.REWARD] = self.alpha * out[keys.NEW_INTERACTION] + self.beta * out[keys.NEW_CELL]
+        return TensorDict(out, batch_size=self.batch_size, device=self.device)
+
+    # ------------------------------------------------------------------ conveniences
+    @property
+    def kitchens(self):
+        """The current :class:`~imap.sim.kitchen.Kitchen` of each env (ground truth)."""
+        return [w.kitchen for w in self.worlds]
+
+    def close(self, *, raise_if_closed: bool = True) -> None:  # noqa: D102
+        for w in getattr(self, "worlds", []):
+            for b in w._cache.values():
+                b.kitchen.close()
+            w._cache.clear()
+        self.worlds = []
+        super().close(raise_if_closed=raise_if_closed)
+
+
+def make_env(config: Mapping[str, Any] | WorldConfig | None = None, num_envs: int | None = 1, **kwargs) -> KitchenEnv:
+    """A picklable factory (for ``ParallelEnv`` and collector workers): ``make_env(cfg)`` builds a KitchenEnv."""
+    return KitchenEnv(config, num_envs=num_envs, **kwargs)

@@ -1,0 +1,167 @@
+"""Configuration of the panoptic mapper (one dataclass, validated on construction)."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from typing import Literal
+
+
+@dataclass
+class MappingConfig:
+    """Settings of :class:`~imap.mapping.PanopticMapper` and its stages.
+
+    All lengths are metres. Invalid values raise ``ValueError`` on construction.
+
+    Examples:
+        >>> cfg = MappingConfig(object_voxel_size=0.03, frame="world")
+        >>> round(cfg.truncation_m("object"), 3)
+        0.09
+        >>> MappingConfig(block_resolution=5)
+        Traceback (most recent call last):
+        ...
+        ValueError: MappingConfig.block_resolution must be one of (4, 8, 16), got 5
+    """
+
+    object_voxel_size: float = 0.02
+    """Voxel edge of object and part submaps. 0.02–0.04 is the intended range."""
+
+    background_voxel_size: float = 0.05
+    """Voxel edge of background (room, furniture) submaps; must be >= ``object_voxel_size``."""
+
+    truncation_voxels: float = 3.0
+    """TSDF truncation distance in voxels of the submap (trunc = truncation_voxels * voxel_size)."""
+
+    depth_min_m: float = 0.1
+    """Pixels with depth below this (along camera z) are ignored."""
+
+    depth_max_m: float = 5.0
+    """Pixels with depth above this (along camera z) are ignored."""
+
+    block_resolution: int = 8
+    """Voxels per block edge of Open3D's VoxelBlockGrid (each block holds block_resolution**3 voxels)."""
+
+    object_block_count: int = 256
+    """Initial block capacity of an object or part submap (~10.7 kB per block at resolution 8 with
+    colour). The grid grows (doubling) when it runs out; Open3D's default (10000 blocks, res 16)
+    would preallocate ~800 MB per grid."""
+
+    background_block_count: int = 1024
+    """Initial block capacity of a background submap."""
+
+    frame: Literal["object", "world"] = "object"
+    """Where object and part submaps live. ``"object"``: in the object's own frame, so a carried or
+    moved object keeps one consistent reconstruction. ``"world"``: in the world frame, the
+    behaviour of the paper's baseline (a moved object leaves a trail)."""
+
+    min_distance_world: float = 0.5
+    """World mode only: object pixels whose camera-ray range is below this are dropped (the paper's
+    workaround that keeps a carried object, close to the camera, out of the world-frame map)."""
+
+    min_pixels: int = 4
+    """An id needs at least this many valid pixels in a frame to be integrated (tracked)."""
+
+    integrate_color: bool = True
+    """Fuse RGB into the submaps (meshes coloured by the fused colour); costs ~10 % integration time."""
+
+    free_space_voxel_size: float = 0.1
+    """Voxel edge of the coarse world-frame free-space grid; 0 disables free-space mapping."""
+
+    free_space_block_count: int = 512
+    """Initial block capacity of the free-space grid."""
+
+    free_space_pixel_stride: int = 4
+    """Only every n-th pixel row and column allocates free-space blocks (blocks are large)."""
+
+    observed_band_voxels: float = 1.0
+    """A voxel counts as *observed surface* once it has weight > 0 and |sdf| < this many voxels."""
+
+    persistent_after: int = 3
+    """A submap seen in at least this many frames becomes ``kPersistent`` while not seen."""
+
+    deactivate_after_missed: int = 10
+    """A submap not seen for this many consecutive frames becomes inactive."""
+
+    change_detection: bool = True
+    """Run change detection (``kAbsent``) on submaps that are not seen in a frame."""
+
+    change_points: int = 256
+    """Observed surface points kept per submap for change detection."""
+
+    change_min_points: int = 8
+    """Change detection needs at least this many surface points projecting into the view."""
+
+    change_conflict_fraction: float = 0.5
+    """A submap is ``kAbsent`` when this fraction of its visible points is contradicted by the frame."""
+
+    mesh_weight_threshold: float = 1.0
+    """Minimum voxel weight for marching cubes."""
+
+    device: str = "CPU:0"
+    """Open3D device of the voxel grids."""
+
+    def __post_init__(self) -> None:
+        def positive(name: str) -> None:
+            value = getattr(self, name)
+            if not isinstance(value, (int, float)) or isinstance(value, bool) or not value > 0:
+                raise ValueError(f"MappingConfig.{name} must be a positive number, got {value!r}")
+
+        for name in ("object_voxel_size", "background_voxel_size", "depth_max_m", "observed_band_voxels",
+                     "mesh_weight_threshold"):
+            positive(name)
+        for name in ("object_block_count", "background_block_count", "free_space_block_count",
+                     "min_pixels", "free_space_pixel_stride", "persistent_after",
+                     "deactivate_after_missed", "change_points", "change_min_points"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+                raise ValueError(f"MappingConfig.{name} must be an int >= 1, got {value!r}")
+        if self.block_resolution not in (4, 8, 16):
+            raise ValueError(f"MappingConfig.block_resolution must be one of (4, 8, 16), got {self.block_resolution}")
+        if not 0.005 <= self.object_voxel_size <= 0.2:
+            raise ValueError(
+                f"MappingConfig.object_voxel_size must be in [0.005, 0.2] m (0.02–0.04 intended), "
+                f"got {self.object_voxel_size}"
+            )
+        if self.background_voxel_size < self.object_voxel_size:
+            raise ValueError(
+                f"MappingConfig.background_voxel_size ({self.background_voxel_size}) must be >= "
+                f"object_voxel_size ({self.object_voxel_size})"
+            )
+        if not (isinstance(self.truncation_voxels, (int, float)) and self.truncation_voxels >= 1.0):
+            raise ValueError(f"MappingConfig.truncation_voxels must be >= 1, got {self.truncation_voxels!r}")
+        if self.observed_band_voxels > self.truncation_voxels:
+            raise ValueError(
+                f"MappingConfig.observed_band_voxels ({self.observed_band_voxels}) must be <= "
+                f"truncation_voxels ({self.truncation_voxels})"
+            )
+        if not 0.0 <= self.depth_min_m < self.depth_max_m:
+            raise ValueError(
+                f"MappingConfig needs 0 <= depth_min_m < depth_max_m, got {self.depth_min_m}, {self.depth_max_m}"
+            )
+        if self.frame not in ("object", "world"):
+            raise ValueError(f"MappingConfig.frame must be 'object' or 'world', got {self.frame!r}")
+        if self.min_distance_world < 0:
+            raise ValueError(f"MappingConfig.min_distance_world must be >= 0, got {self.min_distance_world}")
+        if self.free_space_voxel_size < 0:
+            raise ValueError(f"MappingConfig.free_space_voxel_size must be >= 0 (0 disables), got {self.free_space_voxel_size}")
+        if not 0.0 < self.change_conflict_fraction <= 1.0:
+            raise ValueError(
+                f"MappingConfig.change_conflict_fraction must be in (0, 1], got {self.change_conflict_fraction}"
+            )
+        if not isinstance(self.device, str) or not self.device.upper().startswith(("CPU", "CUDA")):
+            raise ValueError(f"MappingConfig.device must be an Open3D device string like 'CPU:0', got {self.device!r}")
+
+    def voxel_size(self, kind: str) -> float:
+        """Voxel edge for a submap of ``kind`` (``"object"``, ``"part"`` or ``"background"``)."""
+        return self.background_voxel_size if kind == "background" else self.object_voxel_size
+
+    def block_count(self, kind: str) -> int:
+        """Initial block capacity for a submap of ``kind``."""
+        return self.background_block_count if kind == "background" else self.object_block_count
+
+    def truncation_m(self, kind: str) -> float:
+        """TSDF truncation distance in metres for a submap of ``kind``."""
+        return self.truncation_voxels * self.voxel_size(kind)
+
+    def to_dict(self) -> dict:
+        """Plain-dict copy (for logging)."""
+        return asdict(self)

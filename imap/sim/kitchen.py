@@ -1,0 +1,389 @@
+"""A built SAPIEN kitchen: scene construction (once), per-episode initialisation (cheap), and the
+ground truth the rest of imap reads (object table, surfaces, poses, meshes, navigation grid).
+
+Building is separate from re-initialising (the ManiSkill pattern): :meth:`Kitchen.initialize`
+places objects and sets joint positions without creating or destroying any SAPIEN entity, so
+thousands of episodes reuse one scene.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+import sapien
+
+from imap.sim import builder
+from imap.sim.geometry import body_mesh
+from imap.sim.layout import KitchenSpec
+from imap.sim.render import new_scene
+from imap.sim.spec import rot_z, translation
+
+ObjectKind = Literal["structure", "fixture", "part", "object"]
+
+
+@dataclass
+class ObjectInfo:
+    """Ground truth of one segmentable thing (the room, a fixture, a door/drawer, a movable object).
+
+    Attributes:
+        id: the value of this thing in the ``instance`` image (0 is reserved for "nothing").
+        name: unique name (``"Apple_2"``, ``"cabinet_3"``, ``"cabinet_3/door0"``).
+        category: AI2-THOR style category.
+        kind: ``"structure"`` (room shell), ``"fixture"`` (furniture body), ``"part"`` (a door or
+            drawer link) or ``"object"`` (movable).
+        pickupable / receptacle / openable: interaction flags.
+        entity_ids: SAPIEN ``per_scene_id`` of its entities (links), channel 1 of ``Segmentation``.
+        shape_ids: ``per_scene_id`` of its render shapes, channel 0 of ``Segmentation``.
+        mesh_vertices / mesh_triangles: ground-truth visual mesh in the object's (link's) frame.
+        entity: the SAPIEN entity whose pose is the object's pose.
+    """
+
+    id: int
+    name: str
+    category: str
+    kind: ObjectKind
+    pickupable: bool
+    receptacle: bool
+    openable: bool
+    entity_ids: tuple[int, ...]
+    shape_ids: tuple[int, ...]
+    mesh_vertices: np.ndarray
+    mesh_triangles: np.ndarray
+    entity: sapien.Entity = field(repr=False)
+    index: int = -1  # index into Kitchen.objects (movable objects) or Kitchen.parts (parts), else -1
+
+    @property
+    def T_world_obj(self) -> np.ndarray:
+        return self.entity.pose.to_transformation_matrix()
+
+
+@dataclass
+class SurfaceInfo:
+    """A receptacle surface in the built kitchen (fixture surfaces and receptacle objects)."""
+
+    index: int
+    name: str
+    owner: int  # object id of the fixture or object that carries it
+    entity: sapien.Entity = field(repr=False)
+    T_link_surface: np.ndarray = field(default_factory=lambda: np.eye(4))
+    half_extent: tuple[float, float] = (0.0, 0.0)
+    clearance: float = 0.0
+    enclosed_by: tuple[int, ...] = ()  # part ids (doors/drawers) that reveal it when open
+    on_object: bool = False  # the surface of a movable receptacle (bowl, pan, plate, ...)
+
+    @property
+    def T_world_surface(self) -> np.ndarray:
+        return self.entity.pose.to_transformation_matrix() @ self.T_link_surface
+
+    @property
+    def area(self) -> float:
+        return 4.0 * self.half_extent[0] * self.half_extent[1]
+
+
+@dataclass
+class PartState:
+    """A door or drawer joint: which articulation and joint index, and its closed/open positions."""
+
+    object_id: int
+    articulation: object
+    joint_index: int
+    closed_q: float
+    open_q: float
+
+
+class Kitchen:
+    """One kitchen scene in SAPIEN.
+
+    Args:
+        spec: the layout to build.
+        timestep: physics time step (s).
+
+    Examples:
+        >>> from imap.sim.scenes import get_scene
+        >>> k = Kitchen(get_scene("tiny_kitchen"))   # doctest: +SKIP
+        >>> k.initialize(np.random.default_rng(0))  # doctest: +SKIP
+    """
+
+    def __init__(self, spec: KitchenSpec, timestep: float = 1.0 / 100.0):
+        self.spec = spec
+        self.scene = new_scene(timestep)
+        self.infos: list[ObjectInfo] = [None]  # index = object id; 0 = nothing
+        self.surfaces: list[SurfaceInfo] = []
+        self.parts: list[PartState] = []
+        self.objects: list[ObjectInfo] = []  # movable objects, in spec order
+        self._fixture_ids: dict[str, int] = {}
+        self._fixture_surfaces: dict[tuple[str, str], int] = {}
+        self._articulations = []
+        self._build_lights()
+        for f in spec.fixtures:
+            self._build_fixture(f)
+        for k, m in enumerate(spec.objects):
+            self._build_object(k, m, spec.object_names[k])
+        self._build_lookups()
+        self.grid = spec.nav_grid()
+        self.interactable_count = sum(1 for o in self.objects if o.pickupable)
+        self.support = np.full(len(self.objects), -1, dtype=np.int64)  # surface index under each object
+
+    # ------------------------------------------------------------------ building
+    def _build_lights(self) -> None:
+        a = self.spec.light
+        self.scene.set_ambient_light([a, a, a])
+        self.scene.add_directional_light([0.3, 0.4, -1.0], [0.9, 0.88, 0.82], shadow=False)
+        sx, sy = self.spec.size
+        self.scene.add_point_light([sx / 2, sy / 2, self.spec.wall_height - 0.2], [1.2, 1.2, 1.1], shadow=False)
+
+    def _new_id(self) -> int:
+        self.infos.append(None)
+        return len(self.infos) - 1
+
+    def _build_fixture(self, f) -> None:
+        kind: ObjectKind = "structure" if f.structure else "fixture"
+        if len(f.links) == 1:
+            ent = builder.build_body(self.scene, f.links[0].shapes, f.name, "static", f.T_world_fixture)
+            entities = [ent]
+        else:
+            ab = self.scene.create_articulation_builder()
+            lbs = []
+            for link in f.links:
+                lb = ab.create_link_builder(lbs[link.parent] if link.parent is not None else None)
+                lb.set_name(f"{f.name}/{link.name}")
+                builder.add_shapes(lb, link.shapes)
+                if link.parent is not None:
+                    lb.set_joint_name(f"{f.name}/{link.name}")
+                    lb.set_joint_properties(link.joint, limits=[list(link.limits)],
+                                            pose_in_parent=sapien.Pose(link.T_parent_joint),
+                                            pose_in_child=sapien.Pose(link.T_child_joint), friction=0.0,
+                                            damping=10.0)
+                lbs.append(lb)
+            ab.set_initial_pose(sapien.Pose(f.T_world_fixture))
+            art = ab.build(fix_root_link=True)
+            art.name = f.name
+            self._articulations.append(art)
+            link_by_name = {lk.entity.name: lk.entity for lk in art.links}
+            entities = [link_by_name[f"{f.name}/{link.name}"] for link in f.links]
+            joints = {j.name: (k, j) for k, j in enumerate(art.active_joints)}
+        ids = []
+        for li, (link, ent) in enumerate(zip(f.links, entities)):
+            oid = self._new_id()
+            ids.append(oid)
+            name = f.name if li == 0 else f"{f.name}/{link.name}"
+            V, F = body_mesh(link.shapes)
+            self.infos[oid] = ObjectInfo(oid, name, f.category if li == 0 else link.category,
+                                         kind if li == 0 else "part", False, bool(f.surfaces) and li == 0,
+                                         link.openable, (int(ent.per_scene_id),),
+                                         tuple(builder.visual_shape_ids(ent)), V, F, ent)
+            if link.openable:
+                k, joint = joints[f"{f.name}/{link.name}"]
+                joint.set_drive_property(2000.0, 200.0)
+                joint.set_drive_target(link.closed_q)
+                self.infos[oid].index = len(self.parts)
+                self.parts.append(PartState(oid, art, k, link.closed_q, link.open_q))
+        self._fixture_ids[f.name] = ids[0]
+        # receptacle surfaces: the visual shape with a matching ``surface`` name renders each one
+        for s in f.surfaces:
+            idx = len(self.surfaces)
+            self.surfaces.append(SurfaceInfo(idx, f"{f.name}/{s.name}", ids[s.link], entities[s.link], s.T_link_surface,
+                                             s.half_extent, s.clearance, tuple(ids[i] for i in s.enclosed_by)))
+            self._fixture_surfaces[(f.name, s.name)] = idx
+        self._surface_shapes_of(f.links, entities, f.name)
+
+    def _surface_shapes_of(self, links, entities, fname) -> None:
+        """Remember which render shape ids show which surface (for the ``put`` affordance)."""
+        if not hasattr(self, "_shape_surface"):
+            self._shape_surface: dict[int, int] = {}
+        for link, ent in zip(links, entities):
+            ids = builder.visual_shape_ids(ent)
+            visuals = [s for s in link.shapes if s.visual]
+            assert len(ids) == len(visuals), (fname, len(ids), len(visuals))
+            for sid, s in zip(ids, visuals):
+                if s.surface is not None:
+                    key = (fname, s.surface)
+                    if key in self._fixture_surfaces:
+                        self._shape_surface[sid] = self._fixture_surfaces[key]
+
+    def _build_object(self, k, model, name) -> None:
+        oid = self._new_id()
+        ent = builder.build_body(self.scene, model.shapes, name, "dynamic", translation(0, 0, -10.0 - k),
+                                 density=model.density)
+        V, F = body_mesh(model.shapes)
+        info = ObjectInfo(oid, name, model.category, "object", model.pickupable, model.receptacle, False,
+                          (int(ent.per_scene_id),), tuple(builder.visual_shape_ids(ent)), V, F, ent, index=k)
+        self.infos[oid] = info
+        self.objects.append(info)
+        if model.receptacle:
+            idx = len(self.surfaces)
+            r = model.footprint_radius
+            self.surfaces.append(SurfaceInfo(idx, f"{name}/{'top' if model.category == 'Plate' else 'inside'}", oid, ent,
+                                             translation(0, 0, model.height), (r * 0.7, r * 0.7), 0.3,
+                                             on_object=True))
+            ids = builder.visual_shape_ids(ent)
+            visuals = [s for s in model.shapes if s.visual]
+            for sid, s in zip(ids, visuals):
+                if s.surface is not None:
+                    if not hasattr(self, "_shape_surface"):
+                        self._shape_surface = {}
+                    self._shape_surface[sid] = idx
+        body = ent.find_component_by_type(sapien.physx.PhysxRigidDynamicComponent)
+        body.set_linear_damping(0.5)
+        body.set_angular_damping(0.5)
+
+    def _build_lookups(self) -> None:
+        """Dense tables from a render-shape id (``Segmentation`` channel 0) to object id / surface."""
+        max_sid = max((sid for info in self.infos[1:] for sid in info.shape_ids), default=0)
+        self.shape_to_object = np.zeros(max_sid + 1, dtype=np.int32)
+        for info in self.infos[1:]:
+            self.shape_to_object[list(info.shape_ids)] = info.id
+        self.shape_to_surface = np.full(max_sid + 1, -1, dtype=np.int32)
+        for sid, idx in getattr(self, "_shape_surface", {}).items():
+            self.shape_to_surface[sid] = idx
+        n = len(self.infos)
+        self.pickupable = np.zeros(n, dtype=bool)
+        self.openable = np.zeros(n, dtype=bool)
+        for info in self.infos[1:]:
+            self.pickupable[info.id] = info.pickupable
+            self.openable[info.id] = info.openable
+        self.part_of_object = np.full(n, -1, dtype=np.int64)
+        for k, p in enumerate(self.parts):
+            self.part_of_object[p.object_id] = k
+        self.object_index = np.full(n, -1, dtype=np.int64)
+        for o in self.objects:
+            self.object_index[o.id] = o.index
+
+    @property
+    def num_ids(self) -> int:
+        """Number of object ids including 0 ("nothing")."""
+        return len(self.infos)
+
+    def info(self, name_or_id) -> ObjectInfo:
+        """Look up an :class:`ObjectInfo` by id or by name."""
+        if isinstance(name_or_id, (int, np.integer)):
+            return self.infos[int(name_or_id)]
+        for info in self.infos[1:]:
+            if info.name == name_or_id:
+                return info
+        raise KeyError(f"no object named {name_or_id!r} in {self.spec.name}")
+
+    # ------------------------------------------------------------------ state
+    def part_q(self, k: int) -> float:
+        p = self.parts[k]
+        return float(p.articulation.qpos[p.joint_index])
+
+    def part_is_open(self, k: int) -> bool:
+        p = self.parts[k]
+        span = p.open_q - p.closed_q
+        return (self.part_q(k) - p.closed_q) / span > 0.3 if span != 0 else False
+
+    def open_parts(self) -> np.ndarray:
+        """Boolean per object id: the part is open (False for non-parts)."""
+        out = np.zeros(self.num_ids, dtype=bool)
+        for k, p in enumerate(self.parts):
+            out[p.object_id] = self.part_is_open(k)
+        return out
+
+    def surface_open(self, open_parts: np.ndarray | None = None) -> np.ndarray:
+        """Boolean per surface: not enclosed, or one of its doors/drawers is open."""
+        open_parts = self.open_parts() if open_parts is None else open_parts
+        return np.array([not s.enclosed_by or bool(open_parts[list(s.enclosed_by)].any()) for s in self.surfaces],
+                        dtype=bool)
+
+    def object_poses(self) -> np.ndarray:
+        """(num_ids, 4, 4) float32 pose of every id (identity for id 0)."""
+        out = np.tile(np.eye(4, dtype=np.float32), (self.num_ids, 1, 1))
+        for info in self.infos[1:]:
+            out[info.id] = info.entity.pose.to_transformation_matrix()
+        return out
+
+    def set_part(self, k: int, q: float) -> None:
+        """Move door/drawer ``k`` to joint position ``q``; objects resting in it move along."""
+        p = self.parts[k]
+        link_ent = self.infos[p.object_id].entity
+        T_before = link_ent.pose.to_transformation_matrix()
+        qpos = p.articulation.qpos.copy()
+        qpos[p.joint_index] = q
+        p.articulation.qpos = qpos
+        p.articulation.qvel = np.zeros_like(qpos)
+        p.articulation.active_joints[p.joint_index].set_drive_target(q)
+        T_after = link_ent.pose.to_transformation_matrix()
+        delta = T_after @ np.linalg.inv(T_before)
+        for s in self.surfaces:
+            if s.owner == p.object_id:
+                for oi in np.flatnonzero(self.support == s.index):
+                    self._set_object_pose(int(oi), delta @ self.objects[oi].T_world_obj)
+
+    def _set_object_pose(self, index: int, T: np.ndarray) -> None:
+        ent = self.objects[index].entity
+        ent.set_pose(sapien.Pose(T))
+        body = ent.find_component_by_type(sapien.physx.PhysxRigidDynamicComponent)
+        if not body.kinematic:
+            body.set_linear_velocity([0.0, 0.0, 0.0])
+            body.set_angular_velocity([0.0, 0.0, 0.0])
+
+    def settle(self, steps: int) -> None:
+        """Run ``steps`` physics steps (objects fall and come to rest), then hold joints in place."""
+        for _ in range(steps):
+            self.scene.step()
+
+    # ------------------------------------------------------------------ episodes
+    def initialize(self, rng: np.random.Generator, settle_steps: int = 15) -> None:
+        """Close every door and drawer, and place every object on a receptacle surface.
+
+        Random placement honours each surface's size and clearance; ``spec.enclosed_fraction`` of
+        the objects go inside closed cabinets, drawers and the fridge. Fixed placements (hand-made
+        scenes) are used as given.
+        """
+        for k, p in enumerate(self.parts):
+            self.set_part(k, p.closed_q)
+        for o in self.objects:
+            body = o.entity.find_component_by_type(sapien.physx.PhysxRigidDynamicComponent)
+            body.set_kinematic(False)
+        self.support[:] = -1
+        placed: dict[int, list[tuple[float, float, float]]] = {}
+        fixed = {p.index: p for p in self.spec.fixed_placements}
+        fixture_surfaces = [s for s in self.surfaces if not s.on_object]
+        order = np.arange(len(self.objects))
+        for oi in order:
+            model = self.spec.objects[oi]
+            if oi in fixed:
+                fp = fixed[oi]
+                si = self._fixture_surfaces[(fp.fixture, fp.surface)]
+                pose = self.surfaces[si].T_world_surface @ translation(fp.u, fp.v, 0.002) @ rot_z(fp.yaw)
+            else:
+                si, pose = self._sample_placement(rng, model, fixture_surfaces, placed)
+            placed.setdefault(si, []).append((float(pose[0, 3]), float(pose[1, 3]), model.footprint_radius))
+            self.support[oi] = si
+            self._set_object_pose(int(oi), pose)
+        self.settle(settle_steps)
+        for o in self.objects:
+            o.entity.find_component_by_type(sapien.physx.PhysxRigidDynamicComponent).put_to_sleep()
+
+    def _sample_placement(self, rng, model, surfaces, placed):
+        r, h = model.footprint_radius, model.height
+        fits = [s for s in surfaces if s.clearance >= h + 0.01 and min(s.half_extent) >= r + 0.005]
+        if not fits:
+            raise RuntimeError(f"no surface in {self.spec.name} fits a {model.category} (r={r:.3f}, h={h:.3f})")
+        enclosed = [s for s in fits if s.enclosed_by]
+        open_ = [s for s in fits if not s.enclosed_by]
+        pools = [enclosed, open_] if (enclosed and rng.random() < self.spec.enclosed_fraction) else [open_, enclosed]
+        for pool in pools:
+            if not pool:
+                continue
+            w = np.array([s.area for s in pool])
+            for _ in range(12):
+                s = pool[int(rng.choice(len(pool), p=w / w.sum()))]
+                hx, hy = s.half_extent[0] - r, s.half_extent[1] - r
+                T_s = s.T_world_surface
+                for _ in range(8):
+                    u, v = rng.uniform(-hx, hx), rng.uniform(-hy, hy)
+                    pose = T_s @ translation(u, v, 0.002) @ rot_z(rng.uniform(0, 2 * np.pi))
+                    x, y = pose[0, 3], pose[1, 3]
+                    if all(np.hypot(x - px, y - py) >= r + pr + 0.01 for px, py, pr in placed.get(s.index, [])):
+                        return s.index, pose
+        raise RuntimeError(f"could not place a {model.category} in {self.spec.name}: surfaces full")
+
+    def close(self) -> None:
+        """Release the SAPIEN scene."""
+        self.scene = None
+        self.infos = [None]
+        self.objects, self.surfaces, self.parts, self._articulations = [], [], [], []

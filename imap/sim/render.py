@@ -1,0 +1,74 @@
+"""Process-wide SAPIEN rendering set-up: one clear error when no Vulkan device exists, and a
+keep-alive scene so that shader pipelines are compiled once per process.
+
+SAPIEN frees its compiled pipelines when the last scene of a process dies, so a later scene would
+pay the ~5 s compilation again. :func:`ensure_renderer` keeps one tiny scene with a camera alive
+for the life of the process.
+"""
+
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+
+_LOCK = threading.Lock()
+_KEEPALIVE: dict = {}
+
+NO_VULKAN_HELP = (
+    "SAPIEN found no Vulkan rendering device. imap renders on the CPU through Mesa's lavapipe, "
+    "which must be version 24.3 or newer (it needs VK_KHR_external_semaphore_fd). "
+    "On Debian 13: `apt-get install mesa-vulkan-drivers libvulkan1`. On Debian 12 (Mesa 22.3 is too old): "
+    "add the bookworm-backports suite and `apt-get install -t bookworm-backports mesa-vulkan-drivers`. "
+    "On a machine with a GPU, install its Vulkan driver instead. `bash scripts/bootstrap.sh` does this for you."
+)
+
+
+class RenderDeviceError(RuntimeError):
+    """Raised when SAPIEN cannot find a Vulkan device to render with."""
+
+
+def _is_device_error(err: BaseException) -> bool:
+    msg = str(err).lower()
+    return "rendering device" in msg or "vulkan" in msg or "vk_" in msg
+
+
+def ensure_renderer() -> None:
+    """Initialise SAPIEN's renderer once per process and warm up its pipelines.
+
+    Raises:
+        RenderDeviceError: with install instructions when no Vulkan device is available.
+    """
+    if _KEEPALIVE:
+        return
+    with _LOCK:
+        if _KEEPALIVE:
+            return
+        import sapien
+
+        try:
+            scene = sapien.Scene()
+            cam = scene.add_camera("keepalive", 16, 16, np.deg2rad(90.0), 0.05, 10.0)
+            builder = scene.create_actor_builder()
+            builder.add_box_visual(half_size=[0.1, 0.1, 0.1])
+            builder.build_static(name="keepalive_box").set_pose(sapien.Pose([1.0, 0.0, 0.0]))
+            scene.update_render()
+            cam.take_picture()
+            for name in ("Color", "Position", "Segmentation"):
+                cam.get_picture(name)
+        except RuntimeError as err:
+            if _is_device_error(err):
+                raise RenderDeviceError(NO_VULKAN_HELP) from None
+            raise
+        _KEEPALIVE["scene"] = scene
+        _KEEPALIVE["camera"] = cam
+
+
+def new_scene(timestep: float = 1.0 / 60.0):
+    """A new ``sapien.Scene`` with the renderer initialised (see :func:`ensure_renderer`)."""
+    import sapien
+
+    ensure_renderer()
+    scene = sapien.Scene()
+    scene.set_timestep(timestep)
+    return scene

@@ -1,0 +1,58 @@
+"""Pictures of observations: RGB, depth, instance and affordance panels (matplotlib, PNG)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+
+def instance_colors(instance: np.ndarray, seed: int = 0) -> np.ndarray:
+    """(H, W) ids → (H, W, 3) uint8 with a fixed random colour per id (0 is black)."""
+    rng = np.random.default_rng(seed)
+    palette = rng.integers(40, 255, size=(int(instance.max()) + 1, 3), dtype=np.uint8)
+    palette[0] = 0
+    return palette[instance]
+
+
+def observation_panels(obs: dict, affordance_names: Sequence[str]) -> list[tuple[str, np.ndarray]]:
+    """Named images of one observation (channels-first numpy arrays as the env returns them)."""
+    rgb = np.asarray(obs["rgb"]).transpose(1, 2, 0)
+    depth = np.asarray(obs["depth"])[0]
+    inst = np.asarray(obs["instance"])[0]
+    panels = [("rgb", rgb), ("depth [m]", depth), ("instance", instance_colors(inst))]
+    aff = np.asarray(obs["affordance"])
+    for name, channel in zip(affordance_names, aff):
+        overlay = rgb.copy() // 3
+        overlay[channel > 0] = (0, 255, 0)
+        panels.append((f"{name} affordance", overlay))
+    return panels
+
+
+def save_grid(rows: Sequence[tuple[str, list[tuple[str, np.ndarray]]]], path: str | Path, scale: float = 1.6) -> Path:
+    """Save a grid of panels: one row per (row title, panels) to ``path`` (PNG)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    n_cols = max(len(p) for _, p in rows)
+    fig, axes = plt.subplots(len(rows), n_cols, figsize=(scale * n_cols, scale * len(rows) + 0.3), squeeze=False)
+    for r, (title, panels) in enumerate(rows):
+        for c in range(n_cols):
+            ax = axes[r][c]
+            ax.axis("off")
+            if c < len(panels):
+                name, img = panels[c]
+                ax.imshow(img, cmap="viridis" if img.ndim == 2 else None, interpolation="nearest")
+                if r == 0:
+                    ax.set_title(name, fontsize=7)
+        axes[r][0].text(-0.08, 0.5, title, transform=axes[r][0].transAxes, rotation=90, va="center", ha="right",
+                        fontsize=7)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

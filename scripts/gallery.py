@@ -1,0 +1,47 @@
+"""Render the docs gallery: RGB, depth, instance and affordance views of several kitchens and of
+``occlusion_shelf``. Usage: ``python scripts/gallery.py [out.png]``."""
+
+from __future__ import annotations
+
+import sys
+
+import numpy as np
+
+from imap.sim.world import KitchenWorld, WorldConfig
+from imap.viz import observation_panels, save_grid
+
+VIEWS = [  # scene, episode seed, pitch steps (15 deg each, positive = down), yaw search
+    ("kitchen_train_00", 0, 2), ("kitchen_train_07", 1, 2), ("kitchen_train_19", 2, 1),
+    ("kitchen_eval_02", 3, 2), ("occlusion_shelf", 0, 1), ("tiny_kitchen", 5, 2),
+]
+
+
+def best_view(world: KitchenWorld, pitch: int):
+    """The pose (over a few reachable cells and all headings) that sees the most objects."""
+    k, best, best_n = world.kitchen, None, -1
+    cells = k.grid.reachable_cells
+    rng = np.random.default_rng(0)
+    for idx in rng.choice(len(cells), size=min(12, len(cells)), replace=False):
+        x, y = k.grid.cell_center(*map(int, cells[idx]))
+        for yaw in range(12):
+            world.agent.x, world.agent.y, world.agent.yaw_steps, world.agent.pitch_steps = x, y, yaw, pitch
+            obs = world._observe(True, 0.0, 0.0)
+            n = len(set(np.unique(obs["instance"])) & {o.id for o in k.objects}) + obs["affordance"].sum() / 2000
+            if n > best_n:
+                best, best_n = obs, n
+    return best
+
+
+def main(out: str = "docs/images/gallery.png") -> None:
+    rows = []
+    for scene, seed, pitch in VIEWS:
+        world = KitchenWorld(WorldConfig(scenes=scene, open_close=True, camera={"width": 160, "height": 160}
+                                         if False else WorldConfig().camera))
+        world.reset(seed)
+        obs = best_view(world, pitch)
+        rows.append((scene, observation_panels(obs, world.cfg.affordances)))
+    print(save_grid(rows, out))
+
+
+if __name__ == "__main__":
+    main(*sys.argv[1:])

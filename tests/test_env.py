@@ -1,0 +1,137 @@
+"""KitchenEnv: TorchRL specs, batching, seeding, bad input, gymnasium registration."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from torchrl.envs import ParallelEnv, SerialEnv
+from torchrl.envs.utils import check_env_specs
+
+from imap import keys
+from imap.envs import KitchenEnv, make_env
+
+TINY = {"scenes": "tiny_kitchen", "max_steps": 20}
+
+
+@pytest.fixture(scope="module")
+def env2():
+    env = KitchenEnv(TINY, num_envs=2, seed=0)
+    yield env
+    env.close()
+
+
+def test_check_env_specs_batched(env2):
+    check_env_specs(env2)
+    td = env2.rollout(5)
+    assert td.batch_size == torch.Size([2, 5])
+    assert td["next", keys.RGB].shape == (2, 5, 3, 80, 80) and td["next", keys.RGB].dtype == torch.uint8
+    assert td["next", keys.DEPTH].dtype == torch.float32
+    assert td["next", keys.AFFORDANCE].shape == (2, 5, 2, 80, 80)
+    assert td["next", keys.ACTION_MASK].shape == (2, 5, 7)
+    r = td["next", keys.REWARD]
+    torch.testing.assert_close(r, 1.0 * td["next", keys.NEW_INTERACTION] + 0.2 * td["next", keys.NEW_CELL])
+
+
+def test_check_env_specs_unbatched_and_options():
+    env = KitchenEnv({**TINY, "interaction": False}, num_envs=None, seed=1)
+    check_env_specs(env)
+    assert env.action_spec.n == 5 and env.batch_size == torch.Size([])
+    env.close()
+
+
+def test_serial_and_parallel_envs():
+    serial = SerialEnv(2, lambda: make_env(TINY))
+    check_env_specs(serial)
+    serial.close()
+    par = ParallelEnv(2, make_env, create_env_kwargs={"config": TINY}, mp_start_method="spawn")
+    check_env_specs(par)
+    td = par.rollout(4)
+    assert td.batch_size == torch.Size([2, 4])
+    par.close()
+
+
+def test_seeding_gives_identical_rollouts():
+    def run(seed):
+        env = KitchenEnv(TINY, num_envs=2)
+        env.set_seed(seed)
+        td = env.reset()
+        frames = [td[keys.RGB].clone()]
+        for t in range(6):
+            td["action"] = torch.tensor([t % 5, (t + 2) % 5])
+            td = env.step(td)["next"]
+            frames.append(td[keys.RGB].clone())
+        env.close()
+        return torch.stack(frames)
+    a, b, c = run(7), run(7), run(8)
+    assert torch.equal(a, b)
+    assert not torch.equal(a, c)
+
+
+def test_partial_reset_honours_the_mask(env2):
+    td = env2.reset()
+    for _ in range(3):
+        td["action"] = torch.tensor([0, 1])
+        td = env2.step(td)["next"]
+    before = td[keys.T_WORLD_CAM].clone()
+    out = env2.reset(td.empty().set("_reset", torch.tensor([[True], [False]])))
+    assert torch.equal(out[keys.T_WORLD_CAM][1], before[1])
+    assert out[keys.VISITED_CELLS][0].item() == 1
+
+
+def test_time_limit_truncates(env2):
+    td = env2.rollout(25, break_when_any_done=True)
+    assert td.shape[-1] == 20
+    assert td["next", keys.TRUNCATED][:, -1].all() and not td["next", keys.TERMINATED].any()
+
+
+@pytest.mark.parametrize(
+    "bad, match",
+    [
+        (torch.tensor([7, 0]), "out of range"),
+        (torch.tensor([0.0, 1.0]), "integer tensor"),
+        (torch.tensor([0, 1, 2]), "shape"),
+    ],
+)
+def test_bad_actions_raise_clear_errors(env2, bad, match):
+    td = env2.reset()
+    td["action"] = bad
+    with pytest.raises((ValueError, TypeError), match=match):
+        env2.step(td)
+
+
+@pytest.mark.parametrize(
+    "cfg, match",
+    [
+        ({"scenes": "nowhere"}, "unknown scene 'nowhere'"),
+        ({"max_stepz": 3}, "unknown env option 'max_stepz'.*max_steps"),
+        ({"camera": {"width": 81}}, "multiples of 5"),
+        ({"camera": {"widht": 80}}, "unknown camera option"),
+        ({"reach": -1.0}, "reach must be"),
+        ({"max_steps": "many"}, "must be an integer"),
+        ({"interaction": "yes"}, "true/false"),
+    ],
+)
+def test_bad_config_raises_clear_errors(cfg, match):
+    with pytest.raises(ValueError, match=match):
+        KitchenEnv({**TINY, **cfg})
+
+
+def test_num_envs_validation():
+    with pytest.raises(ValueError, match="num_envs"):
+        KitchenEnv(TINY, num_envs=0)
+
+
+def test_gymnasium_registration_and_checker():
+    import gymnasium as gym
+    from gymnasium.utils.env_checker import check_env
+
+    import imap.envs.gym  # noqa: F401  (registers imap/Kitchen-v0)
+
+    env = gym.make("imap/Kitchen-v0", config=TINY)
+    check_env(env.unwrapped, skip_render_check=True)
+    obs, info = env.reset(seed=0)
+    assert obs[keys.RGB].shape == (3, 80, 80)
+    obs, reward, terminated, truncated, info = env.step(0)
+    assert isinstance(reward, float)
+    env.close()
