@@ -58,7 +58,8 @@ def test_observation_contents(tiny_world):
     assert obs["instance"].shape == (1, H, W) and obs["instance"].min() >= 1
     assert obs["affordance"].shape == (4, H, W)
     assert obs["action_mask"].shape == (9,) and obs["action_mask"][1:3].all()
-    # depth agrees with the camera pose and intrinsics: back-projected floor pixels lie at z ~ 0
+    # depth agrees with the camera pose and intrinsics: back-projected room pixels lie on the
+    # floor, ceiling or wall planes
     k = tiny_world.kitchen
     floor_id = k.info("room").id
     tiny_world.agent.pitch_steps = 4  # look 60 degrees down
@@ -69,7 +70,11 @@ def test_observation_contents(tiny_world):
     K = obs["K"].astype(np.float64)
     P = np.stack([(u + 0.5 - K[0, 2]) / K[0, 0] * z, (v + 0.5 - K[1, 2]) / K[1, 1] * z, z, np.ones_like(z)])
     P_world = obs["T_world_cam"].astype(np.float64) @ P
-    np.testing.assert_allclose(P_world[2], 0.0, atol=0.02)
+    sx, sy = k.spec.size
+    planes = np.stack([np.abs(P_world[2]), np.abs(P_world[2] - k.spec.wall_height), np.abs(P_world[0]),
+                       np.abs(P_world[0] - sx), np.abs(P_world[1]), np.abs(P_world[1] - sy)])
+    assert planes.min(axis=0).max() < 0.02
+    assert (np.abs(P_world[2]) < 0.02).sum() > 50  # looking down: much of it is floor
     # T_world_cam matches SAPIEN's own extrinsic (world -> camera, OpenCV)
     ext = tiny_world.built.camera.camera.get_extrinsic_matrix()
     np.testing.assert_allclose(np.linalg.inv(obs["T_world_cam"])[:3], ext, atol=1e-4)
@@ -233,7 +238,7 @@ def test_thousands_of_resets_do_not_leak(tiny_world):
         tiny_world.reset(s)
     rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     for s in range(2000):
-        tiny_world.kitchen.initialize(np.random.default_rng(s), settle_steps=1)
+        tiny_world.kitchen.initialize(np.random.default_rng(s))
     rss1 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     assert (rss1 - rss0) / 1024 < 40, f"RSS grew by {(rss1 - rss0) / 1024:.1f} MiB over 2000 resets"
 

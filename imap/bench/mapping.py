@@ -246,22 +246,30 @@ def main(argv: list[str] | None = None) -> dict:
         "no colour": MappingConfig(integrate_color=False),
         "no free space": MappingConfig(free_space_voxel_size=0.0),
         "world frame": MappingConfig(frame="world"),
+        "bg block res 4": MappingConfig(background_block_resolution=4),
+        "all block res 4": MappingConfig(block_resolution=4, background_block_resolution=4),
     }
+    jobs = [(size, name) for size in (80, 160) for name in variants if size == 80 or name == "default"]
+    runs: dict = {job: [] for job in jobs}
+    singles: dict = {size: [] for size in (80, 160)}
+    for _ in range(args.repeats):  # interleaved, best of repeats: robust to other load on the machine
+        for size, name in jobs:
+            runs[(size, name)].append(time_mapper(frames[size], variants[name]))
+        for size in (80, 160):
+            singles[size].append(time_single(frames[size], config))
     rows = []
     best: dict = {}
     for size in (80, 160):
-        for name, cfg in variants.items():
-            if size == 160 and name != "default":
+        for name in variants:
+            if (size, name) not in runs:
                 continue
-            runs = [time_mapper(frames[size], cfg) for _ in range(args.repeats)]
-            ms, mapper, stages = min(runs, key=lambda r: r[0])
+            ms, mapper, stages = min(runs[(size, name)], key=lambda r: r[0])
             visible = np.mean([len([i for i in np.unique(f.instance) if i != 0]) for f, _ in frames[size]])
             rows.append((f"mapper {name}", size, ms, stages, visible, mapper))
             if name == "default":
                 best[size] = (ms, mapper)
-        single = min(time_single(frames[size], config) for _ in range(args.repeats))
-        rows.append(("single global volume", size, single, None, None, None))
-        best[f"single_{size}"] = single
+        best[f"single_{size}"] = min(singles[size])
+        rows.append(("single global volume", size, best[f"single_{size}"], None, None, None))
 
     print(f"{'variant':<24}{'px':>5}{'ms/frame':>10}{'track':>8}{'integ':>8}{'manage':>8}{'ids/frame':>11}")
     for name, size, ms, stages, visible, _ in rows:

@@ -2,7 +2,7 @@
 
 Data flow per frame: :class:`Frame` + ``{id: ObjectState}`` ->
 :class:`IdTracker` (ids -> submaps, change states) -> :class:`TsdfIntegrator` (masked depth and
-colour into each visible object's Open3D ``VoxelBlockGrid``, plus a coarse free-space grid) ->
+colour into each visible object's Open3D ``VoxelBlockGrid``, plus a coarse :class:`FreeSpaceGrid`) ->
 :class:`MapManager` (activity, change detection), run and timed by :class:`PanopticMapper`.
 
 Examples:
@@ -35,7 +35,8 @@ from imap.mapping.metrics import (
     primitive_mesh,
     sample_mesh_points,
 )
-from imap.mapping.submap import ChangeState, FreeSpaceMap, Submap, SubmapCollection, palette_color
+from imap.mapping.freespace import FreeSpaceGrid
+from imap.mapping.submap import ChangeState, Submap, SubmapCollection, palette_color
 from imap.mapping.tracker import FrameData, IdTracker
 
 __all__ = [
@@ -50,7 +51,7 @@ __all__ = [
     "ChangeState",
     "Frame",
     "FrameData",
-    "FreeSpaceMap",
+    "FreeSpaceGrid",
     "IdTracker",
     "MapManager",
     "MappingConfig",

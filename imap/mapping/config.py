@@ -37,13 +37,20 @@ class MappingConfig:
     depth_max_m: float = 5.0
     """Pixels with depth above this (along camera z) are ignored."""
 
-    block_resolution: int = 8
-    """Voxels per block edge of Open3D's VoxelBlockGrid (each block holds block_resolution**3 voxels)."""
+    block_resolution: int = 4
+    """Voxels per block edge of object and part grids (Open3D VoxelBlockGrid, block_resolution**3
+    voxels per block). Open3D's integration visits every voxel of every touched block, so small
+    blocks around thin truncation bands are faster: 4 was measured faster than 8 (see
+    ``python -m imap.bench.mapping``). Must exceed ``truncation_voxels``."""
+
+    background_block_resolution: int = 4
+    """Voxels per block edge of background grids."""
 
     object_block_count: int = 256
-    """Initial block capacity of an object or part submap (~10.7 kB per block at resolution 8 with
-    colour). The grid grows (doubling) when it runs out; Open3D's default (10000 blocks, res 16)
-    would preallocate ~800 MB per grid."""
+    """Initial block capacity of an object or part submap (21 bytes per voxel with colour: 1.3 kB
+    per block at resolution 4, 10.7 kB at 8; 256 blocks of 4**3 = 344 kB). The grid
+    grows by doubling when it runs out; Open3D's defaults (10000 blocks of 16**3) would
+    preallocate ~800 MB per grid."""
 
     background_block_count: int = 1024
     """Initial block capacity of a background submap."""
@@ -66,11 +73,8 @@ class MappingConfig:
     free_space_voxel_size: float = 0.1
     """Voxel edge of the coarse world-frame free-space grid; 0 disables free-space mapping."""
 
-    free_space_block_count: int = 512
-    """Initial block capacity of the free-space grid."""
-
     free_space_pixel_stride: int = 4
-    """Only every n-th pixel row and column allocates free-space blocks (blocks are large)."""
+    """Free space is traced along the rays of every n-th pixel row and column."""
 
     observed_band_voxels: float = 1.0
     """A voxel counts as *observed surface* once it has weight > 0 and |sdf| < this many voxels."""
@@ -97,7 +101,7 @@ class MappingConfig:
     """Minimum voxel weight for marching cubes."""
 
     device: str = "CPU:0"
-    """Open3D device of the voxel grids."""
+    """Open3D device of the voxel grids (CPU only for now)."""
 
     def __post_init__(self) -> None:
         def positive(name: str) -> None:
@@ -108,14 +112,22 @@ class MappingConfig:
         for name in ("object_voxel_size", "background_voxel_size", "depth_max_m", "observed_band_voxels",
                      "mesh_weight_threshold"):
             positive(name)
-        for name in ("object_block_count", "background_block_count", "free_space_block_count",
+        for name in ("object_block_count", "background_block_count",
                      "min_pixels", "free_space_pixel_stride", "persistent_after",
                      "deactivate_after_missed", "change_points", "change_min_points"):
             value = getattr(self, name)
             if not isinstance(value, int) or isinstance(value, bool) or value < 1:
                 raise ValueError(f"MappingConfig.{name} must be an int >= 1, got {value!r}")
-        if self.block_resolution not in (4, 8, 16):
-            raise ValueError(f"MappingConfig.block_resolution must be one of (4, 8, 16), got {self.block_resolution}")
+        if not (isinstance(self.truncation_voxels, (int, float)) and self.truncation_voxels >= 1.0):
+            raise ValueError(f"MappingConfig.truncation_voxels must be >= 1, got {self.truncation_voxels!r}")
+        for name in ("block_resolution", "background_block_resolution"):
+            if getattr(self, name) not in (4, 8, 16):
+                raise ValueError(f"MappingConfig.{name} must be one of (4, 8, 16), got {getattr(self, name)}")
+            if self.truncation_voxels >= getattr(self, name):
+                raise ValueError(
+                    f"MappingConfig.truncation_voxels ({self.truncation_voxels}) must be below {name} "
+                    f"({getattr(self, name)}): block allocation assumes the truncation band is thinner than a block"
+                )
         if not 0.005 <= self.object_voxel_size <= 0.2:
             raise ValueError(
                 f"MappingConfig.object_voxel_size must be in [0.005, 0.2] m (0.02–0.04 intended), "
@@ -126,13 +138,15 @@ class MappingConfig:
                 f"MappingConfig.background_voxel_size ({self.background_voxel_size}) must be >= "
                 f"object_voxel_size ({self.object_voxel_size})"
             )
-        if not (isinstance(self.truncation_voxels, (int, float)) and self.truncation_voxels >= 1.0):
-            raise ValueError(f"MappingConfig.truncation_voxels must be >= 1, got {self.truncation_voxels!r}")
         if self.observed_band_voxels > self.truncation_voxels:
             raise ValueError(
                 f"MappingConfig.observed_band_voxels ({self.observed_band_voxels}) must be <= "
                 f"truncation_voxels ({self.truncation_voxels})"
             )
+        for name in ("depth_min_m", "min_distance_world", "free_space_voxel_size", "change_conflict_fraction"):
+            value = getattr(self, name)
+            if not isinstance(value, (int, float)) or isinstance(value, bool):
+                raise ValueError(f"MappingConfig.{name} must be a number, got {value!r}")
         if not 0.0 <= self.depth_min_m < self.depth_max_m:
             raise ValueError(
                 f"MappingConfig needs 0 <= depth_min_m < depth_max_m, got {self.depth_min_m}, {self.depth_max_m}"
@@ -147,12 +161,19 @@ class MappingConfig:
             raise ValueError(
                 f"MappingConfig.change_conflict_fraction must be in (0, 1], got {self.change_conflict_fraction}"
             )
-        if not isinstance(self.device, str) or not self.device.upper().startswith(("CPU", "CUDA")):
-            raise ValueError(f"MappingConfig.device must be an Open3D device string like 'CPU:0', got {self.device!r}")
+        if not isinstance(self.device, str) or not self.device.upper().startswith("CPU"):
+            raise ValueError(
+                f"MappingConfig.device must be an Open3D CPU device like 'CPU:0', got {self.device!r} "
+                "(observed-voxel accounting reads the grid buffers as numpy views)"
+            )
 
     def voxel_size(self, kind: str) -> float:
         """Voxel edge for a submap of ``kind`` (``"object"``, ``"part"`` or ``"background"``)."""
         return self.background_voxel_size if kind == "background" else self.object_voxel_size
+
+    def resolution(self, kind: str) -> int:
+        """Block resolution (voxels per block edge) for a submap of ``kind``."""
+        return self.background_block_resolution if kind == "background" else self.block_resolution
 
     def block_count(self, kind: str) -> int:
         """Initial block capacity for a submap of ``kind``."""

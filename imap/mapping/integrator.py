@@ -23,12 +23,13 @@ import open3d as o3d
 import open3d.core as o3c
 
 from imap.mapping.config import MappingConfig
-from imap.mapping.submap import FreeSpaceMap, SubmapCollection, blocks_along_rays, blocks_near_surface
-from imap.mapping.tracker import FrameData
+from imap.mapping.freespace import FreeSpaceGrid
+from imap.mapping.submap import SubmapCollection, blocks_near_surface
+from imap.mapping.tracker import FrameData, rigid_inverse
 
 
 class TsdfIntegrator:
-    """Integrates a prepared frame into every tracked submap and into the free-space map.
+    """Integrates a prepared frame into every tracked submap and into the free-space grid.
 
     Reuses one masked-depth buffer and one colour buffer per image size (Open3D images wrap them
     without copying).
@@ -56,8 +57,6 @@ class TsdfIntegrator:
         self._depth = np.zeros((H, W, 1), np.float32)
         self._depth_flat = self._depth.reshape(-1)
         self._depth_img = o3d.t.geometry.Image(o3c.Tensor.from_numpy(self._depth))
-        self._free_depth = np.zeros((H, W, 1), np.float32)
-        self._free_depth_img = o3d.t.geometry.Image(o3c.Tensor.from_numpy(self._free_depth))
         self._color = np.zeros((H, W, 3), np.float32)
         self._color_img = o3d.t.geometry.Image(o3c.Tensor.from_numpy(self._color))
 
@@ -86,16 +85,16 @@ class TsdfIntegrator:
             submap = submaps[id]
             sl = data.segments[id]
             pix = data.pix[sl]
-            pts = data.pts_cam[sl]
+            pts = data.pts_cam[:, sl]
             if world_mode and submap.kind != "background" and c.min_distance_world > 0:
                 keep = data.ranges[sl] >= c.min_distance_world
                 if np.count_nonzero(keep) < c.min_pixels:
                     new[id] = 0
                     continue
-                pix, pts = pix[keep], pts[keep]
+                pix, pts = pix[keep], pts[:, keep]
             T_cam_submap = data.T_cam_world @ submap.T_world_submap
-            T_submap_cam = np.linalg.inv(T_cam_submap)
-            pts_submap = pts @ T_submap_cam[:3, :3].T.astype(np.float32) + T_submap_cam[:3, 3].astype(np.float32)
+            T_submap_cam = rigid_inverse(T_cam_submap)
+            pts_submap = T_submap_cam[:3, :3].astype(np.float32) @ pts + T_submap_cam[:3, 3:].astype(np.float32)
             keys = blocks_near_surface(pts_submap, T_submap_cam[:3, 3], submap.sdf_trunc, submap.block_size)
             self._depth_flat[pix] = depth_src[pix]
             try:
@@ -104,32 +103,23 @@ class TsdfIntegrator:
                 self._depth_flat[pix] = 0.0
         data.new_voxels = new
         if c.free_space_voxel_size > 0:
-            self._integrate_free_space(data, submaps, K)
+            self._integrate_free_space(data, submaps)
         return new
 
-    def _integrate_free_space(self, data: FrameData, submaps: SubmapCollection, K: o3c.Tensor) -> int:
+    def _integrate_free_space(self, data: FrameData, submaps: SubmapCollection) -> int:
         c = self.config
         if submaps.free_space is None:
-            submaps.free_space = FreeSpaceMap(
-                c.free_space_voxel_size, c.block_resolution, c.free_space_block_count, c.device
-            )
-        fs = submaps.free_space
+            submaps.free_space = FreeSpaceGrid(c.free_space_voxel_size)
         frame = data.frame
-        depth = frame.depth_m
-        valid = (depth > c.depth_min_m) & (depth < c.depth_max_m)
-        np.copyto(self._free_depth[..., 0], np.where(valid, depth, np.float32(0.0)))
         s = c.free_space_pixel_stride
-        sub = valid[::s, ::s]
-        if not sub.any():
-            return 0
-        vs, us = np.nonzero(sub)
-        vs, us = vs * s, us * s
+        depth = frame.depth_m[s // 2::s, s // 2::s]
+        valid = (depth > c.depth_min_m) & (depth < c.depth_max_m)
+        vs, us = np.nonzero(valid)
         z = depth[vs, us].astype(np.float64)
-        Kn = frame.K
-        pc = np.stack([(us + 0.5 - Kn[0, 2]) / Kn[0, 0] * z, (vs + 0.5 - Kn[1, 2]) / Kn[1, 1] * z, z], axis=1)
+        vs, us = vs * s + s // 2, us * s + s // 2
+        K = frame.K
+        pc = np.stack([(us + 0.5 - K[0, 2]) / K[0, 0] * z, (vs + 0.5 - K[1, 2]) / K[1, 1] * z, z])
         T = frame.T_world_cam
-        pw = pc @ T[:3, :3].T + T[:3, 3]
-        keys = blocks_along_rays(T[:3, 3], pw, fs.block_size)
-        n = fs.integrate(keys, self._free_depth_img, None, K, data.T_cam_world, c.depth_max_m)
+        n = submaps.free_space.integrate(T[:3, 3], T[:3, :3] @ pc + T[:3, 3:])
         data.new_free_voxels = n
         return n

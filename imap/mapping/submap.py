@@ -17,11 +17,14 @@ Observed voxels (the quantity behind ``voxel_gain`` rewards) are defined exactly
 from __future__ import annotations
 
 import enum
-from typing import Iterator
+from typing import TYPE_CHECKING, Iterator
 
 import numpy as np
 import open3d as o3d
 import open3d.core as o3c
+
+if TYPE_CHECKING:
+    from imap.mapping.freespace import FreeSpaceGrid
 
 _KEY_OFFSET = 1 << 20  # block keys are packed into int64 as 3 x 21 bits
 _KEY_MASK = (1 << 21) - 1
@@ -60,20 +63,20 @@ def unpack_keys(packed: np.ndarray) -> np.ndarray:
 
 
 def unique_keys(keys: np.ndarray) -> np.ndarray:
-    """Unique rows of (N, 3) integer ``keys`` as (M, 3) int32 (order unspecified).
+    """Unique columns of (3, N) integer ``keys`` as (M, 3) int32 rows (order unspecified).
 
     Uses a dense occupancy array over the keys' bounding box when it is small (the usual case: one
     frame's blocks span a few dozen blocks per axis), which is several times faster than sorting.
+    Column-major input because numpy's reductions over the short axis of (N, 3) arrays are slow.
     """
-    if keys.shape[0] == 0:
+    if keys.shape[1] == 0:
         return np.empty((0, 3), np.int32)
-    keys = keys.astype(np.int64, copy=False)
-    lo = keys.min(axis=0)
-    ext = keys.max(axis=0) - lo + 1
+    keys = keys.astype(np.int64)
+    lo = keys.min(axis=1)
+    ext = keys.max(axis=1) - lo + 1
     n = int(ext[0] * ext[1] * ext[2])
     if n <= 1 << 22:
-        k = keys - lo
-        flat = (k[:, 0] * ext[1] + k[:, 1]) * ext[2] + k[:, 2]
+        flat = ((keys[0] - lo[0]) * ext[1] + (keys[1] - lo[1])) * ext[2] + (keys[2] - lo[2])
         occupied = np.zeros(n, bool)
         occupied[flat] = True
         idx = np.flatnonzero(occupied)
@@ -83,7 +86,7 @@ def unique_keys(keys: np.ndarray) -> np.ndarray:
         out[:, 1] = rest % ext[1] + lo[1]
         out[:, 0] = rest // ext[1] + lo[0]
         return out
-    packed = np.sort(pack_keys(keys))
+    packed = np.sort(pack_keys(keys.T))
     return unpack_keys(packed[np.concatenate([[True], packed[1:] != packed[:-1]])])
 
 
@@ -95,14 +98,19 @@ def blocks_near_surface(points: np.ndarray, origin: np.ndarray, radius: float, b
     voxels a measurement updates within the truncation band lie on its own pixel's segment, so this
     is (up to corner clips of a block) the exact set, and thinner than a cube around each point.
     Requires ``radius`` below the block size, which holds for truncation < block_resolution voxels.
+
+    Args:
+        points: (3, N) float32 points (column-major), submap frame.
+        origin: (3,) camera centre in the submap frame.
     """
-    if points.shape[0] == 0:
+    if points.shape[1] == 0:
         return np.empty((0, 3), np.int32)
-    ray = points - origin.astype(points.dtype)
-    ray *= (radius / np.maximum(np.linalg.norm(ray, axis=1), 1e-9))[:, None]
-    inv = 1.0 / block_size
-    keys = np.floor(np.concatenate([points - ray, points, points + ray]) * inv).astype(np.int32)
-    return unique_keys(keys)
+    ray = points - origin.astype(points.dtype)[:, None]
+    ray *= radius / np.maximum(np.sqrt((ray * ray).sum(axis=0)), 1e-9)
+    inv = np.float32(1.0 / block_size)
+    samples = np.concatenate([points - ray, points, points + ray], axis=1)
+    samples *= inv
+    return unique_keys(np.floor(samples).astype(np.int32))
 
 
 class Submap:
@@ -116,7 +124,7 @@ class Submap:
 
     Args:
         id: instance id (segmentation id) the submap belongs to.
-        kind: ``"object"``, ``"part"``, ``"background"`` or ``"freespace"``.
+        kind: ``"object"``, ``"part"`` or ``"background"``.
         voxel_size: voxel edge in metres.
         truncation_voxels: truncation distance in voxels.
         block_resolution: voxels per block edge.
@@ -371,48 +379,6 @@ class Submap:
         )
 
 
-class FreeSpaceMap(Submap):
-    """Coarse world-frame grid whose *observed* voxels are free space.
-
-    A voxel counts as observed free space once it has ``weight > 0`` and a fused tsdf of at least
-    ``1 - 1e-3`` with a truncation of one voxel, i.e. every ray that reached it ended at least one
-    free-space voxel behind it. Sticky like :class:`Submap`'s observed flag. Blocks are allocated
-    along the camera rays (see :func:`blocks_along_rays`).
-
-    Examples:
-        >>> fs = FreeSpaceMap(voxel_size=0.1)
-        >>> fs.observed_voxels
-        0
-    """
-
-    FREE_TSDF = 1.0 - 1e-3
-
-    def __init__(self, voxel_size: float = 0.1, block_resolution: int = 8, block_count: int = 512,
-                 device: str = "CPU:0") -> None:
-        super().__init__(-1, "freespace", voxel_size, truncation_voxels=1.0, block_resolution=block_resolution,
-                         block_count=block_count, integrate_color=False, observed_band_voxels=1.0, device=device)
-
-    def _is_observed(self, tsdf: np.ndarray, weight: np.ndarray) -> np.ndarray:
-        return (weight > 0.0) & (tsdf >= self.FREE_TSDF)
-
-
-def blocks_along_rays(origin: np.ndarray, points: np.ndarray, block_size: float) -> np.ndarray:
-    """Unique (M, 3) int32 keys of blocks crossed by the segments ``origin -> points`` (world frame).
-
-    Samples each segment every half block, plus the end point, which touches every block the
-    segment crosses except for corner clips (harmless for a free-space estimate).
-    """
-    if points.shape[0] == 0:
-        return np.empty((0, 3), np.int32)
-    d = points - origin
-    length = np.linalg.norm(d, axis=1)
-    step = 0.5 * block_size
-    n = int(np.ceil(length.max() / step)) + 1
-    t = np.minimum(np.arange(n, dtype=np.float32)[None, :] * step, length[:, None]) / np.maximum(length[:, None], 1e-9)
-    samples = origin[None, None, :] + t[:, :, None] * d[:, None, :]
-    return unique_keys(np.floor(samples.reshape(-1, 3) * (1.0 / block_size)).astype(np.int32))
-
-
 _PALETTE = np.array(
     [
         [0.894, 0.102, 0.110], [0.216, 0.494, 0.722], [0.302, 0.686, 0.290], [0.596, 0.306, 0.639],
@@ -439,7 +405,7 @@ class SubmapCollection:
 
     def __init__(self) -> None:
         self._submaps: dict[int, Submap] = {}
-        self.free_space: FreeSpaceMap | None = None
+        self.free_space: FreeSpaceGrid | None = None
 
     def add(self, submap: Submap) -> Submap:
         if submap.id in self._submaps:

@@ -35,9 +35,9 @@ class FrameData:
         index: frame counter since the last reset.
         T_cam_world: inverse of ``frame.T_world_cam``.
         pix: (N,) int64 flat pixel indices of valid pixels with an id, grouped by id.
-        pts_cam: (N, 3) float32 back-projected points of ``pix`` in the camera frame.
+        pts_cam: (3, N) float32 back-projected points of ``pix`` in the camera frame (column-major).
         ranges: (N,) float32 ray length from the camera centre (metres) of ``pix``.
-        segments: id -> slice of ``pix``/``pts_cam``/``ranges`` holding that id's pixels.
+        segments: id -> slice of ``pix``, ``pts_cam`` (columns) and ``ranges`` holding that id's pixels.
         tracked: ids integrated this frame (at least ``min_pixels`` valid pixels).
         new_voxels: id -> newly observed voxels this frame (filled by the integrator).
         new_free_voxels: newly observed free-space voxels this frame (filled by the integrator).
@@ -83,7 +83,7 @@ class IdTracker:
     def __init__(self, config: MappingConfig) -> None:
         self.config = config
         self._ray_key: tuple | None = None
-        self._rays: np.ndarray | None = None  # (H*W, 2) normalised image coordinates
+        self._rays: np.ndarray | None = None  # (2, H*W) normalised image coordinates
         self._ray_norm: np.ndarray | None = None  # (H*W,) |(x_n, y_n, 1)|
 
     def _rays_for(self, K: np.ndarray, H: int, W: int) -> tuple[np.ndarray, np.ndarray]:
@@ -92,7 +92,7 @@ class IdTracker:
             u, v = np.meshgrid(np.arange(W, dtype=np.float64) + 0.5, np.arange(H, dtype=np.float64) + 0.5)
             xn = (u.ravel() - K[0, 2]) / K[0, 0]
             yn = (v.ravel() - K[1, 2]) / K[1, 1]
-            self._rays = np.stack([xn, yn], axis=1).astype(np.float32)
+            self._rays = np.stack([xn, yn]).astype(np.float32)
             self._ray_norm = np.sqrt(xn * xn + yn * yn + 1.0).astype(np.float32)
             self._ray_key = key
         return self._rays, self._ray_norm  # type: ignore[return-value]
@@ -104,7 +104,7 @@ class IdTracker:
             kind,
             voxel_size=c.voxel_size(kind),
             truncation_voxels=c.truncation_voxels,
-            block_resolution=c.block_resolution,
+            block_resolution=c.resolution(kind),
             block_count=c.block_count(kind),
             integrate_color=c.integrate_color,
             observed_band_voxels=c.observed_band_voxels,
@@ -127,9 +127,10 @@ class IdTracker:
         ids = ids[order]
         rays, ray_norm = self._rays_for(frame.K, H, W)
         z = depth[pix]
-        pts_cam = np.empty((pix.shape[0], 3), np.float32)
-        pts_cam[:, :2] = rays[pix] * z[:, None]
-        pts_cam[:, 2] = z
+        pts_cam = np.empty((3, pix.shape[0]), np.float32)
+        pts_cam[0] = rays[0, pix] * z
+        pts_cam[1] = rays[1, pix] * z
+        pts_cam[2] = z
         data = FrameData(
             frame=frame,
             index=index,

@@ -48,24 +48,45 @@ def _mesh_render_shape(s: Shape) -> sapien.render.RenderShapeTriangleMesh:
     return shape
 
 
+class MeshActorBuilder(sapien.ActorBuilder):
+    """An actor builder that also takes in-memory triangle meshes as visuals.
+
+    SAPIEN 3's builder only records mesh visuals from files; this one keeps the visual shapes in
+    declaration order (meshes and primitives interleaved) so that ``render_shapes[i]`` is the
+    i-th visual shape.
+    """
+
+    def __init__(self):
+        super().__init__()
+        self.imap_visuals: list[Shape] = []
+
+    def build_render_component(self):
+        component = sapien.render.RenderBodyComponent()
+        prim = iter(super().build_render_component().render_shapes) if self.visual_records else iter(())
+        for s in self.imap_visuals:
+            component.attach(_mesh_render_shape(s) if s.kind == "mesh" else next(prim))
+        return component
+
+    def build_entity(self):
+        entity = sapien.Entity()
+        if self.imap_visuals:
+            entity.add_component(self.build_render_component())
+        entity.add_component(self.build_physx_component())
+        entity.name = self.name
+        return entity
+
+
 def add_shapes(builder: sapien.ActorBuilder, shapes: Sequence[Shape], material=None) -> None:
     """Add visual and collision records for ``shapes`` to an actor or link builder.
 
-    Mesh visuals have no builder record in SAPIEN 3, so they are attached when the builder makes
-    its render component; the attachment order of all visuals follows ``shapes``.
+    Mesh visuals need a :class:`MeshActorBuilder` (links are built from primitives only).
     """
     visuals = [s for s in shapes if s.visual]
     if any(s.kind == "mesh" for s in visuals):
-        original = builder.build_render_component
-
-        def build_render_component():  # mesh visuals interleaved in declaration order
-            component = sapien.render.RenderBodyComponent()
-            prim = iter(original().render_shapes)
-            for s in visuals:
-                component.attach(_mesh_render_shape(s) if s.kind == "mesh" else next(prim))
-            return component
-
-        builder.build_render_component = build_render_component
+        if not isinstance(builder, MeshActorBuilder):
+            raise TypeError("mesh visuals need a MeshActorBuilder (articulation links take primitives only)")
+    if isinstance(builder, MeshActorBuilder):
+        builder.imap_visuals.extend(visuals)
     for s in shapes:
         pose = sapien.Pose(s.T_body_shape)
         if s.visual and s.kind != "mesh":
@@ -122,7 +143,8 @@ def patch_convex_meshes(builder: sapien.ActorBuilder) -> None:
 def build_body(scene: sapien.Scene, shapes: Sequence[Shape], name: str, body_type: str,
                T_world_body: np.ndarray, density: float = 500.0, material=None) -> sapien.Entity:
     """Build one rigid body (``"static"``, ``"dynamic"`` or ``"kinematic"``) from ``shapes``."""
-    builder = scene.create_actor_builder()
+    builder = MeshActorBuilder()
+    builder.set_scene(scene)
     add_shapes(builder, shapes, material)
     for r in builder.collision_records:
         r.density = density

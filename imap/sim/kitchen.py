@@ -20,6 +20,8 @@ from imap.sim.layout import KitchenSpec
 from imap.sim.render import new_scene
 from imap.sim.spec import rot_z, translation
 
+_REST_GAP = 0.0005  # m between an object's base and its surface at reset
+
 ObjectKind = Literal["structure", "fixture", "part", "object"]
 
 
@@ -319,6 +321,7 @@ class Kitchen:
         if not body.kinematic:
             body.set_linear_velocity([0.0, 0.0, 0.0])
             body.set_angular_velocity([0.0, 0.0, 0.0])
+            body.wake_up()  # a sleeping body would skip the settle steps (history-dependent results)
 
     def settle(self, steps: int) -> None:
         """Run ``steps`` physics steps (objects fall and come to rest), then hold joints in place."""
@@ -326,12 +329,17 @@ class Kitchen:
             self.scene.step()
 
     # ------------------------------------------------------------------ episodes
-    def initialize(self, rng: np.random.Generator, settle_steps: int = 15) -> None:
+    def initialize(self, rng: np.random.Generator) -> None:
         """Close every door and drawer, and place every object on a receptacle surface.
 
         Random placement honours each surface's size and clearance; ``spec.enclosed_fraction`` of
         the objects go inside closed cabinets, drawers and the fridge. Fixed placements (hand-made
         scenes) are used as given.
+
+        No physics runs here: objects are placed at their exact resting height (their frame's
+        origin is the centre of their base) and put to sleep. A PhysX scene keeps internal state
+        between steps (contact caches, first-step effects), so settling at reset would make the
+        world depend slightly on earlier episodes; this way an episode seed alone decides it.
         """
         for k, p in enumerate(self.parts):
             self.set_part(k, p.closed_q)
@@ -348,13 +356,12 @@ class Kitchen:
             if oi in fixed:
                 fp = fixed[oi]
                 si = self._fixture_surfaces[(fp.fixture, fp.surface)]
-                pose = self.surfaces[si].T_world_surface @ translation(fp.u, fp.v, 0.002) @ rot_z(fp.yaw)
+                pose = self.surfaces[si].T_world_surface @ translation(fp.u, fp.v, _REST_GAP) @ rot_z(fp.yaw)
             else:
                 si, pose = self._sample_placement(rng, model, fixture_surfaces, placed)
             placed.setdefault(si, []).append((float(pose[0, 3]), float(pose[1, 3]), model.footprint_radius))
             self.support[oi] = si
             self._set_object_pose(int(oi), pose)
-        self.settle(settle_steps)
         for o in self.objects:
             o.entity.find_component_by_type(sapien.physx.PhysxRigidDynamicComponent).put_to_sleep()
 
@@ -376,7 +383,7 @@ class Kitchen:
                 T_s = s.T_world_surface
                 for _ in range(8):
                     u, v = rng.uniform(-hx, hx), rng.uniform(-hy, hy)
-                    pose = T_s @ translation(u, v, 0.002) @ rot_z(rng.uniform(0, 2 * np.pi))
+                    pose = T_s @ translation(u, v, _REST_GAP) @ rot_z(rng.uniform(0, 2 * np.pi))
                     x, y = pose[0, 3], pose[1, 3]
                     if all(np.hypot(x - px, y - py) >= r + pr + 0.01 for px, py, pr in placed.get(s.index, [])):
                         return s.index, pose

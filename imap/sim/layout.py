@@ -211,6 +211,10 @@ def _try_kitchen(name, seed, rng, n_objects) -> KitchenSpec:
     # back run spans the whole back wall
     back = _counter_run(rng, style, sx, fridge_wall == "back", True, side == "none" or rng.random() < 0.5,
                         back_fridge_end)
+    if not any(k == "drawers" for k, _ in back):  # every kitchen has drawers (prismatic joints)
+        j = next((i for i, (k, _) in enumerate(back) if k == "cabinet"), None)
+        if j is not None:
+            back[j] = ("drawers", back[j][1])
     stove_on_back = any(k == "stove" for k, _ in back)
     s = 0.0
     back_spans = []

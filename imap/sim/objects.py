@@ -54,33 +54,33 @@ SIZE_CLASS: dict[str, str] = {
 SIZE_RANGES: dict[str, tuple[tuple[float, float], tuple[float, float]]] = {
     # category: ((height min, max), (footprint_radius min, max)) in metres, at scale=None. The
     # footprint is measured from the bounding-box centre, so it includes handles.
-    "Apple": ((0.060, 0.092), (0.035, 0.050)),
-    "Book": ((0.020, 0.050), (0.090, 0.170)),
-    "Bowl": ((0.030, 0.070), (0.060, 0.105)),
-    "Box": ((0.150, 0.302), (0.140, 0.250)),
-    "Bread": ((0.100, 0.142), (0.125, 0.170)),
-    "ButterKnife": ((0.008, 0.0081), (0.090, 0.106)),
-    "CreditCard": ((0.008, 0.0085), (0.050, 0.052)),
-    "Cup": ((0.080, 0.122), (0.032, 0.046)),
-    "DishSponge": ((0.025, 0.040), (0.050, 0.068)),
-    "Egg": ((0.042, 0.048), (0.027, 0.032)),
-    "Fork": ((0.008, 0.0081), (0.090, 0.106)),
-    "Kettle": ((0.150, 0.210), (0.110, 0.160)),
-    "Knife": ((0.016, 0.020), (0.105, 0.152)),
-    "Ladle": ((0.080, 0.140), (0.110, 0.160)),
-    "Lettuce": ((0.110, 0.170), (0.065, 0.100)),
-    "Mug": ((0.085, 0.103), (0.048, 0.062)),
-    "Pan": ((0.045, 0.100), (0.170, 0.235)),
-    "PepperShaker": ((0.070, 0.100), (0.016, 0.025)),
-    "Plate": ((0.016, 0.027), (0.100, 0.136)),
-    "Pot": ((0.110, 0.172), (0.115, 0.155)),
-    "Potato": ((0.045, 0.070), (0.040, 0.068)),
-    "SaltShaker": ((0.070, 0.100), (0.016, 0.025)),
-    "SoapBottle": ((0.130, 0.190), (0.026, 0.048)),
-    "Spatula": ((0.014, 0.018), (0.135, 0.175)),
-    "Spoon": ((0.008, 0.0081), (0.085, 0.106)),
-    "Tomato": ((0.045, 0.075), (0.030, 0.043)),
-    "WineBottle": ((0.290, 0.321), (0.036, 0.041)),
+    "Apple": ((0.062, 0.085), (0.035, 0.047)),
+    "Book": ((0.019, 0.051), (0.093, 0.153)),
+    "Bowl": ((0.026, 0.061), (0.061, 0.105)),
+    "Box": ((0.150, 0.302), (0.142, 0.245)),
+    "Bread": ((0.098, 0.143), (0.125, 0.163)),
+    "ButterKnife": ((0.007, 0.009), (0.087, 0.106)),
+    "CreditCard": ((0.007, 0.009), (0.050, 0.052)),
+    "Cup": ((0.080, 0.122), (0.032, 0.044)),
+    "DishSponge": ((0.024, 0.041), (0.053, 0.067)),
+    "Egg": ((0.041, 0.047), (0.027, 0.032)),
+    "Fork": ((0.007, 0.009), (0.080, 0.095)),
+    "Kettle": ((0.160, 0.215), (0.089, 0.116)),
+    "Knife": ((0.015, 0.021), (0.107, 0.151)),
+    "Ladle": ((0.045, 0.071), (0.132, 0.166)),
+    "Lettuce": ((0.105, 0.175), (0.067, 0.100)),
+    "Mug": ((0.086, 0.103), (0.051, 0.063)),
+    "Pan": ((0.053, 0.108), (0.175, 0.237)),
+    "PepperShaker": ((0.069, 0.101), (0.015, 0.023)),
+    "Plate": ((0.017, 0.027), (0.099, 0.137)),
+    "Pot": ((0.110, 0.162), (0.117, 0.155)),
+    "Potato": ((0.042, 0.064), (0.037, 0.064)),
+    "SaltShaker": ((0.069, 0.101), (0.015, 0.023)),
+    "SoapBottle": ((0.116, 0.165), (0.028, 0.036)),
+    "Spatula": ((0.013, 0.019), (0.105, 0.131)),
+    "Spoon": ((0.007, 0.009), (0.083, 0.100)),
+    "Tomato": ((0.049, 0.075), (0.030, 0.044)),
+    "WineBottle": ((0.290, 0.322), (0.036, 0.042)),
 }
 
 _UTENSIL_T = 0.008  # minimum collider thickness of flat objects (m), for stable contacts
@@ -123,13 +123,6 @@ def _polygon_plate(poly_xy, z0: float, z1: float, color, **kw) -> Shape:
     return _mesh(meshgen.extrude(poly - c, z0, z1), translation(c[0], c[1], 0.0), color, **kw)
 
 
-def _rounded_rect(length: float, width: float, corner: float, x0: float = 0.0) -> np.ndarray:
-    """Counter-clockwise octagon: a length x width rectangle from ``x0`` with chamfered far corners."""
-    L, w, c = length, width / 2, corner
-    return np.array([(x0, -w), (x0 + L - c, -w), (x0 + L, -w + c), (x0 + L, w - c), (x0 + L - c, w),
-                     (x0, w)])
-
-
 def _bezier(p0, p1, p2, n: int) -> np.ndarray:
     s = np.linspace(0.0, 1.0, n)[:, None]
     p0, p1, p2 = (np.asarray(p, float) for p in (p0, p1, p2))
@@ -161,7 +154,7 @@ def _offset_inward(outer: np.ndarray, wall: float) -> np.ndarray:
 def _clip_z(poly: np.ndarray, z_lo: float, z_hi: float) -> np.ndarray:
     """The part of a polyline with non-decreasing z that lies in ``[z_lo, z_hi]``."""
     if np.any(np.diff(poly[:, 1]) < -1e-12):
-        raise ValueError("vessel walls must not lean inwards")
+        raise ValueError("a vessel profile must not go down (walls must not lean inwards)")
     out = []
     for a, b in zip(poly[:-1], poly[1:]):
         for z in (z_lo, z_hi):  # crossings of the clip heights
@@ -245,7 +238,6 @@ def _hollow(outer, wall, floor, segments, color, tiers=1, n_walls=12, surface=No
 _STEEL = [(0.55, 0.55, 0.57)]
 _CERAMIC = [(0.85, 0.85, 0.82), (0.75, 0.12, 0.08), (0.1, 0.25, 0.6), (0.85, 0.65, 0.1),
             (0.15, 0.45, 0.2), (0.06, 0.06, 0.07), (0.55, 0.75, 0.8)]
-_PLASTIC = [(0.05, 0.05, 0.05), (0.7, 0.1, 0.08), (0.1, 0.3, 0.7), (0.15, 0.55, 0.2), (0.9, 0.75, 0.1)]
 _WOOD = [(0.45, 0.27, 0.12), (0.3, 0.17, 0.07)]
 
 
@@ -325,7 +317,7 @@ def _bread(rng):
     V = meshgen.perturb_radial(V, rng, 0.015, 3.0)
     V[:, 2] = np.maximum(V[:, 2] + 0.3 * H, 0.0)  # a loaf is flat where it was baked on the tray
     color = _color(rng, [(0.5, 0.25, 0.07), (0.6, 0.35, 0.12), (0.35, 0.16, 0.05)])
-    return [_mesh((V, F), None, color)], 180.0
+    return [_mesh((V, F), None, color)], 130.0
 
 
 def _lettuce(rng):
@@ -477,7 +469,7 @@ def _box(rng):
     card = _color(rng, [(0.45, 0.3, 0.15), (0.55, 0.4, 0.22)])
     tape = _color(rng, [(0.65, 0.5, 0.3), (0.8, 0.8, 0.78)], 0.02)
     return [box((w / 2, d / 2, h / 2), translation(0, 0, h / 2), card),
-            box((w / 2 + 0.0008, 0.024, 0.03), translation(0, 0, h - 0.03 + 0.0008), tape, collide=False)], 60.0
+            box((w / 2 + 0.0008, 0.024, 0.03), translation(0, 0, h - 0.03 + 0.0008), tape, collide=False)], 30.0
 
 
 def _book(rng):
@@ -543,7 +535,7 @@ def _handle_prism(Lh, w0, w1, z0, z1, color, **kw) -> Shape:
 
 
 def _fork(rng):
-    Lh, wH, Lt = _u(rng, 0.1, 0.12), _u(rng, 0.022, 0.026), _u(rng, 0.028, 0.034)
+    Lh, wH, Lt = _u(rng, 0.11, 0.13), _u(rng, 0.022, 0.026), _u(rng, 0.028, 0.034)
     t, tt, Ln = _UTENSIL_T, 0.0025, 0.022
     steel = _color(rng, _STEEL, 0.02)
     z0, z1 = t / 2 - tt / 2, t / 2 + tt / 2
@@ -558,7 +550,7 @@ def _fork(rng):
 
 
 def _spoon(rng):
-    Lh, R = _u(rng, 0.11, 0.13), _u(rng, 0.017, 0.021)
+    Lh, R = _u(rng, 0.12, 0.14), _u(rng, 0.017, 0.021)
     t, sx = _UTENSIL_T, 1.35
     depth = 0.0065
     outer = np.vstack([(0.0, 0.0), _bezier((0.5 * R, 0.0), (R, 0.1 * depth), (R, depth), 4)])
@@ -595,9 +587,17 @@ def _ladle(rng):
     p0 = np.array([R - 0.004, 0.0, H - 0.003])
     c = p0 + Lh / 2 * np.array([np.cos(beta), 0.0, np.sin(beta)])
     T = translation(*c) @ rot_y(-beta)
-    return [_mesh(meshgen.lathe(profile, 14), None, steel),  # not a receptacle: its hull collides
-            box((Lh / 2, 0.007, 0.0025), T, steel, collide=False),
-            _collider((Lh / 2, 0.007, 0.004), T)], 800.0
+    shapes = [_mesh(meshgen.lathe(profile, 14), None, steel),  # not a receptacle: its hull collides
+              box((Lh / 2, 0.007, 0.0025), T, steel, collide=False),
+              _collider((Lh / 2, 0.007, 0.004), T)]
+    # tip it over until the handle's end touches the table too: the pose it comes to rest in
+    V, _ = geometry.body_mesh(shapes, visual_only=False)
+    far = V[:, 0] > 2 * R
+    for gamma in np.arange(0.0, beta + 0.3, 0.005):
+        z = geometry.transform_points(rot_y(gamma), V)[:, 2]
+        if z[far].min() <= z[~far].min():
+            break
+    return [_transformed(s, rot_y(gamma)) for s in shapes], 800.0
 
 
 _BUILDERS = {
@@ -660,16 +660,19 @@ def make_object(category: str, rng: np.random.Generator, scale: float | None = N
 def surface_point(model: ObjectModel) -> np.ndarray:
     """Where an object is put on/in a receptacle: the top of its surface shape on its axis (body frame).
 
-    For a vessel that is the inner floor, for a plate the top of its well.
+    For a vessel that is the inner floor, for a plate the top of its well. Hollow non-receptacles
+    (Mug, Cup) use their vessel mesh.
 
     Raises:
-        ValueError: if the model has no surface shape.
+        ValueError: if the model has no surface shape and is not hollow.
     """
-    for s in model.shapes:
-        if s.surface is not None:
-            V, F = geometry.shape_mesh(s)
-            x, y = s.T_body_shape[:2, 3] + 1e-4  # just off the axis, where the lathe's fan vertices are
-            t, _ = geometry.ray_mesh((x, y, model.height + 1.0), (0, 0, -1), V, F)
-            if len(t):
-                return np.array([x, y, model.height + 1.0 - t[0]])
+    shapes = [s for s in model.shapes if s.surface is not None]
+    if not shapes and model.category in HOLLOW:
+        shapes = [s for s in model.shapes if s.kind == "mesh" and s.visual and not s.collide][:1]
+    for s in shapes:
+        V, F = geometry.shape_mesh(s)
+        x, y = s.T_body_shape[:2, 3] + 1e-4  # just off the axis, where the lathe's fan vertices are
+        t, _ = geometry.ray_mesh((x, y, model.height + 1.0), (0, 0, -1), V, F)
+        if len(t):
+            return np.array([x, y, model.height + 1.0 - t[0]])
     raise ValueError(f"{model.category} has no surface shape")

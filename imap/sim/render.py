@@ -69,6 +69,9 @@ def new_scene(timestep: float = 1.0 / 60.0):
     import sapien
 
     ensure_renderer()
+    # Enhanced determinism: a step depends only on the current state, not on contact caches left
+    # by earlier episodes, so the same seed and actions reproduce the same world after a reset.
+    sapien.physx.set_scene_config(enable_enhanced_determinism=True, enable_pcm=False)
     scene = sapien.Scene()
     scene.set_timestep(timestep)
     return scene

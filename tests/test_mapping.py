@@ -1,0 +1,309 @@
+"""Tests of the per-object mapper (imap.mapping) on real rendered SAPIEN frames."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from imap.mapping import (
+    NEW_VOXELS,
+    OBJECTS,
+    OBSERVED_VOXELS,
+    ChangeState,
+    Frame,
+    MappingConfig,
+    ObjectState,
+    PanopticMapper,
+    evaluate_object,
+    mesh_area,
+    sample_mesh_points,
+)
+from imap.mapping.metrics import distance_to_mesh
+
+VOXEL = 0.02
+BOX_HALF = (0.10, 0.06, 0.08)  # a 20 x 12 x 16 cm box
+
+
+def orbit(target, radius: float, elevation_deg: float, n: int, phase: float = 0.0):
+    """Camera eyes on a circle around ``target`` at the given elevation."""
+    e = np.deg2rad(elevation_deg)
+    t = np.asarray(target, float)
+    return [t + radius * np.array([np.cos(e) * np.cos(a), np.cos(e) * np.sin(a), np.sin(e)])
+            for a in phase + 2 * np.pi * np.arange(n) / n]
+
+
+def translation(x, y, z):
+    T = np.eye(4)
+    T[:3, 3] = (x, y, z)
+    return T
+
+
+def rot_x(a):
+    c, s = np.cos(a), np.sin(a)
+    T = np.eye(4)
+    T[1:3, 1:3] = [[c, -s], [s, c]]
+    return T
+
+
+def box_faces_without_bottom(V, F):
+    """The GT box mesh without its bottom face (which rests on the floor and cannot be seen)."""
+    keep = ~(np.abs(V[F][:, :, 2] + BOX_HALF[2]) < 1e-9).all(axis=1)
+    return V, F[keep]
+
+
+@pytest.fixture(scope="module")
+def box_scene():
+    """One box on a floor. Tests must not move it (the carry test builds its own scene)."""
+    from imap.bench.mapping import PrimitiveScene
+
+    scene = PrimitiveScene(floor_half=2.0)
+    box = scene.add_box(BOX_HALF, [0.0, 0.0, BOX_HALF[2]], yaw=0.4)
+    return scene, box
+
+
+@pytest.fixture(scope="module")
+def box_views(box_scene):
+    """Rendered 80x80 frames: an orbit at 35 deg, an orbit at 65 deg and a top view."""
+    scene, box = box_scene
+    target = [0.0, 0.0, BOX_HALF[2]]
+    eyes = orbit(target, 0.7, 35, 8) + orbit(target, 0.6, 65, 6, phase=0.3)
+    frames = [scene.render(eye, target) for eye in eyes]
+    frames.append(scene.render(np.add(target, [0.0, 0.0, 0.6]), target))
+    return frames, scene.objects()
+
+
+def test_frame_from_sapien_matches_contract(box_scene, box_views):
+    scene, box = box_scene
+    frames, objects = box_views
+    f = frames[0]
+    assert f.rgb.dtype == np.uint8 and f.depth_m.dtype == np.float32 and f.instance.dtype == np.int32
+    assert set(np.unique(f.instance)) <= {0, box, scene.floor_id}
+    # Back-projected box pixels lie on the box surface (checks K, T_world_cam and depth conventions).
+    v, u = np.nonzero(f.instance == box)
+    z = f.depth_m[v, u]
+    pc = np.stack([(u + 0.5 - f.K[0, 2]) / f.K[0, 0] * z, (v + 0.5 - f.K[1, 2]) / f.K[1, 1] * z, z], 1)
+    pw = pc @ f.T_world_cam[:3, :3].T + f.T_world_cam[:3, 3]
+    T_obj_world = np.linalg.inv(objects[box].T_world_obj)
+    po = pw @ T_obj_world[:3, :3].T + T_obj_world[:3, 3]
+    V, F = scene.meshes[box]
+    assert np.percentile(distance_to_mesh(po, V, F), 95) < 0.003
+
+
+def test_more_views_monotone_observed_and_growing_completeness(box_scene, box_views):
+    scene, box = box_scene
+    frames, objects = box_views
+    V, F = box_faces_without_bottom(*scene.meshes[box])
+    mapper = PanopticMapper(MappingConfig(object_voxel_size=VOXEL))
+    counts, comp = [], {}
+    for i, f in enumerate(frames[:8]):  # the first orbit
+        out = mapper.integrate(f, objects)
+        counts.append(mapper.observed_voxels(box))
+        assert out[OBJECTS][box][OBSERVED_VOXELS] == counts[-1]
+        assert out[OBJECTS][box][NEW_VOXELS] == counts[-1] - (counts[-2] if i else 0)
+        if i in (0, 2, 7):
+            comp[i] = evaluate_object(mapper, box, V, F, objects[box].T_world_obj)["completeness"]
+    assert all(b >= a for a, b in zip(counts, counts[1:])), counts
+    assert counts[-1] > 1.5 * counts[0]
+    assert comp[0] < comp[2] < comp[7], comp
+    assert mapper.submap(box).change_state == ChangeState.MATCHED
+
+
+def test_box_from_all_sides_complete_and_voxel_count_near_analytic(box_scene, box_views):
+    scene, box = box_scene
+    frames, objects = box_views
+    V, F = box_faces_without_bottom(*scene.meshes[box])
+    mapper = PanopticMapper(MappingConfig(object_voxel_size=VOXEL))
+    for f in frames:
+        mapper.integrate(f, objects)
+    m = evaluate_object(mapper, box, V, F, objects[box].T_world_obj)
+    assert m["completeness"] > 0.9, m
+    assert m["accuracy"] > 0.9, m
+    # Observed = weight > 0 and |sdf| < 1 voxel: a shell two voxels thick around the seen faces, so
+    # ~ 2 * area / voxel**2 lattice points. Tolerance 25 %: edges and corners (about -3 % for this
+    # box), the projective (not Euclidean) sdf of oblique views that keeps some shell voxels out of
+    # the band, and up to a pixel footprint (~1 cm at 0.7 m) of silhouette bleeding.
+    expected = 2.0 * mesh_area(V, F) / VOXEL**2
+    assert abs(mapper.observed_voxels(box) - expected) < 0.25 * expected, (mapper.observed_voxels(box), expected)
+    # Observed voxels are near the surface (allocated blocks and free space are not counted).
+    sm = mapper.submap(box)
+    T = np.linalg.inv(objects[box].T_world_obj) @ sm.T_world_submap
+    pts = sm.observed_points() @ T[:3, :3].T + T[:3, 3]
+    assert np.percentile(distance_to_mesh(pts, *scene.meshes[box]), 95) < 1.5 * VOXEL
+    assert sm.num_blocks * sm.block_resolution**3 > 3 * mapper.observed_voxels(box)
+
+
+def carry_sequence(scene, box, start, goal):
+    """Frames of: look at the box at ``start``; lift it in front of the camera and turn it (its
+    underside faces the camera); put it at ``goal`` and look at it there. Yields (phase, frame, objects)."""
+    out = []
+    z0 = BOX_HALF[2]
+    for eye in orbit([*start[:2], z0], 0.7, 40, 5):
+        out.append(("before", scene.render(eye, [*start[:2], z0]), scene.objects()))
+    eye = np.array([start[0] - 0.55, start[1], 0.9])
+    hold = eye + np.array([0.3, 0.0, -0.05])  # 0.3 m in front of the camera
+    for i, angle in enumerate(np.deg2rad([0, 45, 90, 135, 180, 225, 270])):
+        scene.set_pose(box, translation(*hold) @ rot_x(angle) @ np.linalg.inv(translation(0, 0, 0)))
+        out.append(("carried", scene.render(eye, hold), scene.objects()))
+    scene.set_pose(box, translation(goal[0], goal[1], z0))
+    for eye in orbit([*goal[:2], z0], 0.7, 40, 5, phase=0.5):
+        out.append(("after", scene.render(eye, [*goal[:2], z0]), scene.objects()))
+    return out
+
+
+@pytest.fixture(scope="module")
+def carried():
+    from imap.bench.mapping import PrimitiveScene
+
+    scene = PrimitiveScene(floor_half=2.0)
+    start, goal = np.array([0.0, 0.0]), np.array([0.6, 0.4])
+    box = scene.add_box(BOX_HALF, [*start, BOX_HALF[2]])
+    return scene, box, carry_sequence(scene, box, start, goal)
+
+
+def run(seq, config):
+    mapper = PanopticMapper(config)
+    outs = [(phase, mapper.integrate(f, o)) for phase, f, o in seq]
+    return mapper, outs
+
+
+@pytest.mark.slow
+def test_carried_object_object_frame_one_submap_in_place(carried):
+    scene, box, seq = carried
+    V, F = scene.meshes[box]
+    mapper, outs = run(seq, MappingConfig(object_voxel_size=VOXEL, frame="object"))
+    assert mapper.submaps.ids("object") == [box]
+    assert all(o[OBJECTS][box]["integrated"] for _, o in outs)
+    assert sum(o[OBJECTS][box][NEW_VOXELS] for p, o in outs if p == "carried") > 0
+    T_final = seq[-1][2][box].T_world_obj
+    m = evaluate_object(mapper, box, V, F, T_final)
+    assert m["accuracy"] > 0.9, m
+    # No trail: every observed voxel stays on the object in the object's frame.
+    pts = mapper.submap(box).observed_points()
+    assert np.percentile(distance_to_mesh(pts, V, F), 99) < 1.5 * VOXEL
+    # The underside, seen only while carried, is reconstructed in place.
+    bottom = sample_mesh_points(V, F, 20000)
+    bottom = bottom[np.abs(bottom[:, 2] + BOX_HALF[2]) < 1e-6]
+    from imap.mapping.metrics import completeness
+
+    assert completeness(bottom, pts, VOXEL) > 0.5
+
+
+@pytest.mark.slow
+def test_carried_object_world_frame_trail_and_exclusion(carried):
+    scene, box, seq = carried
+    V, F = scene.meshes[box]
+    T_final = seq[-1][2][box].T_world_obj
+    obj_mapper, _ = run(seq, MappingConfig(object_voxel_size=VOXEL, frame="object"))
+    excl, outs = run(seq, MappingConfig(object_voxel_size=VOXEL, frame="world", min_distance_world=0.5))
+    trail, _ = run(seq, MappingConfig(object_voxel_size=VOXEL, frame="world", min_distance_world=0.0))
+    # Exclusion: while carried (0.3 m from the camera) nothing is integrated in world mode.
+    assert all(o[OBJECTS][box][NEW_VOXELS] == 0 for p, o in outs if p == "carried")
+    acc = {name: evaluate_object(m, box, V, F, T_final)["accuracy"]
+           for name, m in (("object", obj_mapper), ("excl", excl), ("trail", trail))}
+    # World mode keeps the surface at the start position (a trail): far fewer points on the object
+    # where it is now; without the exclusion the carried views smear it further.
+    assert acc["object"] > 0.9 and acc["excl"] < 0.75 and acc["trail"] < acc["excl"], acc
+    for m in (excl, trail):
+        pts = m.points_world(box)
+        T_obj_world = np.linalg.inv(T_final)
+        far = distance_to_mesh(pts @ T_obj_world[:3, :3].T + T_obj_world[:3, 3], V, F) > 2 * VOXEL
+        assert far.mean() > 0.25
+
+
+@pytest.mark.slow
+def test_change_detection_absent_when_object_is_not_where_the_map_says(carried):
+    scene, box, seq = carried
+    mapper = PanopticMapper(MappingConfig(object_voxel_size=VOXEL))
+    for phase, f, o in seq:
+        if phase == "before":
+            mapper.integrate(f, o)
+    stale = seq[0][2]  # poses from before the carry: the box is gone from the start position
+    start_view = seq[1][1]  # a "before" view of the start position, re-rendered below without the box
+    eye = orbit([0.0, 0.0, BOX_HALF[2]], 0.7, 40, 5)[1]
+    frame = scene.render(eye, [0.0, 0.0, BOX_HALF[2]])  # the box now sits at the goal, out of view
+    assert box not in np.unique(frame.instance) and box in np.unique(start_view.instance)
+    out = mapper.integrate(frame, stale)
+    assert out[OBJECTS][box]["state"] == ChangeState.ABSENT.value
+    # Seen again (matching pose): matched.
+    out = mapper.integrate(seq[-1][1], seq[-1][2])
+    assert out[OBJECTS][box]["state"] == ChangeState.MATCHED.value
+    # Not in view, no contradiction, seen in >= persistent_after frames: persistent.
+    away = scene.render([0.0, -1.5, 0.5], [0.0, -3.0, 0.0])
+    assert box not in np.unique(away.instance)
+    assert mapper.integrate(away, seq[-1][2])[OBJECTS][box]["state"] == ChangeState.PERSISTENT.value
+
+
+def test_results_meshes_export_memory_and_reset(box_scene, box_views, tmp_path):
+    scene, box = box_scene
+    frames, objects = box_views
+    mapper = PanopticMapper(MappingConfig())
+    out = {}
+    for f in frames[:4]:
+        out = mapper.integrate(f, objects)
+    assert set(out) >= {"objects", "observed_voxels", "new_voxels", "background_observed_voxels",
+                        "background_new_voxels", "free_voxels", "new_free_voxels", "num_submaps",
+                        "frame_index", "timings_ms"}
+    assert set(out["timings_ms"]) == {"tracking", "integration", "management", "total"}
+    assert out["objects"][box]["kind"] == "object" and out["objects"][scene.floor_id]["kind"] == "background"
+    assert mapper.submap(scene.floor_id).voxel_size == MappingConfig().background_voxel_size
+    assert out["observed_voxels"] == mapper.observed_voxels(box) > 0
+    assert out["free_voxels"] == mapper.free_voxels > 0
+    assert 0 < mapper.submap(box).memory_bytes < 2_000_000
+    meshes = mapper.extract_meshes(color="palette")
+    assert box in meshes and len(meshes[box].triangles) > 50
+    paths = mapper.export_ply(tmp_path)
+    assert sorted(p.name for p in paths) == sorted([f"object_{box:05d}.ply", f"background_{scene.floor_id:05d}.ply"])
+    import open3d as o3d
+
+    mesh = o3d.io.read_triangle_mesh(str(paths[0]))
+    assert mesh.has_vertex_colors() and len(mesh.triangles) > 0
+
+    mapper.reset()
+    assert len(mapper.submaps) == 0 and mapper.free_voxels == 0 and mapper.observed_voxels(box) == 0
+    assert mapper.frame_index == 0
+    again = mapper.integrate(frames[0], objects)
+    assert again["frame_index"] == 0 and again["objects"][box]["state"] == ChangeState.NEW.value
+
+
+def test_empty_and_tiny_masks():
+    K = np.array([[40.0, 0, 40], [0, 40.0, 40], [0, 0, 1]])
+    inst = np.zeros((80, 80), np.int32)
+    inst[10, 10] = 3  # one pixel: below min_pixels, not integrated, no error
+    frame = Frame(np.zeros((80, 80, 3), np.uint8), np.full((80, 80), 1.0, np.float32), inst, K, np.eye(4))
+    mapper = PanopticMapper()
+    out = mapper.integrate(frame, {3: ObjectState(np.eye(4))})
+    assert out["objects"] == {} and out["observed_voxels"] == 0
+    empty = Frame(np.zeros((80, 80, 3), np.uint8), np.zeros((80, 80), np.float32), np.zeros((80, 80), np.int32),
+                  K, np.eye(4))
+    assert mapper.integrate(empty, {})["new_free_voxels"] == 0
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        (dict(object_voxel_size=0.0), "object_voxel_size"),
+        (dict(object_voxel_size=0.5), "object_voxel_size"),
+        (dict(background_voxel_size=0.01), "background_voxel_size"),
+        (dict(truncation_voxels=0.5), "truncation_voxels"),
+        (dict(truncation_voxels=5.0), "truncation_voxels"),
+        (dict(depth_min_m=3.0, depth_max_m=2.0), "depth_min_m"),
+        (dict(block_resolution=6), "block_resolution"),
+        (dict(object_block_count=0), "object_block_count"),
+        (dict(frame="camera"), "frame"),
+        (dict(min_distance_world=-1.0), "min_distance_world"),
+        (dict(device="CUDA:0"), "device"),
+        (dict(min_pixels=1.5), "min_pixels"),
+        (dict(change_conflict_fraction=0.0), "change_conflict_fraction"),
+    ],
+)
+def test_config_validation(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        MappingConfig(**kwargs)
+
+
+def test_objectstate_and_frame_validation():
+    with pytest.raises(ValueError, match="kind"):
+        ObjectState(np.eye(4), "furniture")
+    with pytest.raises(ValueError, match="rgb"):
+        Frame(np.zeros((4, 4, 4), np.uint8), np.zeros((4, 4), np.float32), np.zeros((4, 4), np.int32),
+              np.eye(3), np.eye(4))
