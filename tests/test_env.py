@@ -47,7 +47,7 @@ def test_serial_and_parallel_envs():
     par = ParallelEnv(2, make_env, create_env_kwargs={"config": TINY}, mp_start_method="spawn")
     check_env_specs(par)
     td = par.rollout(4)
-    assert td.batch_size == torch.Size([2, 4])
+    assert td.batch_size == torch.Size([2, 1, 4])  # two workers, each a batch of one kitchen
     par.close()
 
 
@@ -74,7 +74,8 @@ def test_partial_reset_honours_the_mask(env2):
         td["action"] = torch.tensor([0, 1])
         td = env2.step(td)["next"]
     before = td[keys.T_WORLD_CAM].clone()
-    out = env2.reset(td.empty().set("_reset", torch.tensor([[True], [False]])))
+    # TorchRL semantics: the caller passes its current data; entries not reset are kept
+    out = env2.reset(td.clone().set("_reset", torch.tensor([[True], [False]])))
     assert torch.equal(out[keys.T_WORLD_CAM][1], before[1])
     assert out[keys.VISITED_CELLS][0].item() == 1
 
@@ -90,7 +91,7 @@ def test_time_limit_truncates(env2):
     [
         (torch.tensor([7, 0]), "out of range"),
         (torch.tensor([0.0, 1.0]), "integer tensor"),
-        (torch.tensor([0, 1, 2]), "shape"),
+        (torch.tensor([[0], [1]]), "shape"),
     ],
 )
 def test_bad_actions_raise_clear_errors(env2, bad, match):

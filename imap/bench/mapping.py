@@ -181,49 +181,74 @@ def orbit_frames(scene: PrimitiveScene, n: int, size: int, radius: float = 1.6, 
 
 
 class SingleVolume:
-    """Baseline: one global Open3D TSDF volume fed with the whole frame (standard Open3D pipeline)."""
+    """Baseline: one global Open3D TSDF volume fed with the whole frame.
 
-    def __init__(self, config: MappingConfig, block_count: int = 20000) -> None:
+    Args:
+        config: voxel size (``object_voxel_size``), truncation, depth range.
+        alloc: ``"open3d"``, the standard pipeline (``compute_unique_block_coordinates`` on the depth
+            image: it subsamples pixels, so it touches ~half the blocks of the truncation band), or
+            ``"full"``: every pixel's band (:func:`~imap.mapping.store.blocks_near_surface`, what the
+            mapper does).
+    """
+
+    def __init__(self, config: MappingConfig, alloc: str = "open3d", block_count: int = 40000) -> None:
         import open3d as o3d
         import open3d.core as o3c
 
         self._o3d, self._o3c = o3d, o3c
-        self.config = config
+        self.config, self.alloc = config, alloc
         self.grid = o3d.t.geometry.VoxelBlockGrid(
             ("tsdf", "weight", "color"), (o3c.float32, o3c.float32, o3c.float32), ((1), (1), (3)),
-            config.object_voxel_size, config.block_resolution, block_count, o3c.Device(config.device),
+            config.object_voxel_size, 8, block_count, o3c.Device(config.device),
         )
 
     def integrate(self, frame: Frame) -> None:
         o3d, o3c, c = self._o3d, self._o3c, self.config
-        depth = np.where((frame.depth_m > c.depth_min_m) & (frame.depth_m < c.depth_max_m), frame.depth_m, 0)
+        valid = (frame.depth_m > c.depth_min_m) & (frame.depth_m < c.depth_max_m)
+        depth = np.where(valid, frame.depth_m, 0)
         d = o3d.t.geometry.Image(o3c.Tensor.from_numpy(np.ascontiguousarray(depth[..., None], np.float32)))
         col = o3d.t.geometry.Image(o3c.Tensor.from_numpy(frame.rgb.astype(np.float32) / 255.0))
         K = o3c.Tensor(frame.K)
         E = o3c.Tensor(np.linalg.inv(frame.T_world_cam))
-        keys = self.grid.compute_unique_block_coordinates(d, K, E, 1.0, c.depth_max_m, c.truncation_voxels)
+        if self.alloc == "open3d":
+            keys = self.grid.compute_unique_block_coordinates(d, K, E, 1.0, c.depth_max_m, c.truncation_voxels)
+        else:
+            from imap.mapping.store import blocks_near_surface
+
+            v, u = np.nonzero(valid)
+            z = frame.depth_m[v, u]
+            pc = np.stack([(u + 0.5 - frame.K[0, 2]) / frame.K[0, 0] * z, (v + 0.5 - frame.K[1, 2]) / frame.K[1, 1] * z, z])
+            T = frame.T_world_cam
+            pw = (T[:3, :3] @ pc + T[:3, 3:]).astype(np.float32)
+            vs = c.object_voxel_size
+            keys = o3c.Tensor.from_numpy(blocks_near_surface(pw, T[:3, 3], c.truncation_voxels * vs, 8 * vs))
         self.grid.integrate(keys, d, col, K, E, 1.0, c.depth_max_m, c.truncation_voxels)
 
 
 def time_mapper(frames, config: MappingConfig, warmup: int = 10) -> tuple[float, PanopticMapper, dict]:
-    """Mean wall ms per frame of ``PanopticMapper.integrate`` (after a warm-up pass on a throwaway mapper)."""
-    warm = PanopticMapper(config)
-    for f, o in frames[:warmup]:
-        warm.integrate(f, o)
+    """Steady-state mean wall ms per frame of ``PanopticMapper.integrate``.
+
+    The mapper first integrates ``warmup`` frames (untimed: submap creation, first allocations),
+    then the whole sequence is timed.
+    """
     mapper = PanopticMapper(config)
+    for f, o in frames[:warmup]:
+        mapper.integrate(f, o)
+    start = dict(mapper.stage_ms_total)
     times = []
     for f, o in frames:
         t = time.perf_counter()
         mapper.integrate(f, o)
         times.append(time.perf_counter() - t)
-    return float(np.mean(times) * 1e3), mapper, mapper.mean_stage_ms()
+    stages = {k: (v - start.get(k, 0.0)) / len(frames) for k, v in mapper.stage_ms_total.items()}
+    return float(np.mean(times) * 1e3), mapper, stages
 
 
-def time_single(frames, config: MappingConfig, warmup: int = 10) -> float:
-    warm = SingleVolume(config)
+def time_single(frames, config: MappingConfig, alloc: str = "open3d", warmup: int = 10) -> float:
+    """Steady-state mean wall ms per frame of :class:`SingleVolume` (same protocol as :func:`time_mapper`)."""
+    vol = SingleVolume(config, alloc)
     for f, _ in frames[:warmup]:
-        warm.integrate(f)
-    vol = SingleVolume(config)
+        vol.integrate(f)
     times = []
     for f, _ in frames:
         t = time.perf_counter()
@@ -235,7 +260,7 @@ def time_single(frames, config: MappingConfig, warmup: int = 10) -> float:
 def main(argv: list[str] | None = None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--frames", type=int, default=60, help="frames per orbit")
-    p.add_argument("--repeats", type=int, default=3, help="timed passes; the best is reported")
+    p.add_argument("--repeats", type=int, default=3, help="timed passes (interleaved); the best is reported")
     args = p.parse_args(argv)
 
     scene = build_bench_scene()
@@ -246,17 +271,17 @@ def main(argv: list[str] | None = None) -> dict:
         "no colour": MappingConfig(integrate_color=False),
         "no free space": MappingConfig(free_space_voxel_size=0.0),
         "world frame": MappingConfig(frame="world"),
-        "bg block res 4": MappingConfig(background_block_resolution=4),
-        "all block res 4": MappingConfig(block_resolution=4, background_block_resolution=4),
+        "block res 8": MappingConfig(block_resolution=8, background_block_resolution=8),
+        "symmetric trunc": MappingConfig(behind_truncation_voxels=3.0),
     }
     jobs = [(size, name) for size in (80, 160) for name in variants if size == 80 or name == "default"]
     runs: dict = {job: [] for job in jobs}
-    singles: dict = {size: [] for size in (80, 160)}
+    singles: dict = {(size, alloc): [] for size in (80, 160) for alloc in ("open3d", "full")}
     for _ in range(args.repeats):  # interleaved, best of repeats: robust to other load on the machine
         for size, name in jobs:
             runs[(size, name)].append(time_mapper(frames[size], variants[name]))
-        for size in (80, 160):
-            singles[size].append(time_single(frames[size], config))
+        for size, alloc in singles:
+            singles[(size, alloc)].append(time_single(frames[size], config, alloc))
     rows = []
     best: dict = {}
     for size in (80, 160):
@@ -264,18 +289,25 @@ def main(argv: list[str] | None = None) -> dict:
             if (size, name) not in runs:
                 continue
             ms, mapper, stages = min(runs[(size, name)], key=lambda r: r[0])
-            visible = np.mean([len([i for i in np.unique(f.instance) if i != 0]) for f, _ in frames[size]])
-            rows.append((f"mapper {name}", size, ms, stages, visible, mapper))
+            rows.append((f"mapper {name}", size, ms, stages, mapper))
             if name == "default":
                 best[size] = (ms, mapper)
-        best[f"single_{size}"] = min(singles[size])
-        rows.append(("single global volume", size, best[f"single_{size}"], None, None, None))
+        for alloc, label in (("open3d", "single volume (open3d)"), ("full", "single volume (full)")):
+            best[f"single_{alloc}_{size}"] = min(singles[(size, alloc)])
+            rows.append((label, size, best[f"single_{alloc}_{size}"], None, None))
 
-    print(f"{'variant':<24}{'px':>5}{'ms/frame':>10}{'track':>8}{'integ':>8}{'manage':>8}{'ids/frame':>11}")
-    for name, size, ms, stages, visible, _ in rows:
-        st = "".join(f"{stages[k]:8.2f}" for k in ("tracking", "integration", "management")) if stages else " " * 24
-        vis = f"{visible:11.1f}" if visible is not None else ""
-        print(f"{name:<24}{size:>5}{ms:10.2f}{st}{vis}")
+    cols = ("tracking", "integration", "management")
+    sub = ("prepare", "blocks", "open3d", "bookkeeping", "free_space")
+    print(f"{'variant':<24}{'px':>5}{'ms/frame':>10}" + "".join(f"{c[:8]:>9}" for c in cols)
+          + "   integration = " + " + ".join(sub))
+    for name, size, ms, stages, _ in rows:
+        if stages:
+            st = "".join(f"{stages[k]:9.2f}" for k in cols)
+            st += "   " + " + ".join(f"{stages.get('integration.' + k, 0.0):.2f}" for k in sub)
+        else:
+            st = ""
+        print(f"{name:<24}{size:>5}{ms:10.2f}{st}")
+    print(f"ids per frame (80x80): {np.mean([len(np.unique(f.instance)) - 1 for f, _ in frames[80]]):.1f}")
     mapper = best[80][1]
     obj = [s for s in mapper.submaps if s.kind != "background"]
     per_obj = int(np.mean([s.memory_bytes for s in obj]))
@@ -286,10 +318,12 @@ def main(argv: list[str] | None = None) -> dict:
         "bench": "mapping",
         "ms_per_frame_80": round(best[80][0], 3),
         "ms_per_frame_160": round(best[160][0], 3),
-        "single_volume_ms_80": round(best["single_80"], 3),
-        "ratio": round(best[80][0] / best["single_80"], 3),
+        "single_volume_ms_80": round(best["single_open3d_80"], 3),
+        "ratio": round(best[80][0] / best["single_open3d_80"], 3),
         "submap_bytes": per_obj,
-        "single_volume_ms_160": round(best["single_160"], 3),
+        "single_volume_ms_160": round(best["single_open3d_160"], 3),
+        "single_volume_full_alloc_ms_80": round(best["single_full_80"], 3),
+        "ratio_vs_full_alloc": round(best[80][0] / best["single_full_80"], 3),
         "total_map_bytes": int(mapper.memory_bytes),
     }
     print(json.dumps(out))

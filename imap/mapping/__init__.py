@@ -36,6 +36,7 @@ from imap.mapping.metrics import (
     sample_mesh_points,
 )
 from imap.mapping.freespace import FreeSpaceGrid
+from imap.mapping.store import BlockStore
 from imap.mapping.submap import ChangeState, Submap, SubmapCollection, palette_color
 from imap.mapping.tracker import FrameData, IdTracker
 
@@ -48,6 +49,7 @@ __all__ = [
     "OBJECTS",
     "OBJECT_KINDS",
     "OBSERVED_VOXELS",
+    "BlockStore",
     "ChangeState",
     "Frame",
     "FrameData",

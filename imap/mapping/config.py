@@ -77,7 +77,13 @@ class MappingConfig:
     """Free space is traced along the rays of every n-th pixel row and column."""
 
     observed_band_voxels: float = 1.0
-    """A voxel counts as *observed surface* once it has weight > 0 and |sdf| < this many voxels."""
+    """A voxel counts as *observed surface* once a measurement put it within this many voxels of the
+    measured surface (|sdf| < band, weight > 0; exact definition in :mod:`imap.mapping.submap`)."""
+
+    behind_truncation_voxels: float = 1.5
+    """Asymmetric truncation: measurements more than this many voxels *behind* the measured surface
+    are discarded (Open3D's symmetric truncation leaves false zero crossings just beyond object
+    edges; measured: box accuracy 0.87 -> 1.0). ``>= truncation_voxels`` restores Open3D's."""
 
     persistent_after: int = 3
     """A submap seen in at least this many frames becomes ``kPersistent`` while not seen."""
@@ -97,8 +103,9 @@ class MappingConfig:
     change_conflict_fraction: float = 0.5
     """A submap is ``kAbsent`` when this fraction of its visible points is contradicted by the frame."""
 
-    mesh_weight_threshold: float = 1.0
-    """Minimum voxel weight for marching cubes."""
+    mesh_weight_threshold: float = 0.5
+    """Marching cubes and iso-surface points use voxels with weight > this (Open3D compares
+    strictly: 0.5 = at least one measurement; Open3D's own default 3.0 drops once-seen surfaces)."""
 
     device: str = "CPU:0"
     """Open3D device of the voxel grids (CPU only for now)."""
@@ -110,7 +117,7 @@ class MappingConfig:
                 raise ValueError(f"MappingConfig.{name} must be a positive number, got {value!r}")
 
         for name in ("object_voxel_size", "background_voxel_size", "depth_max_m", "observed_band_voxels",
-                     "mesh_weight_threshold"):
+                     "behind_truncation_voxels", "mesh_weight_threshold"):
             positive(name)
         for name in ("object_block_count", "background_block_count",
                      "min_pixels", "free_space_pixel_stride", "persistent_after",
@@ -137,6 +144,11 @@ class MappingConfig:
             raise ValueError(
                 f"MappingConfig.background_voxel_size ({self.background_voxel_size}) must be >= "
                 f"object_voxel_size ({self.object_voxel_size})"
+            )
+        if not self.observed_band_voxels <= self.behind_truncation_voxels:
+            raise ValueError(
+                f"MappingConfig.behind_truncation_voxels ({self.behind_truncation_voxels}) must be >= "
+                f"observed_band_voxels ({self.observed_band_voxels})"
             )
         if self.observed_band_voxels > self.truncation_voxels:
             raise ValueError(

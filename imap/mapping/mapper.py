@@ -115,6 +115,9 @@ class PanopticMapper:
         timings = {"tracking": (t1 - t0) * 1e3, "integration": (t2 - t1) * 1e3, "management": (t3 - t2) * 1e3}
         for k, v in timings.items():
             self.stage_ms_total[k] += v
+        for k, v in self.integrator.last_ms.items():
+            key = f"integration.{k}"
+            self.stage_ms_total[key] = self.stage_ms_total.get(key, 0.0) + v
         timings["total"] = (t3 - t0) * 1e3
         result = {
             OBJECTS: per_object,
@@ -153,7 +156,7 @@ class PanopticMapper:
         return self.submaps.memory_bytes
 
     def mean_stage_ms(self) -> dict[str, float]:
-        """Mean milliseconds per frame of each stage since the last reset."""
+        """Mean milliseconds per frame of each stage (and ``integration.*`` sub-stage) since the last reset."""
         n = max(self.frame_index, 1)
         return {k: v / n for k, v in self.stage_ms_total.items()}
 
@@ -174,10 +177,14 @@ class PanopticMapper:
             kinds: which submap kinds to mesh.
         """
         out = {}
+        store_meshes: dict = {}  # one marching-cubes pass per block store, split per submap
+        thr = self.config.mesh_weight_threshold
         for sm in self.submaps:
-            if sm.kind not in kinds:
+            if sm.kind not in kinds or sm.num_blocks == 0:
                 continue
-            mesh = sm.extract_mesh(self.config.mesh_weight_threshold, color=color, in_world=in_world)
+            if sm.store not in store_meshes:
+                store_meshes[sm.store] = sm.store.grid.extract_triangle_mesh(thr)
+            mesh = sm.extract_mesh(thr, color=color, in_world=in_world, store_mesh=store_meshes[sm.store])
             if len(mesh.triangles):
                 out[sm.id] = mesh
         return out

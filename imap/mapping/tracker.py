@@ -97,19 +97,8 @@ class IdTracker:
             self._ray_key = key
         return self._rays, self._ray_norm  # type: ignore[return-value]
 
-    def _new_submap(self, id: int, kind: str) -> Submap:
-        c = self.config
-        return Submap(
-            id,
-            kind,
-            voxel_size=c.voxel_size(kind),
-            truncation_voxels=c.truncation_voxels,
-            block_resolution=c.resolution(kind),
-            block_count=c.block_count(kind),
-            integrate_color=c.integrate_color,
-            observed_band_voxels=c.observed_band_voxels,
-            device=c.device,
-        )
+    def _new_submap(self, id: int, kind: str, submaps: SubmapCollection) -> Submap:
+        return Submap(id, kind, store=submaps.store(kind, self.config))
 
     def process(
         self, frame: Frame, objects: dict[int, ObjectState], submaps: SubmapCollection, index: int
@@ -151,7 +140,7 @@ class IdTracker:
             submap = submaps.get(id)
             if submap is None:
                 state = objects.get(id)
-                submap = submaps.add(self._new_submap(id, state.kind if state is not None else "background"))
+                submap = submaps.add(self._new_submap(id, state.kind if state is not None else "background", submaps))
                 submap.created_frame = index
                 submap.change_state = ChangeState.NEW
             else:

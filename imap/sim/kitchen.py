@@ -17,6 +17,7 @@ import sapien
 from imap.sim import builder
 from imap.sim.geometry import body_mesh
 from imap.sim.layout import KitchenSpec
+from imap.sim.objects import surface_point
 from imap.sim.render import new_scene
 from imap.sim.spec import rot_z, translation
 
@@ -218,7 +219,7 @@ class Kitchen:
             idx = len(self.surfaces)
             r = model.footprint_radius
             self.surfaces.append(SurfaceInfo(idx, f"{name}/{'top' if model.category == 'Plate' else 'inside'}", oid, ent,
-                                             translation(0, 0, model.height), (r * 0.7, r * 0.7), 0.3,
+                                             translation(*surface_point(model)), (r * 0.7, r * 0.7), 0.3,
                                              on_object=True))
             ids = builder.visual_shape_ids(ent)
             visuals = [s for s in model.shapes if s.visual]

@@ -354,8 +354,9 @@ class KitchenWorld:
             rm = k.spec.objects[recept.index]
             if model.footprint_radius > 0.85 * rm.footprint_radius or np.any(k.support == s.index):
                 return None
-            T = recept.T_world_obj
-            return sid, translation(*(T @ np.array([0, 0, rm.height + 0.005, 1.0]))[:3]) @ rot_z(yaw)
+            # drop it 1 cm above the inner floor / plate top; it settles physically
+            p = s.T_world_surface @ np.array([0.0, 0.0, 0.01, 1.0])
+            return sid, translation(*p[:3]) @ rot_z(yaw)
         if model.height > s.clearance or min(s.half_extent) < model.footprint_radius:
             return None
         # candidate spots: the surface's pixels in the centre cell, nearest to the centre first
