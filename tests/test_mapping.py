@@ -241,6 +241,24 @@ def test_change_detection_absent_when_object_is_not_where_the_map_says(carried):
     assert mapper.integrate(away, seq[-1][2])[OBJECTS][box]["state"] == ChangeState.PERSISTENT.value
 
 
+@pytest.mark.slow
+def test_nine_objects_share_one_store_without_crosstalk():
+    from imap.bench.mapping import build_bench_scene, orbit_frames
+
+    scene = build_bench_scene()
+    frames = orbit_frames(scene, 8, 80)
+    mapper = PanopticMapper()
+    for f, o in frames:
+        mapper.integrate(f, o)
+    objs = [i for i, k in scene.kinds.items() if k == "object"]
+    assert sorted(mapper.submaps.ids("object")) == sorted(objs)
+    assert len({mapper.submap(i).store for i in objs}) == 1  # slots of one shared VoxelBlockGrid
+    for i in objs:  # boxes, cylinders and spheres; each reconstructed on its own mesh only
+        V, F = scene.meshes[i]
+        m = evaluate_object(mapper, i, V, F, frames[-1][1][i].T_world_obj)
+        assert m["accuracy"] > 0.9 and m["completeness"] > 0.7, (i, m)
+
+
 def test_results_meshes_export_memory_and_reset(box_scene, box_views, tmp_path):
     scene, box = box_scene
     frames, objects = box_views

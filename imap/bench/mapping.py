@@ -1,9 +1,17 @@
 """Benchmark of the per-object mapper against one global Open3D TSDF volume.
 
 Run ``python -m imap.bench.mapping``. Builds a SAPIEN scene with 9 primitives on a floor, renders
-frames from a camera orbiting the objects at 80x80 and 160x160 (rendering is not timed), warms
-up, then times :meth:`PanopticMapper.integrate` per frame, and, on the same frames, integration
-into a single ``VoxelBlockGrid`` over the whole frame at the object voxel size. Prints a table and,
+60 frames of a camera orbiting them at 80x80 and 160x160 (rendering is not timed), and measures
+the steady-state wall time per frame (10 warm-up frames first) of :meth:`PanopticMapper.integrate`
+for all visible ids (9 objects + the floor), for the default config and a few variants, and of a
+single global ``VoxelBlockGrid`` fed the same frames at the object voxel size:
+
+* ``single open3d``: the standard Open3D pipeline (``compute_unique_block_coordinates`` on
+  the depth image, which subsamples pixels and touches ~half the truncation band's blocks);
+* ``single full-alloc``: every pixel's band allocated, as the mapper does.
+
+Variants are interleaved and the best of ``--repeats`` passes is kept, because other processes on
+a 2-core machine move single passes by 2x. Prints a table (with the integration sub-stages) and,
 as the last line, a JSON summary.
 
 The scene helper :class:`PrimitiveScene` is also used by the mapping tests.
@@ -191,15 +199,17 @@ class SingleVolume:
             mapper does).
     """
 
-    def __init__(self, config: MappingConfig, alloc: str = "open3d", block_count: int = 40000) -> None:
+    def __init__(self, config: MappingConfig, alloc: str = "open3d", block_resolution: int | None = None,
+                 block_count: int = 16384) -> None:
         import open3d as o3d
         import open3d.core as o3c
 
         self._o3d, self._o3c = o3d, o3c
         self.config, self.alloc = config, alloc
+        self.res = config.block_resolution if block_resolution is None else block_resolution
         self.grid = o3d.t.geometry.VoxelBlockGrid(
             ("tsdf", "weight", "color"), (o3c.float32, o3c.float32, o3c.float32), ((1), (1), (3)),
-            config.object_voxel_size, 8, block_count, o3c.Device(config.device),
+            config.object_voxel_size, self.res, block_count, o3c.Device(config.device),
         )
 
     def integrate(self, frame: Frame) -> None:
@@ -217,11 +227,12 @@ class SingleVolume:
 
             v, u = np.nonzero(valid)
             z = frame.depth_m[v, u]
-            pc = np.stack([(u + 0.5 - frame.K[0, 2]) / frame.K[0, 0] * z, (v + 0.5 - frame.K[1, 2]) / frame.K[1, 1] * z, z])
+            Kn = frame.K
+            pc = np.stack([(u + 0.5 - Kn[0, 2]) / Kn[0, 0] * z, (v + 0.5 - Kn[1, 2]) / Kn[1, 1] * z, z])
             T = frame.T_world_cam
             pw = (T[:3, :3] @ pc + T[:3, 3:]).astype(np.float32)
             vs = c.object_voxel_size
-            keys = o3c.Tensor.from_numpy(blocks_near_surface(pw, T[:3, 3], c.truncation_voxels * vs, 8 * vs))
+            keys = o3c.Tensor.from_numpy(blocks_near_surface(pw, T[:3, 3], c.truncation_voxels * vs, self.res * vs))
         self.grid.integrate(keys, d, col, K, E, 1.0, c.depth_max_m, c.truncation_voxels)
 
 

@@ -185,32 +185,29 @@ class KitchenEnv(EnvBase):
         return self._pack(self._last, with_reward=True)
 
     # ------------------------------------------------------------------ packing
+    _ARRAY_KEYS = (keys.RGB, keys.DEPTH, keys.INSTANCE, keys.AFFORDANCE, keys.ACTION_MASK, keys.K, keys.T_WORLD_CAM,
+                   keys.T_WORLD_OBJ)
+
     def _pack(self, obs: list[dict], with_reward: bool) -> TensorDictBase:
-        def stack(key, dtype=None):
-            arr = np.stack([o[key] for o in obs]) if self.batched else np.asarray(obs[0][key])
-            t = torch.from_numpy(np.ascontiguousarray(arr) if arr.ndim else np.array(arr))
-            return t if dtype is None else t.to(dtype)
-
-        def column(key, dtype):
-            vals = [o[key] for o in obs]
-            t = torch.tensor(vals, dtype=dtype).unsqueeze(-1)
-            return t if self.batched else t[0]
-
-        out = {
-            keys.RGB: stack(keys.RGB),
-            keys.DEPTH: stack(keys.DEPTH),
-            keys.INSTANCE: stack(keys.INSTANCE),
-            keys.AFFORDANCE: stack(keys.AFFORDANCE),
-            keys.ACTION_MASK: stack(keys.ACTION_MASK),
-            keys.K: stack(keys.K),
-            keys.T_WORLD_CAM: stack(keys.T_WORLD_CAM),
-            keys.T_WORLD_OBJ: stack(keys.T_WORLD_OBJ),
-            keys.HELD_OBJECT: stack(keys.HELD_OBJECT, torch.int64),
-            keys.ACTION_SUCCESS: column(keys.ACTION_SUCCESS, torch.bool),
-            **{k: column(k, torch.float32) for k in _FLOAT_KEYS},
-            **{k: column(k, torch.int64) for k in _INT_KEYS},
-        }
-        truncated = column("truncated", torch.bool)
+        """Stack per-world numpy observations into one TensorDict (few, large copies)."""
+        if self.batched:
+            out = {k: torch.from_numpy(np.stack([o[k] for o in obs])) for k in self._ARRAY_KEYS}
+        else:
+            out = {k: torch.from_numpy(np.ascontiguousarray(obs[0][k])) for k in self._ARRAY_KEYS}
+        # scalar fields: one small array per dtype, then views
+        floats = torch.from_numpy(np.array([[o[k] for k in _FLOAT_KEYS] for o in obs], dtype=np.float32))
+        ints = torch.from_numpy(np.array([[o[k] for k in _INT_KEYS] + [o[keys.HELD_OBJECT]] for o in obs],
+                                         dtype=np.int64))
+        flags = torch.from_numpy(np.array([[o[keys.ACTION_SUCCESS], o["truncated"]] for o in obs], dtype=bool))
+        if not self.batched:
+            floats, ints, flags = floats[0], ints[0], flags[0]
+        for j, k in enumerate(_FLOAT_KEYS):
+            out[k] = floats[..., j : j + 1]
+        for j, k in enumerate(_INT_KEYS):
+            out[k] = ints[..., j : j + 1]
+        out[keys.HELD_OBJECT] = ints[..., -1]
+        out[keys.ACTION_SUCCESS] = flags[..., 0:1]
+        truncated = flags[..., 1:2]
         out[keys.TRUNCATED] = truncated
         out[keys.TERMINATED] = torch.zeros_like(truncated)
         out[keys.DONE] = truncated.clone()

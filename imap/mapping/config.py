@@ -46,14 +46,16 @@ class MappingConfig:
     background_block_resolution: int = 4
     """Voxels per block edge of background grids."""
 
-    object_block_count: int = 256
-    """Initial block capacity of an object or part submap (21 bytes per voxel with colour: 1.3 kB
-    per block at resolution 4, 10.7 kB at 8; 256 blocks of 4**3 = 344 kB). The grid
-    grows by doubling when it runs out; Open3D's defaults (10000 blocks of 16**3) would
-    preallocate ~800 MB per grid."""
+    object_block_count: int = 1024
+    """Initial block capacity of the block store that all object and part submaps share (each
+    submap is a slot of one Open3D VoxelBlockGrid, see :mod:`imap.mapping.store`). 21 bytes per
+    voxel with colour: 1.4 kB per block at resolution 4, so 1.4 MB; a small object uses 20-80
+    blocks. The store grows by doubling when full. (Open3D's own defaults, 10000 blocks of 16**3,
+    would preallocate ~800 MB per grid.)"""
 
-    background_block_count: int = 1024
-    """Initial block capacity of a background submap."""
+    background_block_count: int = 4096
+    """Initial block capacity of the block store shared by background submaps (5 cm voxels:
+    a 6 x 6 m floor seen from all around needs ~2000 blocks at resolution 4)."""
 
     frame: Literal["object", "world"] = "object"
     """Where object and part submaps live. ``"object"``: in the object's own frame, so a carried or
@@ -68,13 +70,14 @@ class MappingConfig:
     """An id needs at least this many valid pixels in a frame to be integrated (tracked)."""
 
     integrate_color: bool = True
-    """Fuse RGB into the submaps (meshes coloured by the fused colour); costs ~10 % integration time."""
+    """Fuse RGB into the submaps (meshes coloured by the fused colour); costs 10-20 % of the frame time."""
 
     free_space_voxel_size: float = 0.1
     """Voxel edge of the coarse world-frame free-space grid; 0 disables free-space mapping."""
 
-    free_space_pixel_stride: int = 4
-    """Free space is traced along the rays of every n-th pixel row and column."""
+    free_space_rays: int = 400
+    """About this many pixel rays (an even pixel stride, e.g. every 4th row and column at 80x80) are
+    traced per frame into the free-space grid; the cost grows with it, not with the image size."""
 
     observed_band_voxels: float = 1.0
     """A voxel counts as *observed surface* once a measurement put it within this many voxels of the
@@ -120,7 +123,7 @@ class MappingConfig:
                      "behind_truncation_voxels", "mesh_weight_threshold"):
             positive(name)
         for name in ("object_block_count", "background_block_count",
-                     "min_pixels", "free_space_pixel_stride", "persistent_after",
+                     "min_pixels", "free_space_rays", "persistent_after",
                      "deactivate_after_missed", "change_points", "change_min_points"):
             value = getattr(self, name)
             if not isinstance(value, int) or isinstance(value, bool) or value < 1:
@@ -168,7 +171,9 @@ class MappingConfig:
         if self.min_distance_world < 0:
             raise ValueError(f"MappingConfig.min_distance_world must be >= 0, got {self.min_distance_world}")
         if self.free_space_voxel_size < 0:
-            raise ValueError(f"MappingConfig.free_space_voxel_size must be >= 0 (0 disables), got {self.free_space_voxel_size}")
+            raise ValueError(
+                f"MappingConfig.free_space_voxel_size must be >= 0 (0 disables), got {self.free_space_voxel_size}"
+            )
         if not 0.0 < self.change_conflict_fraction <= 1.0:
             raise ValueError(
                 f"MappingConfig.change_conflict_fraction must be in (0, 1], got {self.change_conflict_fraction}"

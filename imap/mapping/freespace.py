@@ -41,6 +41,7 @@ class FreeSpaceGrid:
 
     @property
     def memory_bytes(self) -> int:
+        """Bytes of the dense grid."""
         return int(self.grid.nbytes)
 
     def _ensure(self, lo: np.ndarray, hi: np.ndarray, margin: int = 8) -> None:

@@ -184,7 +184,8 @@ class TsdfIntegrator:
         if submaps.free_space is None:
             submaps.free_space = FreeSpaceGrid(c.free_space_voxel_size)
         frame = data.frame
-        s = c.free_space_pixel_stride
+        H, W = frame.shape
+        s = max(1, int(round(np.sqrt(H * W / c.free_space_rays))))
         depth = frame.depth_m[s // 2::s, s // 2::s]
         valid = (depth > c.depth_min_m) & (depth < c.depth_max_m)
         vs, us = np.nonzero(valid)

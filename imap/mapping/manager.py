@@ -41,9 +41,11 @@ class MapManager:
         self._rng = np.random.default_rng(seed)
 
     def reset(self, seed: int = 0) -> None:
+        """Re-seed the point-subsampling generator."""
         self._rng = np.random.default_rng(seed)
 
     def process(self, data: FrameData, submaps: SubmapCollection) -> None:
+        """Update activity of every submap and the change state of those not tracked this frame."""
         c = self.config
         tracked = set(data.tracked)
         for submap in submaps:
@@ -67,14 +69,24 @@ class MapManager:
             return False
         frame = data.frame
         H, W = frame.shape
+        K = frame.K
         T = data.T_cam_world @ submap.T_world_submap
+        # Cheap reject first (most unseen submaps are simply out of view): the bounding sphere.
+        centre, radius = submap.change_sphere
+        cc = T[:3, :3] @ centre + T[:3, 3]
+        if cc[2] + radius < c.depth_min_m or cc[2] - radius > c.depth_max_m:
+            return False
+        if cc[2] > radius:
+            u, v = K[0, 0] * cc[0] / cc[2] + K[0, 2], K[1, 1] * cc[1] / cc[2] + K[1, 2]
+            r_px = max(K[0, 0], K[1, 1]) * radius / (cc[2] - radius)
+            if u + r_px < 0 or u - r_px > W or v + r_px < 0 or v - r_px > H:
+                return False
         pc = pts.astype(np.float64) @ T[:3, :3].T + T[:3, 3]
         z = pc[:, 2]
         front = (z > c.depth_min_m) & (z < c.depth_max_m)
         if np.count_nonzero(front) < c.change_min_points:
             return False
         pc, z = pc[front], z[front]
-        K = frame.K
         u = np.floor(K[0, 0] * pc[:, 0] / z + K[0, 2]).astype(np.int64)
         v = np.floor(K[1, 1] * pc[:, 1] / z + K[1, 2]).astype(np.int64)
         inside = (u >= 0) & (u < W) & (v >= 0) & (v < H)

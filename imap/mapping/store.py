@@ -208,6 +208,7 @@ class BlockStore:
 
     # ----------------------------------------------------------------- slots
     def acquire_slot(self) -> int:
+        """Reserve a free slot for a new submap."""
         if not self._free:
             raise RuntimeError(f"BlockStore is full ({SLOT_GRID**3} submaps of voxel size {self.voxel_size})")
         return self._free.pop()
@@ -246,10 +247,12 @@ class BlockStore:
 
     @property
     def size(self) -> int:
+        """Allocated blocks (all slots)."""
         return int(self.hashmap.size())
 
     @property
     def bytes_per_block(self) -> int:
+        """Value and key bytes of one block."""
         return (self.block_resolution**3) * (4 + 4 + 1 + (12 if self.integrate_color else 0)) + 12
 
     @property
@@ -335,9 +338,9 @@ class BlockStore:
         measured = np.take(self.tsdf, buf, axis=0)
         measured *= w
         measured -= old_tw
-        # Voxels this frame did not update give exactly 0 (same float32 product on both sides), so
-        # `measured != 0` stands for "updated" (a measurement of exactly 0.0 is ignored).
+        updated = w > old_w  # (a measurement of exactly 0, e.g. a lattice-aligned plane, is real)
         if self.behind < 1.0:
+            # Not-updated voxels give exactly 0 here (same float32 product on both sides).
             flat = np.flatnonzero(measured < -self.behind)  # 2-D np.nonzero is ~10x slower
             if flat.size:
                 r3 = w.shape[1]
@@ -347,7 +350,7 @@ class BlockStore:
                 self.tsdf.reshape(-1)[dst] = np.where(ow > 0, old_tw.reshape(-1)[flat] / np.maximum(ow, 1.0), 0.0)
         old = np.take(self.observed, buf, axis=0)
         new = np.abs(measured) < self.band
-        new &= measured != 0.0
+        new &= updated
         new &= old == 0
         per_block = np.count_nonzero(new, axis=1)
         if per_block.any():

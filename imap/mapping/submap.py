@@ -37,6 +37,10 @@ class ChangeState(str, enum.Enum):
     ``persistent_after`` frames. ``kPersistent``: not seen in this frame, no evidence against it, and
     established (seen in ``>= persistent_after`` frames). ``kAbsent``: not seen although its surface
     should be visible: the frame sees free space or another object where it was (moved or removed).
+
+    Examples:
+        >>> ChangeState("kAbsent") is ChangeState.ABSENT, ChangeState.MATCHED.value
+        (True, 'kMatched')
     """
 
     NEW = "kNew"
@@ -98,6 +102,7 @@ class Submap:
         self.is_active = True
         self._change_points: np.ndarray | None = None  # observed points (submap frame) for change detection
         self._change_points_count = -1  # observed_voxels when _change_points was taken
+        self.change_sphere = (np.zeros(3), 0.0)  # bounding sphere (submap frame) of _change_points
 
     # ------------------------------------------------------------ geometry
     @property
@@ -222,6 +227,9 @@ class Submap:
                 pts = pts[rng.choice(pts.shape[0], max_points, replace=False)]
             self._change_points = pts
             self._change_points_count = self.observed_voxels
+            if pts.shape[0]:
+                centre = pts.mean(axis=0).astype(np.float64)
+                self.change_sphere = (centre, float(np.sqrt(((pts - centre) ** 2).sum(axis=1).max())) + self.voxel_size)
         return self._change_points
 
     def __repr__(self) -> str:
@@ -255,7 +263,7 @@ class SubmapCollection:
                 config.voxel_size(cls),
                 truncation_voxels=config.truncation_voxels,
                 block_resolution=config.resolution(cls),
-                block_count=4 * config.block_count(cls),
+                block_count=config.block_count(cls),
                 integrate_color=config.integrate_color,
                 observed_band_voxels=config.observed_band_voxels,
                 behind_truncation_voxels=config.behind_truncation_voxels,
@@ -264,12 +272,14 @@ class SubmapCollection:
         return self.stores[cls]
 
     def add(self, submap: Submap) -> Submap:
+        """Register ``submap`` under its id (``ValueError`` if the id exists)."""
         if submap.id in self._submaps:
             raise ValueError(f"a submap for id {submap.id} exists already")
         self._submaps[submap.id] = submap
         return submap
 
     def get(self, id: int) -> Submap | None:
+        """The submap of ``id`` or ``None``."""
         return self._submaps.get(int(id))
 
     def __getitem__(self, id: int) -> Submap:

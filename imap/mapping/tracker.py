@@ -55,6 +55,7 @@ class FrameData:
     new_free_voxels: int = 0
 
     def pixel_count(self, id: int) -> int:
+        """Valid pixels of ``id`` in this frame (0 if absent)."""
         sl = self.segments.get(id)
         return 0 if sl is None else sl.stop - sl.start
 

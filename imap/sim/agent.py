@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 import sapien
 
+from imap.sim.render import add_camera
 from imap.sim.spec import rot_y, rot_z, translation
 
 # OpenCV camera axes expressed in the SAPIEN camera-entity frame (columns: x right, y down, z forward)
@@ -28,6 +29,8 @@ class CameraConfig:
         fovy_deg: vertical field of view (degrees).
         eye_height: camera height above the floor (m).
         near / far: clipping planes (m).
+        shader: ``"imap"`` (one-pass Lambert shading, fast on CPU renderers) or ``"default"``
+            (SAPIEN's physically based three-pass shading). Depth and segmentation are identical.
     """
 
     width: int = 80
@@ -36,6 +39,7 @@ class CameraConfig:
     eye_height: float = 1.5
     near: float = 0.05
     far: float = 20.0
+    shader: str = "imap"
 
     def validate(self) -> None:
         if not (isinstance(self.width, int) and isinstance(self.height, int)) or self.width < 16 or self.height < 16:
@@ -47,6 +51,8 @@ class CameraConfig:
             raise ValueError(f"camera fovy_deg must be in [10, 150], got {self.fovy_deg}")
         if not 0.2 <= self.eye_height <= 2.5:
             raise ValueError(f"camera eye_height must be in [0.2, 2.5] m, got {self.eye_height}")
+        if self.shader not in ("imap", "default"):
+            raise ValueError(f"camera shader must be 'imap' or 'default', got {self.shader!r}")
         if not 0 < self.near < self.far:
             raise ValueError(f"camera needs 0 < near < far, got near={self.near}, far={self.far}")
 
@@ -67,7 +73,7 @@ class AgentCamera:
     def __init__(self, scene: sapien.Scene, cfg: CameraConfig):
         cfg.validate()
         self.cfg = cfg
-        self.camera = scene.add_camera("agent", cfg.width, cfg.height, np.deg2rad(cfg.fovy_deg), cfg.near, cfg.far)
+        self.camera = add_camera(scene, "agent", cfg.width, cfg.height, cfg.fovy_deg, cfg.near, cfg.far, cfg.shader)
         self.K = np.asarray(self.camera.get_intrinsic_matrix(), dtype=np.float64)
         fx, fy, cx, cy = self.K[0, 0], self.K[1, 1], self.K[0, 2], self.K[1, 2]
         u = (np.arange(cfg.width) + 0.5 - cx) / fx

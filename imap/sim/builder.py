@@ -1,8 +1,13 @@
 """Turns the pure-data :mod:`imap.sim.spec` descriptions into SAPIEN entities.
 
-The only module (with :mod:`imap.sim.kitchen`) that knows SAPIEN's builder API. Render shapes are
-attached in the order of the visual shapes of a body, so ``render_shapes[i]`` of a built entity
-belongs to the i-th visual :class:`~imap.sim.spec.Shape`; :func:`visual_shape_ids` relies on it.
+The only module (with :mod:`imap.sim.kitchen`) that knows SAPIEN's builder API.
+
+Draw calls dominate lavapipe's cost at 80x80 (a view of the counters with ~300 render shapes took
+3–5x longer than a view of a wall), so each body's visual shapes are merged into one triangle mesh
+per (colour, receptacle surface) group: a cabinet carcass of ten panels is one draw call. Render
+shapes are attached in the order of :func:`visual_groups`, so ``render_shapes[i]`` of a built
+entity belongs to the i-th group; :func:`visual_shape_ids` relies on it. Collision shapes are
+unaffected (primitives stay primitives).
 """
 
 from __future__ import annotations
@@ -11,8 +16,11 @@ from collections.abc import Sequence
 
 import numpy as np
 import sapien
+from sapien.wrapper.actor_builder import CollisionShapeRecord
+from sapien.wrapper.articulation_builder import ArticulationBuilder, LinkBuilder
 
-from imap.sim.spec import Shape
+from imap.sim.geometry import shape_mesh
+from imap.sim.spec import Shape, mesh
 
 _MATERIALS: dict[tuple, sapien.render.RenderMaterial] = {}
 
@@ -39,124 +47,137 @@ def vertex_normals(vertices: np.ndarray, triangles: np.ndarray) -> np.ndarray:
     return (n / np.maximum(norm, 1e-12)).astype(np.float32)
 
 
-def _mesh_render_shape(s: Shape) -> sapien.render.RenderShapeTriangleMesh:
-    uvs = np.zeros((len(s.vertices), 2), dtype=np.float32)
-    shape = sapien.render.RenderShapeTriangleMesh(
-        s.vertices, s.triangles, vertex_normals(s.vertices, s.triangles), uvs, render_material(s.color)
-    )
+def visual_groups(shapes: Sequence[Shape]) -> list[Shape]:
+    """The visual shapes of a body merged into one mesh per (colour, surface) group, in order of
+    first appearance. A group of one shape is returned as it is."""
+    groups: dict[tuple, list[Shape]] = {}
+    for s in shapes:
+        if s.visual:
+            groups.setdefault((tuple(round(c, 4) for c in s.color), s.surface), []).append(s)
+    out = []
+    for (color, surface), members in groups.items():
+        if len(members) == 1:
+            out.append(members[0])
+            continue
+        Vs, Fs, o = [], [], 0
+        for s in members:
+            V, F = shape_mesh(s, segments=16)
+            Vs.append(V)
+            Fs.append(F + o)
+            o += len(V)
+        out.append(mesh(np.concatenate(Vs), np.concatenate(Fs), color=color, collide=False, surface=surface))
+    return out
+
+
+def _render_shape(s: Shape) -> sapien.render.RenderShape:
+    mat = render_material(s.color)
+    if s.kind == "mesh":
+        uvs = np.zeros((len(s.vertices), 2), dtype=np.float32)
+        shape = sapien.render.RenderShapeTriangleMesh(s.vertices, s.triangles, vertex_normals(s.vertices, s.triangles),
+                                                      uvs, mat)
+    elif s.kind == "box":
+        shape = sapien.render.RenderShapeBox(s.half_size, mat)
+    elif s.kind == "cylinder":
+        shape = sapien.render.RenderShapeCylinder(s.radius, s.half_length, mat)
+    else:
+        shape = sapien.render.RenderShapeSphere(s.radius, mat)
     shape.local_pose = sapien.Pose(s.T_body_shape)
     return shape
 
 
-class MeshActorBuilder(sapien.ActorBuilder):
-    """An actor builder that also takes in-memory triangle meshes as visuals.
+class _ImapVisuals:
+    """Builder mixin: visuals come from :class:`Shape` objects (meshes included), in order."""
 
-    SAPIEN 3's builder only records mesh visuals from files; this one keeps the visual shapes in
-    declaration order (meshes and primitives interleaved) so that ``render_shapes[i]`` is the
-    i-th visual shape.
-    """
-
-    def __init__(self):
-        super().__init__()
+    def init_visuals(self) -> None:
         self.imap_visuals: list[Shape] = []
+        self.imap_convex: list[tuple[np.ndarray, sapien.Pose, float]] = []
+
+    def add_imap_visual(self, s: Shape) -> None:
+        self.imap_visuals.append(s)
+        if not self.visual_records:
+            self.visual_records.append(None)  # SAPIEN only builds a render component when this is non-empty
 
     def build_render_component(self):
         component = sapien.render.RenderBodyComponent()
-        prim = iter(super().build_render_component().render_shapes) if self.visual_records else iter(())
         for s in self.imap_visuals:
-            component.attach(_mesh_render_shape(s) if s.kind == "mesh" else next(prim))
+            component.attach(_render_shape(s))
         return component
 
-    def build_entity(self):
-        entity = sapien.Entity()
-        if self.imap_visuals:
-            entity.add_component(self.build_render_component())
-        entity.add_component(self.build_physx_component())
-        entity.name = self.name
-        return entity
-
-
-def add_shapes(builder: sapien.ActorBuilder, shapes: Sequence[Shape], material=None) -> None:
-    """Add visual and collision records for ``shapes`` to an actor or link builder.
-
-    Mesh visuals need a :class:`MeshActorBuilder` (links are built from primitives only).
-    """
-    visuals = [s for s in shapes if s.visual]
-    if any(s.kind == "mesh" for s in visuals):
-        if not isinstance(builder, MeshActorBuilder):
-            raise TypeError("mesh visuals need a MeshActorBuilder (articulation links take primitives only)")
-    if isinstance(builder, MeshActorBuilder):
-        builder.imap_visuals.extend(visuals)
-    for s in shapes:
-        pose = sapien.Pose(s.T_body_shape)
-        if s.visual and s.kind != "mesh":
-            mat = render_material(s.color)
-            if s.kind == "box":
-                builder.add_box_visual(pose=pose, half_size=s.half_size, material=mat)
-            elif s.kind == "cylinder":
-                builder.add_cylinder_visual(pose=pose, radius=s.radius, half_length=s.half_length, material=mat)
-            elif s.kind == "sphere":
-                builder.add_sphere_visual(pose=pose, radius=s.radius, material=mat)
-        if s.collide:
-            if s.kind == "box":
-                builder.add_box_collision(pose=pose, half_size=s.half_size, material=material)
-            elif s.kind == "cylinder":
-                builder.add_cylinder_collision(pose=pose, radius=s.radius, half_length=s.half_length,
-                                               material=material)
-            elif s.kind == "sphere":
-                builder.add_sphere_collision(pose=pose, radius=s.radius, material=material)
-            elif s.kind == "mesh":
-                builder.collision_records.append(_convex_record(s, material))
-
-
-def _convex_record(s: Shape, material):
-    """A convex-hull collision record built from in-memory vertices (no mesh file)."""
-    from sapien.wrapper.actor_builder import CollisionShapeRecord
-
-    record = CollisionShapeRecord(type="box", pose=sapien.Pose(s.T_body_shape), material=material)
-    record._imap_vertices = s.vertices  # consumed by the patched build_physx_component below
-    return record
-
-
-def patch_convex_meshes(builder: sapien.ActorBuilder) -> None:
-    """Make ``builder`` turn ``_convex_record`` entries into convex-mesh collision shapes."""
-    records = [r for r in builder.collision_records if hasattr(r, "_imap_vertices")]
-    if not records:
-        return
-    builder.collision_records = [r for r in builder.collision_records if not hasattr(r, "_imap_vertices")]
-    original = builder.build_physx_component
-
-    def build_physx_component(*args, **kwargs):
-        component = original(*args, **kwargs)
-        for r in records:
-            mat = r.material or sapien.physx.get_default_material()
-            shape = sapien.physx.PhysxCollisionShapeConvexMesh(r._imap_vertices, [1.0, 1.0, 1.0], mat)
-            shape.local_pose = r.pose
-            shape.set_collision_groups(builder.collision_groups)
-            shape.set_density(r.density)
+    def build_physx_component(self, *args, **kwargs):
+        component = super().build_physx_component(*args, **kwargs)
+        for vertices, pose, density in self.imap_convex:
+            shape = sapien.physx.PhysxCollisionShapeConvexMesh(vertices, [1.0, 1.0, 1.0],
+                                                               sapien.physx.get_default_material())
+            shape.local_pose = pose
+            shape.set_collision_groups(self.collision_groups)
+            shape.set_density(density)
             component.attach(shape)
         return component
 
-    builder.build_physx_component = build_physx_component
+
+class MeshActorBuilder(_ImapVisuals, sapien.ActorBuilder):
+    """An actor builder whose visuals are :class:`Shape` objects (see module docstring)."""
+
+    def __init__(self):
+        super().__init__()
+        self.init_visuals()
+
+
+class MeshLinkBuilder(_ImapVisuals, LinkBuilder):
+    """A link builder whose visuals are :class:`Shape` objects."""
+
+    def __init__(self, index: int, parent):
+        super().__init__(index, parent)
+        self.init_visuals()
+
+
+class MeshArticulationBuilder(ArticulationBuilder):
+    """An articulation builder that makes :class:`MeshLinkBuilder` links."""
+
+    def create_link_builder(self, parent: LinkBuilder | None = None) -> MeshLinkBuilder:
+        if self.link_builders:
+            assert parent and parent in self.link_builders
+        builder = MeshLinkBuilder(len(self.link_builders), parent)
+        self.link_builders.append(builder)
+        return builder
+
+
+def add_shapes(builder: _ImapVisuals, shapes: Sequence[Shape], density: float = 1000.0) -> None:
+    """Add the visual groups and the collision shapes of ``shapes`` to ``builder``."""
+    for s in visual_groups(shapes):
+        builder.add_imap_visual(s)
+    for s in shapes:
+        if not s.collide:
+            continue
+        pose = sapien.Pose(s.T_body_shape)
+        if s.kind == "box":
+            builder.add_box_collision(pose=pose, half_size=s.half_size, density=density)
+        elif s.kind == "cylinder":
+            builder.add_cylinder_collision(pose=pose, radius=s.radius, half_length=s.half_length, density=density)
+        elif s.kind == "sphere":
+            builder.add_sphere_collision(pose=pose, radius=s.radius, density=density)
+        elif s.kind == "mesh":
+            builder.imap_convex.append((s.vertices, pose, density))
 
 
 def build_body(scene: sapien.Scene, shapes: Sequence[Shape], name: str, body_type: str,
-               T_world_body: np.ndarray, density: float = 500.0, material=None) -> sapien.Entity:
+               T_world_body: np.ndarray, density: float = 500.0) -> sapien.Entity:
     """Build one rigid body (``"static"``, ``"dynamic"`` or ``"kinematic"``) from ``shapes``."""
     builder = MeshActorBuilder()
     builder.set_scene(scene)
-    add_shapes(builder, shapes, material)
-    for r in builder.collision_records:
-        r.density = density
-    patch_convex_meshes(builder)
+    add_shapes(builder, shapes, density)
     builder.set_physx_body_type(body_type)
     builder.set_initial_pose(sapien.Pose(T_world_body))
     return builder.build(name=name)
 
 
 def visual_shape_ids(entity: sapien.Entity) -> list[int]:
-    """``per_scene_id`` of each render shape of ``entity``, in declaration order."""
+    """``per_scene_id`` of each render shape of ``entity``, in :func:`visual_groups` order."""
     comp = entity.find_component_by_type(sapien.render.RenderBodyComponent)
     if comp is None:
         return []
     return [int(s.per_scene_id) for s in comp.render_shapes]
+
+
+__all__ = ["CollisionShapeRecord", "MeshActorBuilder", "MeshArticulationBuilder", "add_shapes", "build_body",
+           "render_material", "visual_groups", "visual_shape_ids"]

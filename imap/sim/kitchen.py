@@ -128,6 +128,9 @@ class Kitchen:
         self.grid = spec.nav_grid()
         self.interactable_count = sum(1 for o in self.objects if o.pickupable)
         self.support = np.full(len(self.objects), -1, dtype=np.int64)  # surface index under each object
+        self._poses: np.ndarray | None = None
+        self._poses_stale = True
+        self.moving_ids: list[int] = []  # ids whose pose changes without physics (the carried group)
 
     # ------------------------------------------------------------------ building
     def _build_lights(self) -> None:
@@ -147,7 +150,8 @@ class Kitchen:
             ent = builder.build_body(self.scene, f.links[0].shapes, f.name, "static", f.T_world_fixture)
             entities = [ent]
         else:
-            ab = self.scene.create_articulation_builder()
+            ab = builder.MeshArticulationBuilder()
+            ab.set_scene(self.scene)
             lbs = []
             for link in f.links:
                 lb = ab.create_link_builder(lbs[link.parent] if link.parent is not None else None)
@@ -198,7 +202,7 @@ class Kitchen:
             self._shape_surface: dict[int, int] = {}
         for link, ent in zip(links, entities):
             ids = builder.visual_shape_ids(ent)
-            visuals = [s for s in link.shapes if s.visual]
+            visuals = builder.visual_groups(link.shapes)
             assert len(ids) == len(visuals), (fname, len(ids), len(visuals))
             for sid, s in zip(ids, visuals):
                 if s.surface is not None:
@@ -222,7 +226,7 @@ class Kitchen:
                                              translation(*surface_point(model)), (r * 0.7, r * 0.7), 0.3,
                                              on_object=True))
             ids = builder.visual_shape_ids(ent)
-            visuals = [s for s in model.shapes if s.visual]
+            visuals = builder.visual_groups(model.shapes)
             for sid, s in zip(ids, visuals):
                 if s.surface is not None:
                     if not hasattr(self, "_shape_surface"):
@@ -292,14 +296,24 @@ class Kitchen:
                         dtype=bool)
 
     def object_poses(self) -> np.ndarray:
-        """(num_ids, 4, 4) float32 pose of every id (identity for id 0)."""
-        out = np.tile(np.eye(4, dtype=np.float32), (self.num_ids, 1, 1))
-        for info in self.infos[1:]:
-            out[info.id] = info.entity.pose.to_transformation_matrix()
-        return out
+        """(num_ids, 4, 4) float32 pose of every id (identity for id 0). Do not modify.
+
+        Cached: poses only change through :meth:`initialize`, :meth:`set_part`, :meth:`settle`
+        and :meth:`_set_object_pose` (which mark the cache stale) and for the ids in
+        ``self.moving_ids`` (the carried objects), which are re-read on every call.
+        """
+        if self._poses is None or self._poses_stale:
+            out = np.tile(np.eye(4, dtype=np.float32), (self.num_ids, 1, 1))
+            for info in self.infos[1:]:
+                out[info.id] = info.entity.pose.to_transformation_matrix()
+            self._poses, self._poses_stale = out, False
+        for oid in self.moving_ids:
+            self._poses[oid] = self.infos[oid].entity.pose.to_transformation_matrix()
+        return self._poses
 
     def set_part(self, k: int, q: float) -> None:
         """Move door/drawer ``k`` to joint position ``q``; objects resting in it move along."""
+        self._poses_stale = True
         p = self.parts[k]
         link_ent = self.infos[p.object_id].entity
         T_before = link_ent.pose.to_transformation_matrix()
@@ -316,6 +330,7 @@ class Kitchen:
                     self._set_object_pose(int(oi), delta @ self.objects[oi].T_world_obj)
 
     def _set_object_pose(self, index: int, T: np.ndarray) -> None:
+        self._poses_stale = True
         ent = self.objects[index].entity
         ent.set_pose(sapien.Pose(T))
         body = ent.find_component_by_type(sapien.physx.PhysxRigidDynamicComponent)
@@ -325,7 +340,8 @@ class Kitchen:
             body.wake_up()  # a sleeping body would skip the settle steps (history-dependent results)
 
     def settle(self, steps: int) -> None:
-        """Run ``steps`` physics steps (objects fall and come to rest), then hold joints in place."""
+        """Run ``steps`` physics steps (objects fall and come to rest)."""
+        self._poses_stale = True
         for _ in range(steps):
             self.scene.step()
 
@@ -342,6 +358,7 @@ class Kitchen:
         between steps (contact caches, first-step effects), so settling at reset would make the
         world depend slightly on earlier episodes; this way an episode seed alone decides it.
         """
+        self.moving_ids = []
         for k, p in enumerate(self.parts):
             self.set_part(k, p.closed_q)
         for o in self.objects:

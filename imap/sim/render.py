@@ -9,8 +9,13 @@ for the life of the process.
 from __future__ import annotations
 
 import threading
+from pathlib import Path
 
 import numpy as np
+
+# Camera shader packs: "imap" is our one-pass Lambert shader (imap/sim/shaders/imap, about twice
+# as fast on lavapipe as SAPIEN's three-pass PBR "default" at 80x80, same Position/Segmentation).
+SHADERS = {"imap": str(Path(__file__).with_name("shaders") / "imap"), "default": ""}
 
 _LOCK = threading.Lock()
 _KEEPALIVE: dict = {}
@@ -48,20 +53,39 @@ def ensure_renderer() -> None:
 
         try:
             scene = sapien.Scene()
-            cam = scene.add_camera("keepalive", 16, 16, np.deg2rad(90.0), 0.05, 10.0)
+            cams = [add_camera(scene, f"keepalive_{k}", 16, 16, 90.0, 0.05, 10.0, k) for k in SHADERS]
             builder = scene.create_actor_builder()
             builder.add_box_visual(half_size=[0.1, 0.1, 0.1])
             builder.build_static(name="keepalive_box").set_pose(sapien.Pose([1.0, 0.0, 0.0]))
             scene.update_render()
-            cam.take_picture()
-            for name in ("Color", "Position", "Segmentation"):
-                cam.get_picture(name)
+            for cam in cams:
+                cam.take_picture()
+                for name in ("Color", "Position", "Segmentation"):
+                    cam.get_picture(name)
         except RuntimeError as err:
             if _is_device_error(err):
                 raise RenderDeviceError(NO_VULKAN_HELP) from None
             raise
         _KEEPALIVE["scene"] = scene
-        _KEEPALIVE["camera"] = cam
+        _KEEPALIVE["cameras"] = cams
+
+
+def add_camera(scene, name: str, width: int, height: int, fovy_deg: float, near: float, far: float,
+               shader: str = "imap"):
+    """A camera on its own entity in ``scene``, rendering with the shader pack ``shader``."""
+    import sapien
+
+    if shader not in SHADERS:
+        raise ValueError(f"unknown camera shader {shader!r}; valid: {', '.join(SHADERS)}")
+    camera = sapien.render.RenderCameraComponent(width, height, SHADERS[shader])
+    camera.set_fovy(np.deg2rad(fovy_deg), compute_x=True)
+    camera.near, camera.far = near, far
+    camera.name = name
+    mount = sapien.Entity()
+    mount.name = name
+    mount.add_component(camera)
+    scene.add_entity(mount)
+    return camera
 
 
 def new_scene(timestep: float = 1.0 / 60.0):

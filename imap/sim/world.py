@@ -244,6 +244,7 @@ class KitchenWorld:
         m = k.spec.objects[oi]
         self._T_agent_held = translation(0.5 + m.footprint_radius, 0.0, self.cfg.camera.eye_height - 0.3) @ rot_z(rel)
         self.held = oid
+        k.moving_ids = [k.objects[g].id for g in group]
         first = not self.interacted[oid]
         self.interacted[oid] = True
         self._update_held_pose()
@@ -289,6 +290,7 @@ class KitchenWorld:
             body.set_angular_velocity([0.0, 0.0, 0.0])
         k.support[oi] = si
         self.held, self._held_group = 0, []
+        k.moving_ids = []
         k.settle(self.cfg.settle_steps)
         return True
 
@@ -436,7 +438,8 @@ class KitchenWorld:
         poses = np.tile(np.eye(4, dtype=np.float32), (cfg.max_ids, 1, 1))
         poses[: k.num_ids] = k.object_poses()
         return {
-            "rgb": (np.clip(color[..., :3], 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8).transpose(2, 0, 1),
+            # both shader packs clamp colours to [0, 1]
+            "rgb": (color[..., :3] * 255.0 + 0.5).astype(np.uint8).transpose(2, 0, 1),
             "depth": depth[None].astype(np.float32, copy=False),
             "instance": instance[None],
             "affordance": aff,

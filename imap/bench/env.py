@@ -1,0 +1,77 @@
+"""Env step speed vs. the bare SAPIEN render it wraps.
+
+``python -m imap.bench.env [--scene NAME] [--steps N]`` measures, after warm-up, in one process:
+
+* ``env_ms``: one ``KitchenEnv.step`` with the full observation at 80x80 (num_envs=1), actions
+  drawn uniformly from the navigation actions;
+* ``bare_ms``: on the same built scene, ``update_render`` + ``take_picture`` + the same three
+  picture readbacks (``Color``, ``Position``, ``Segmentation``) and nothing else.
+
+Last line: ``{"bench": "env", "steps_per_s": ..., "env_ms": ..., "bare_ms": ..., "overhead_ratio": ...}``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import torch
+
+from imap.envs import KitchenEnv
+
+
+def _bare(env: KitchenEnv, steps: int) -> float:
+    world = env.worlds[0]
+    scene, cam = world.kitchen.scene, world.built.camera.camera
+    a = world.agent
+    t0 = time.perf_counter()
+    for i in range(steps):
+        world.built.camera.set_pose(a.x, a.y, (i % 12) * 0.5236, 0.0)
+        scene.update_render()
+        cam.take_picture()
+        cam.get_picture("Color")
+        cam.get_picture("Position")
+        cam.get_picture("Segmentation")
+    return (time.perf_counter() - t0) / steps * 1e3
+
+
+def _env(env: KitchenEnv, steps: int, gen: torch.Generator) -> float:
+    td = env.reset()
+    acts = torch.randint(0, 5, (steps,), generator=gen)
+    t0 = time.perf_counter()
+    for i in range(steps):
+        td.set("action", acts[i : i + 1])
+        td = env.step(td)["next"]
+        if td.get("done").any():
+            td = env.reset()
+    return (time.perf_counter() - t0) / steps * 1e3
+
+
+def main(argv=None) -> dict:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--scene", default="kitchen_train_00")
+    p.add_argument("--steps", type=int, default=1000)
+    p.add_argument("--repeats", type=int, default=3)
+    args = p.parse_args(argv)
+    env = KitchenEnv({"scenes": args.scene, "max_steps": 10_000}, num_envs=1, seed=0)
+    gen = torch.Generator().manual_seed(0)
+    _env(env, 100, gen), _bare(env, 100)  # warm-up: shaders, caches
+    env_ms, bare_ms = [], []
+    for _ in range(args.repeats):  # interleaved, so that machine noise hits both alike
+        env_ms.append(_env(env, args.steps, gen))
+        bare_ms.append(_bare(env, args.steps))
+    e, b = min(env_ms), min(bare_ms)
+    print(f"scene {args.scene}, 80x80, {args.steps} steps x {args.repeats} repeats (best of)")
+    print(f"  KitchenEnv.step   {e:7.3f} ms   ({1e3 / e:6.1f} steps/s)")
+    print(f"  bare SAPIEN       {b:7.3f} ms   ({1e3 / b:6.1f} frames/s)")
+    print(f"  overhead ratio    {e / b:7.3f}")
+    out = {"bench": "env", "steps_per_s": round(1e3 / e, 1), "env_ms": round(e, 3), "bare_ms": round(b, 3),
+           "overhead_ratio": round(e / b, 3)}
+    print(json.dumps(out))
+    env.close()
+    return out
+
+
+if __name__ == "__main__":
+    main()
