@@ -91,7 +91,37 @@ def load_config(path: str | Path, overrides: Sequence[str] = (), schema: str | P
         OmegaConf.resolve(merged)
     except OmegaConfBaseException as err:
         raise ConfigError(_explain(err, base, "the command line")) from None
+    _check_types(merged, base)
     return merged
+
+
+_TYPE_NAMES = {bool: "true/false", int: "an integer", float: "a number", str: "a string", list: "a list"}
+
+
+def _check_types(cfg: DictConfig, base: DictConfig, prefix: str = "") -> None:
+    """Every value must have the type of its default in the schema (ints are fine for floats;
+    a null default or a string default that names a choice accepts a string or a list)."""
+    for key in base.keys():
+        b, v = base[key], cfg[key]
+        name = f"{prefix}{key}"
+        if isinstance(b, DictConfig):
+            if not isinstance(v, DictConfig):
+                raise ConfigError(f"config key {name} must be a mapping, got {v!r}")
+            _check_types(v, b, name + ".")
+            continue
+        if b is None or v is None:
+            continue
+        if isinstance(b, ListConfig):
+            b = []
+        if isinstance(v, ListConfig):
+            v = list(v)
+        expected = type(b)
+        ok = (isinstance(v, bool) if expected is bool else
+              (isinstance(v, int) and not isinstance(v, bool)) if expected is int else
+              (isinstance(v, (int, float)) and not isinstance(v, bool)) if expected is float else
+              isinstance(v, (str, list)) if expected is str else isinstance(v, expected))
+        if not ok:
+            raise ConfigError(f"config key {name} must be {_TYPE_NAMES.get(expected, expected.__name__)}, got {v!r}")
 
 
 def _explain(err: OmegaConfBaseException, base: DictConfig, where) -> str:

@@ -35,8 +35,7 @@ def best_view(world: KitchenWorld, pitch: int):
 def main(out: str = "docs/images/gallery.png") -> None:
     rows = []
     for scene, seed, pitch in VIEWS:
-        world = KitchenWorld(WorldConfig(scenes=scene, open_close=True, camera={"width": 160, "height": 160}
-                                         if False else WorldConfig().camera))
+        world = KitchenWorld(WorldConfig(scenes=scene, open_close=True))
         world.reset(seed)
         obs = best_view(world, pitch)
         rows.append((scene, observation_panels(obs, world.cfg.affordances)))

@@ -124,7 +124,7 @@ def test_box_from_all_sides_complete_and_voxel_count_near_analytic(box_scene, bo
     # flag exactly the lattice points on the five visible faces: ~ area / voxel**2 (the exact lattice
     # count is 1.05x that). Tolerance -10 % / +35 %: a few percent of faces seen only obliquely, and
     # the neighbouring lattice layers (1 voxel off the face) that enter when a pixel's depth comes
-    # from a point up to half a pixel footprint away on an oblique face (~1.2 x is measured).
+    # from a point up to half a pixel footprint away on an oblique face (~1.1x is measured).
     # (For a face between lattice planes up to two layers qualify.)
     ratio = mapper.observed_voxels(box) / (mesh_area(V, F) / VOXEL**2)
     assert 0.9 < ratio < 1.35, ratio
@@ -283,6 +283,12 @@ def test_results_meshes_export_memory_and_reset(box_scene, box_views, tmp_path):
 
     mesh = o3d.io.read_triangle_mesh(str(paths[0]))
     assert mesh.has_vertex_colors() and len(mesh.triangles) > 0
+
+    plain = PanopticMapper(MappingConfig(background_bookkeeping=False))
+    for f in frames[:4]:
+        plain_out = plain.integrate(f, objects)
+    assert plain_out["background_observed_voxels"] == 0 and plain_out["observed_voxels"] == out["observed_voxels"]
+    assert plain.submap(scene.floor_id).num_blocks == mapper.submap(scene.floor_id).num_blocks > 0
 
     mapper.reset()
     assert len(mapper.submaps) == 0 and mapper.free_voxels == 0 and mapper.observed_voxels(box) == 0

@@ -197,6 +197,7 @@ class SingleVolume:
             image: it subsamples pixels, so it touches ~half the blocks of the truncation band), or
             ``"full"``: every pixel's band (:func:`~imap.mapping.store.blocks_near_surface`, what the
             mapper does).
+        block_resolution: default: the mapper's (``config.block_resolution``), the fastest for both.
     """
 
     def __init__(self, config: MappingConfig, alloc: str = "open3d", block_resolution: int | None = None,
@@ -255,9 +256,10 @@ def time_mapper(frames, config: MappingConfig, warmup: int = 10) -> tuple[float,
     return float(np.mean(times) * 1e3), mapper, stages
 
 
-def time_single(frames, config: MappingConfig, alloc: str = "open3d", warmup: int = 10) -> float:
+def time_single(frames, config: MappingConfig, alloc: str = "open3d", block_resolution: int | None = None,
+                warmup: int = 10) -> float:
     """Steady-state mean wall ms per frame of :class:`SingleVolume` (same protocol as :func:`time_mapper`)."""
-    vol = SingleVolume(config, alloc)
+    vol = SingleVolume(config, alloc, block_resolution)
     for f, _ in frames[:warmup]:
         vol.integrate(f)
     times = []
@@ -284,15 +286,17 @@ def main(argv: list[str] | None = None) -> dict:
         "world frame": MappingConfig(frame="world"),
         "block res 8": MappingConfig(block_resolution=8, background_block_resolution=8),
         "symmetric trunc": MappingConfig(behind_truncation_voxels=3.0),
+        "no bg bookkeeping": MappingConfig(background_bookkeeping=False),
     }
     jobs = [(size, name) for size in (80, 160) for name in variants if size == 80 or name == "default"]
     runs: dict = {job: [] for job in jobs}
-    singles: dict = {(size, alloc): [] for size in (80, 160) for alloc in ("open3d", "full")}
+    baselines = {"open3d": ("open3d", None), "open3d_res8": ("open3d", 8), "full": ("full", None)}
+    singles: dict = {(size, b): [] for size in (80, 160) for b in baselines}
     for _ in range(args.repeats):  # interleaved, best of repeats: robust to other load on the machine
         for size, name in jobs:
             runs[(size, name)].append(time_mapper(frames[size], variants[name]))
-        for size, alloc in singles:
-            singles[(size, alloc)].append(time_single(frames[size], config, alloc))
+        for size, b in singles:
+            singles[(size, b)].append(time_single(frames[size], config, *baselines[b]))
     rows = []
     best: dict = {}
     for size in (80, 160):
@@ -303,9 +307,11 @@ def main(argv: list[str] | None = None) -> dict:
             rows.append((f"mapper {name}", size, ms, stages, mapper))
             if name == "default":
                 best[size] = (ms, mapper)
-        for alloc, label in (("open3d", "single volume (open3d)"), ("full", "single volume (full)")):
-            best[f"single_{alloc}_{size}"] = min(singles[(size, alloc)])
-            rows.append((label, size, best[f"single_{alloc}_{size}"], None, None))
+        res = config.block_resolution
+        for b, label in (("open3d", f"single open3d res {res}"), ("open3d_res8", "single open3d res 8"),
+                         ("full", f"single full-alloc res {res}")):
+            best[f"single_{b}_{size}"] = min(singles[(size, b)])
+            rows.append((label, size, best[f"single_{b}_{size}"], None, None))
 
     cols = ("tracking", "integration", "management")
     sub = ("prepare", "blocks", "open3d", "bookkeeping", "free_space")
@@ -333,6 +339,7 @@ def main(argv: list[str] | None = None) -> dict:
         "ratio": round(best[80][0] / best["single_open3d_80"], 3),
         "submap_bytes": per_obj,
         "single_volume_ms_160": round(best["single_open3d_160"], 3),
+        "single_volume_res8_ms_80": round(best["single_open3d_res8_80"], 3),
         "single_volume_full_alloc_ms_80": round(best["single_full_80"], 3),
         "ratio_vs_full_alloc": round(best[80][0] / best["single_full_80"], 3),
         "total_map_bytes": int(mapper.memory_bytes),

@@ -88,6 +88,11 @@ class MappingConfig:
     are discarded (Open3D's symmetric truncation leaves false zero crossings just beyond object
     edges; measured: box accuracy 0.87 -> 1.0). ``>= truncation_voxels`` restores Open3D's."""
 
+    background_bookkeeping: bool = True
+    """Count observed voxels and apply the asymmetric truncation in background submaps too. Off,
+    background submaps are plain Open3D TSDFs with ``observed_voxels`` always 0, and a frame
+    costs ~0.6 ms less at 80x80 with a floor in view (the bookkeeping of ~50k voxels)."""
+
     persistent_after: int = 3
     """A submap seen in at least this many frames becomes ``kPersistent`` while not seen."""
 

@@ -87,16 +87,17 @@ class FreeSpaceGrid:
         lo = np.floor(np.minimum(origin, ends.min(axis=1)) * inv).astype(np.int64)
         hi = np.floor(np.maximum(origin, ends.max(axis=1)) * inv).astype(np.int64)
         self._ensure(lo, hi)
-        n = int(np.ceil(usable.max() * inv)) + 1
-        t = (np.arange(n, dtype=np.float64)[:, None] + 0.5) * vs  # (n, 1): one sample per voxel length
-        mask = t <= usable[None, :]  # (n, N)
-        frac = t / np.maximum(length, 1e-9)[None, :]
+        # Samples at (i + 0.5) * voxel_size along each ray while <= usable: k per ray, as flat 1-D
+        # arrays (2-D masks and fancy indexing along axis 1 are several times slower).
+        k = np.maximum(np.floor(usable * inv - 0.5).astype(np.int64) + 1, 0)
+        ray = np.repeat(np.arange(k.shape[0]), k)
+        i = np.arange(ray.shape[0]) - np.repeat(np.cumsum(k) - k, k)
+        frac = (i + 0.5) * (vs / np.maximum(length, 1e-9))[ray]
         shape = self.grid.shape
-        flat = np.zeros(mask.shape, np.int64)
-        for a in range(3):  # per axis on (n, N) arrays: avoids slow fancy indexing along axis 1
-            ia = np.floor((origin[a] + frac * d[a][None, :]) * inv).astype(np.int64) - self.lo[a]
+        flat = np.zeros(ray.shape[0], np.int64)
+        for a in range(3):
+            ia = np.floor(origin[a] * inv - self.lo[a] + frac * (d[a] * inv)[ray]).astype(np.int64)
             flat = flat * shape[a] + ia
-        flat = flat[mask]
         g = self.grid.reshape(-1)
         fresh = flat[~g[flat]]
         if fresh.size == 0:

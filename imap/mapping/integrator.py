@@ -139,7 +139,11 @@ class TsdfIntegrator:
             keys += offsets[owner]
             t2 = time.perf_counter()
             ms["blocks"] += (t2 - t1) * 1e3
-            keys_t, found, old_w, old_tw = store.begin(keys)
+            bookkeeping = c.background_bookkeeping or items[0][0].kind != "background"
+            if bookkeeping:
+                keys_t, found, old_w, old_tw = store.begin(keys)
+            else:
+                keys_t, found = store.begin_plain(keys)
             t3 = time.perf_counter()
             for (submap, pix, _, _, T_cam_submap), lo, hi in zip(items, bounds[:-1].tolist(), bounds[1:].tolist()):
                 if hi == lo:
@@ -153,8 +157,11 @@ class TsdfIntegrator:
                 finally:
                     self._depth_flat[pix] = 0.0
             t4 = time.perf_counter()
-            per_block = store.finish(keys_t, old_w, old_tw)
-            counts = np.bincount(owner, weights=per_block, minlength=len(items)).astype(np.int64)
+            if bookkeeping:
+                per_block = store.finish(keys_t, old_w, old_tw)
+                counts = np.bincount(owner, weights=per_block, minlength=len(items)).astype(np.int64)
+            else:
+                counts = np.zeros(len(items), np.int64)
             fresh = np.bincount(owner, weights=~found, minlength=len(items)).astype(np.int64)
             for (submap, *_), n, nb in zip(items, counts.tolist(), fresh.tolist()):
                 submap.observed_voxels += n

@@ -307,6 +307,12 @@ class BlockStore:
             old_tw[~found] = 0.0
         return keys_t, found, old_w, old_tw
 
+    def begin_plain(self, keys: np.ndarray) -> tuple[o3c.Tensor, np.ndarray]:
+        """Like :meth:`begin` for an integration without bookkeeping: ``(keys_tensor, found)``."""
+        self.reserve(keys.shape[0])
+        keys_t = o3c.Tensor.from_numpy(keys)
+        return keys_t, self.hashmap.find(keys_t)[1].numpy()
+
     def integrate(self, keys_t: o3c.Tensor, depth: o3d.t.geometry.Image, color: o3d.t.geometry.Image | None,
                   K: o3c.Tensor, extrinsic: np.ndarray, depth_max: float) -> None:
         """One Open3D integration (one submap's masked depth) into the stored blocks ``keys_t``."""

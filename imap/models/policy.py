@@ -1,0 +1,116 @@
+"""The paper's actor-critic: a Nature-DQN style CNN trunk shared by an actor and a critic head.
+
+Default architecture (from the original code): Conv(C→32, k8, s4)+ReLU, Conv(32→64, k4, s2)+ReLU,
+Conv(64→32, k3, s1)+ReLU, flatten (1152 at 80x80), Linear→512+ReLU; actor head 512→512→actions,
+critic head 512→512→1.
+
+The trunk writes ``"hidden"``; the actor and critic heads read it, so a PPO minibatch runs the trunk
+once (the actor computes it with gradients, the critic head reuses it). ``"hidden"`` must therefore
+never be stored in the replay data (:func:`imap.rl.trainer.train` excludes it), or the critic would
+train on a stale, gradient-free tensor.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from tensordict.nn import TensorDictModule, TensorDictSequential
+from torch import nn
+from torchrl.modules import MaskedCategorical, ProbabilisticActor
+from torch.distributions import Categorical
+
+from imap import keys
+
+HIDDEN = "hidden"
+LOGITS = "logits"
+VALUE = "state_value"
+
+
+class NatureCNN(nn.Module):
+    """Conv trunk + one Linear layer; input float (..., C, H, W) in [0, 1], output (..., hidden).
+
+    Examples:
+        >>> net = NatureCNN(5, (80, 80))
+        >>> net(torch.zeros(2, 5, 80, 80)).shape
+        torch.Size([2, 512])
+    """
+
+    def __init__(self, in_channels: int, image_hw: tuple[int, int], channels=(32, 64, 32), kernels=(8, 4, 3),
+                 strides=(4, 2, 1), hidden: int = 512):
+        super().__init__()
+        if not (len(channels) == len(kernels) == len(strides)) or not channels:
+            raise ValueError(f"model.channels/kernels/strides must be non-empty lists of equal length, got "
+                             f"{list(channels)}, {list(kernels)}, {list(strides)}")
+        layers, c = [], in_channels
+        for out, k, s in zip(channels, kernels, strides):
+            layers += [nn.Conv2d(c, out, k, s), nn.ReLU()]
+            c = out
+        self.conv = nn.Sequential(*layers, nn.Flatten())
+        with torch.no_grad():
+            n_flat = self.conv(torch.zeros(1, in_channels, *image_hw)).shape[-1]
+        if n_flat == 0:
+            raise ValueError(f"the conv stack leaves nothing of a {image_hw} image; use smaller kernels/strides")
+        self.fc = nn.Sequential(nn.Linear(n_flat, hidden), nn.ReLU())
+        self.n_flat = n_flat
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        batch = x.shape[:-3]
+        x = x.reshape(-1, *x.shape[-3:]).contiguous(memory_format=torch.channels_last)
+        return self.fc(self.conv(x)).reshape(*batch, -1)
+
+
+def _head(hidden: int, width: int, out: int) -> nn.Module:
+    return nn.Sequential(nn.Linear(hidden, width), nn.ReLU(), nn.Linear(width, out))
+
+
+@dataclass
+class PolicyModules:
+    """The TensorDict modules built by :func:`make_policy`.
+
+    Attributes:
+        policy: the stochastic actor (trunk + actor head + distribution): writes ``action`` and
+            ``action_log_prob``.
+        value_head: the critic head alone (reads ``hidden``), for the PPO loss.
+        value: trunk + critic head, for advantage estimation.
+        trunk, actor_head: the parts.
+    """
+
+    policy: ProbabilisticActor
+    value_head: TensorDictModule
+    value: TensorDictSequential
+    trunk: TensorDictModule
+    actor_head: TensorDictModule
+
+    def parameters(self):
+        """Every trainable parameter once."""
+        mods = nn.ModuleList([self.trunk.module, self.actor_head.module, self.value_head.module])
+        return mods.parameters()
+
+    def state_dict(self) -> dict:
+        return {"trunk": self.trunk.state_dict(), "actor_head": self.actor_head.state_dict(),
+                "value_head": self.value_head.state_dict()}
+
+    def load_state_dict(self, sd: dict) -> None:
+        self.trunk.load_state_dict(sd["trunk"])
+        self.actor_head.load_state_dict(sd["actor_head"])
+        self.value_head.load_state_dict(sd["value_head"])
+
+
+def make_policy(in_channels: int, image_hw: tuple[int, int], n_actions: int, model_cfg: dict | None = None,
+                obs_key: str = keys.OBSERVATION) -> PolicyModules:
+    """Build the actor-critic from the ``model`` config section."""
+    cfg = {"channels": (32, 64, 32), "kernels": (8, 4, 3), "strides": (4, 2, 1), "hidden": 512, "head_hidden": 512,
+           "masked_actions": False, **(model_cfg or {})}
+    cnn = NatureCNN(in_channels, image_hw, cfg["channels"], cfg["kernels"], cfg["strides"], cfg["hidden"])
+    trunk = TensorDictModule(cnn, in_keys=[obs_key], out_keys=[HIDDEN])
+    actor_head = TensorDictModule(_head(cfg["hidden"], cfg["head_hidden"], n_actions), in_keys=[HIDDEN],
+                                  out_keys=[LOGITS])
+    value_head = TensorDictModule(_head(cfg["hidden"], cfg["head_hidden"], 1), in_keys=[HIDDEN], out_keys=[VALUE])
+    if cfg["masked_actions"]:
+        dist_keys, dist_cls = {"logits": LOGITS, "mask": keys.ACTION_MASK}, MaskedCategorical
+    else:
+        dist_keys, dist_cls = [LOGITS], Categorical
+    policy = ProbabilisticActor(TensorDictSequential(trunk, actor_head), in_keys=dist_keys, out_keys=[keys.ACTION],
+                                distribution_class=dist_cls, return_log_prob=True)
+    return PolicyModules(policy, value_head, TensorDictSequential(trunk, value_head), trunk, actor_head)

@@ -1,0 +1,1 @@
+"""Reinforcement learning: PPO training with TorchRL."""

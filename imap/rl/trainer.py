@@ -1,0 +1,323 @@
+"""PPO training of the interactive exploration policy (TorchRL ``ClipPPOLoss`` + ``GAE``).
+
+Data flow: env factories (:mod:`imap.rl.envs`) → TorchRL collector (in-process for one worker,
+``MultiSyncCollector`` over worker processes otherwise; the policy runs batched in each worker) →
+GAE → ``ClipPPOLoss`` minibatch epochs → checkpoint / metrics / evaluation.
+
+A run directory holds ``config.yaml`` (resolved), ``metrics.csv``, ``tb/`` (TensorBoard),
+``checkpoints/latest.pt`` and ``checkpoints/best.pt`` (best by evaluation return), all written
+atomically. ``train(cfg, resume=run_dir)`` continues from ``latest.pt`` with the frame count,
+optimiser and RNG state restored; metric rows written after that checkpoint are dropped, so a
+crash or ``kill -9`` loses at most one batch and duplicates nothing.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from omegaconf import OmegaConf
+from tensordict import TensorDict
+from torchrl.collectors import Collector, MultiSyncCollector
+from torchrl.weight_update import SharedMemWeightSyncScheme
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+from torchrl.objectives import ClipPPOLoss
+from torchrl.objectives.value import GAE
+from tqdm import tqdm
+
+from imap import keys
+from imap.config import to_container
+from imap.models.policy import HIDDEN, PolicyModules, make_policy
+from imap.rl.envs import build_env, env_factory
+
+METRIC_FIELDS = ["frames", "batch", "time_s", "fps", "collect_fps", "update_fps", "loss_objective", "loss_critic",
+                 "loss_entropy", "entropy", "kl_approx", "clip_fraction", "explained_variance", "lr",
+                 "episode_return", "object_coverage", "position_coverage", "episodes",
+                 "eval_return", "eval_object_coverage", "eval_position_coverage"]
+
+
+@dataclass
+class RunPaths:
+    root: Path
+
+    @property
+    def config(self) -> Path:
+        return self.root / "config.yaml"
+
+    @property
+    def metrics(self) -> Path:
+        return self.root / "metrics.csv"
+
+    @property
+    def tb(self) -> Path:
+        return self.root / "tb"
+
+    @property
+    def latest(self) -> Path:
+        return self.root / "checkpoints" / "latest.pt"
+
+    @property
+    def best(self) -> Path:
+        return self.root / "checkpoints" / "best.pt"
+
+
+def atomic_save(obj, path: Path) -> None:
+    """``torch.save`` to a temporary file, fsync, then rename: a crash never leaves half a file."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    with open(tmp, "wb") as f:
+        torch.save(obj, f)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def new_run_dir(cfg) -> RunPaths:
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    root = Path(cfg.run_dir) / f"{cfg.name}__{cfg.seed}__{stamp}"
+    k = 1
+    while root.exists():
+        k += 1
+        root = Path(cfg.run_dir) / f"{cfg.name}__{cfg.seed}__{stamp}-{k}"
+    root.mkdir(parents=True)
+    return RunPaths(root)
+
+
+def _obs_shape(cfg) -> tuple[int, tuple[int, int], int]:
+    """(channels, (H, W), n_actions) of the training observation for ``cfg``."""
+    from imap.sim.world import WorldConfig
+    from imap.envs.kitchen_env import world_config
+
+    env_cfg = {k: v for k, v in to_container(cfg.env).items() if k not in ("num_envs", "num_workers")}
+    wc: WorldConfig = world_config(env_cfg)
+    return 3 + len(wc.affordances), (wc.camera.height, wc.camera.width), len(wc.actions)
+
+
+def build_modules(cfg) -> PolicyModules:
+    c, hw, n = _obs_shape(cfg)
+    return make_policy(c, hw, n, to_container(cfg.model))
+
+
+class Trainer:
+    """Owns the modules, the loss, the optimiser and the run directory of one training run."""
+
+    def __init__(self, cfg, run: RunPaths):
+        self.cfg, self.run = cfg, run
+        t = cfg.train
+        torch.manual_seed(int(cfg.seed))
+        self.modules = build_modules(cfg)
+        self.loss = ClipPPOLoss(self.modules.policy, self.modules.value_head, clip_epsilon=float(t.clip),
+                                entropy_bonus=True, entropy_coeff=float(t.entropy_coef),
+                                critic_coeff=float(t.critic_coef), loss_critic_type="l2", normalize_advantage=True)
+        self.gae = GAE(gamma=float(t.gamma), lmbda=float(t.lmbda), value_network=self.modules.value,
+                       average_gae=False, deactivate_vmap=True)
+        self.optim = torch.optim.Adam(self.modules.parameters(), lr=float(t.lr), eps=1e-5)
+        self.frames, self.batches = 0, 0
+        self.best_eval = -math.inf
+        self.last = {"episode_return": float("nan"), "object_coverage": float("nan"),
+                     "position_coverage": float("nan")}
+
+    # ------------------------------------------------------------------ checkpoints
+    def state(self) -> dict:
+        return {"modules": self.modules.state_dict(), "optim": self.optim.state_dict(), "frames": self.frames,
+                "batches": self.batches, "best_eval": self.best_eval, "torch_rng": torch.get_rng_state(),
+                "numpy_rng": np.random.get_state(), "config": to_container(self.cfg), "last": self.last}
+
+    def load(self, ckpt: dict) -> None:
+        self.modules.load_state_dict(ckpt["modules"])
+        self.optim.load_state_dict(ckpt["optim"])
+        self.frames, self.batches, self.best_eval = ckpt["frames"], ckpt["batches"], ckpt["best_eval"]
+        torch.set_rng_state(ckpt["torch_rng"])
+        self.last = ckpt.get("last", self.last)
+
+    # ------------------------------------------------------------------ collection
+    def make_collector(self, total_frames: int):
+        cfg, t = self.cfg, self.cfg.train
+        env_cfg, reward_cfg = to_container(cfg.env), to_container(cfg.reward)
+        n_envs, n_workers = int(cfg.env.num_envs), max(1, int(cfg.env.num_workers))
+        if n_envs % n_workers:
+            raise ValueError(f"env.num_envs ({n_envs}) must be a multiple of env.num_workers ({n_workers})")
+        per = n_envs // n_workers
+        frames_per_batch = n_envs * int(t.steps_per_env)
+        # a fresh seed per (run seed, batch): resumed runs do not replay the episodes already seen
+        base_seed = int(cfg.seed) * 100_003 + self.batches * 1_009
+        masked = bool(cfg.model.masked_actions)
+        if n_workers == 1:
+            return Collector(env_factory(env_cfg, reward_cfg, per, base_seed, masked), self.modules.policy,
+                             frames_per_batch=frames_per_batch, total_frames=total_frames)
+        factories = [env_factory(env_cfg, reward_cfg, per, base_seed + 7919 * i, masked) for i in range(n_workers)]
+        # atomic: workers copy the weights on update_policy_weights_(), never read them mid-step
+        return MultiSyncCollector(factories, self.modules.policy, frames_per_batch=frames_per_batch,
+                                  total_frames=total_frames, cat_results="stack",
+                                  weight_sync_schemes={"policy": SharedMemWeightSyncScheme(atomic=True)})
+
+    # ------------------------------------------------------------------ update
+    def update(self, batch: TensorDict) -> dict:
+        t = self.cfg.train
+        batch = batch.exclude(HIDDEN, ("next", HIDDEN))
+        T = batch.shape[-1]
+        batch = batch.reshape(-1, T)
+        with torch.no_grad():
+            self.gae(batch)
+        data = batch.reshape(-1).exclude(HIDDEN, ("next", HIDDEN))  # GAE's value pass wrote "hidden": drop it
+        n, mb = data.shape[0], int(t.minibatch)
+        logs: dict[str, list[float]] = {}
+        gen = torch.Generator().manual_seed(int(self.cfg.seed) * 31 + self.batches)
+        for _ in range(int(t.epochs)):
+            perm = torch.randperm(n, generator=gen)
+            for start in range(0, n - mb + 1, mb):
+                sub = data[perm[start : start + mb]]
+                out = self.loss(sub)
+                loss = out["loss_objective"] + out["loss_critic"] + out["loss_entropy"]
+                self.optim.zero_grad(set_to_none=True)
+                loss.backward()
+                torch.nn.utils.clip_grad_norm_(self.modules.parameters(), float(t.max_grad_norm))
+                self.optim.step()
+                for k in ("loss_objective", "loss_critic", "loss_entropy", "entropy", "kl_approx", "clip_fraction",
+                          "explained_variance"):
+                    if k in out.keys():
+                        logs.setdefault(k, []).append(float(out[k].detach().mean()))
+        return {k: float(np.mean(v)) for k, v in logs.items()}
+
+    @staticmethod
+    def episode_stats(batch: TensorDict) -> dict:
+        done = batch.get(("next", keys.DONE)).squeeze(-1)
+        if not done.any():
+            return {"episodes": 0}
+        nxt = batch.get("next")
+        return {"episodes": int(done.sum()),
+                "episode_return": float(nxt.get("episode_reward")[done].mean()),
+                "object_coverage": float(nxt.get(keys.OBJECT_COVERAGE)[done].mean()),
+                "position_coverage": float(nxt.get(keys.POSITION_COVERAGE)[done].mean())}
+
+    # ------------------------------------------------------------------ evaluation
+    def evaluate(self) -> dict:
+        """Fixed episodes on the evaluation scenes (same seeds every time), deterministic actions."""
+        cfg, t = self.cfg, self.cfg.train
+        env = build_env(to_container(cfg.env), to_container(cfg.reward), int(t.eval_episodes), seed=12345,
+                        masked_actions=bool(cfg.model.masked_actions), scenes=t.eval_scenes)
+        try:
+            with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+                td = env.rollout(int(cfg.env.max_steps), self.modules.policy, break_when_any_done=True)
+            last = td[..., -1].get("next")
+            return {"eval_return": float(last.get("episode_reward").mean()),
+                    "eval_object_coverage": float(last.get(keys.OBJECT_COVERAGE).mean()),
+                    "eval_position_coverage": float(last.get(keys.POSITION_COVERAGE).mean())}
+        finally:
+            env.close()
+
+
+def _truncate_metrics(path: Path, frames: int) -> None:
+    """Drop metric rows written after the checkpoint we resume from."""
+    if not path.exists():
+        return
+    with open(path, newline="") as f:
+        rows = [r for r in csv.DictReader(f) if int(r["frames"]) <= frames]
+    with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=METRIC_FIELDS)
+        w.writeheader()
+        w.writerows(rows)
+
+
+def resume_config(run_dir: str | Path, overrides=(), schema: str | Path | None = None):
+    """The saved config of ``run_dir`` with ``overrides`` applied (``resume=`` itself dropped)."""
+    from imap.config import load_config
+
+    path = Path(run_dir) / "config.yaml"
+    if not path.exists():
+        raise FileNotFoundError(f"cannot resume: no checkpoint at {Path(run_dir) / 'checkpoints' / 'latest.pt'} "
+                                f"(and no config.yaml)")
+    overrides = [o for o in overrides if not o.startswith("resume=")] + [f"resume={run_dir}"]
+    return load_config(path, overrides, schema=schema)
+
+
+def train(cfg, resume: str | Path | None = None, progress: bool = True) -> RunPaths:
+    """Train PPO as configured; returns the run directory. See the module docstring.
+
+    With ``resume``, ``cfg`` should be the run's own ``config.yaml`` (with any explicit overrides,
+    e.g. a larger ``train.frames``): :func:`resume_config` makes it.
+    """
+    if resume is not None:
+        run = RunPaths(Path(resume))
+        if not run.latest.exists():
+            raise FileNotFoundError(f"cannot resume: no checkpoint at {run.latest}")
+        # ``cfg`` is the run's saved config (plus explicit overrides, see imap.cli.train)
+    else:
+        run = new_run_dir(cfg)
+        OmegaConf.save(cfg, run.config, resolve=True)
+    trainer = Trainer(cfg, run)
+    if resume is not None:
+        trainer.load(torch.load(run.latest, weights_only=False))
+        _truncate_metrics(run.metrics, trainer.frames)
+    from torch.utils.tensorboard import SummaryWriter
+
+    writer = SummaryWriter(str(run.tb), purge_step=trainer.frames if resume is not None else None)
+    new_file = not run.metrics.exists()
+    csv_f = open(run.metrics, "a", newline="")
+    csv_w = csv.DictWriter(csv_f, fieldnames=METRIC_FIELDS)
+    if new_file:
+        csv_w.writeheader()
+    total = int(cfg.train.frames)
+    remaining = total - trainer.frames
+    if remaining <= 0:
+        print(f"nothing to do: {trainer.frames} of {total} frames done in {run.root}")
+        return run
+    collector = trainer.make_collector(remaining)
+    bar = tqdm(total=total, initial=trainer.frames, unit="frame", disable=not progress, dynamic_ncols=True)
+    next_eval = (trainer.frames // int(cfg.train.eval_every) + 1) * int(cfg.train.eval_every)
+    t_start, t_prev = time.perf_counter(), time.perf_counter()
+    try:
+        for batch in collector:
+            t_collected = time.perf_counter()
+            stats = trainer.update(batch)
+            t_updated = time.perf_counter()
+            n = batch.numel()
+            trainer.frames += n
+            trainer.batches += 1
+            collector.update_policy_weights_()
+            ep = trainer.episode_stats(batch)
+            for k in ("episode_return", "object_coverage", "position_coverage"):
+                if k in ep:
+                    trainer.last[k] = ep[k]
+            row = {"frames": trainer.frames, "batch": trainer.batches, "time_s": round(t_updated - t_start, 2),
+                   "fps": n / (t_updated - t_prev), "collect_fps": n / max(t_collected - t_prev, 1e-9),
+                   "update_fps": n / max(t_updated - t_collected, 1e-9), "lr": trainer.optim.param_groups[0]["lr"],
+                   "episodes": ep["episodes"], **trainer.last, **stats}
+            if trainer.frames >= next_eval or trainer.frames >= total:
+                ev = trainer.evaluate()
+                row.update(ev)
+                next_eval += int(cfg.train.eval_every)
+                if ev["eval_return"] > trainer.best_eval:
+                    trainer.best_eval = ev["eval_return"]
+                    atomic_save(trainer.state(), run.best)
+            if trainer.batches % int(cfg.train.checkpoint_every) == 0 or trainer.frames >= total:
+                atomic_save(trainer.state(), run.latest)
+            # metrics after the checkpoint: a crash in between loses the row, never duplicates it
+            csv_w.writerow({k: row.get(k, "") for k in METRIC_FIELDS})
+            csv_f.flush()
+            os.fsync(csv_f.fileno())
+            for k, v in row.items():
+                if isinstance(v, (int, float)) and k not in ("frames", "batch") and not math.isnan(float(v)):
+                    writer.add_scalar(k, v, trainer.frames)
+            bar.update(n)
+            bar.set_postfix(fps=f"{row['fps']:.0f}", ret=f"{trainer.last['episode_return']:.2f}",
+                            OC=f"{trainer.last['object_coverage']:.2f}", PC=f"{trainer.last['position_coverage']:.2f}")
+            t_prev = time.perf_counter()
+            if trainer.frames >= total:
+                break
+    finally:
+        bar.close()
+        collector.shutdown()
+        csv_f.close()
+        writer.close()
+    elapsed = time.perf_counter() - t_start
+    print(f"trained {trainer.frames} frames in {elapsed / 60:.1f} min; best eval return {trainer.best_eval:.3f}\n"
+          f"run directory: {run.root}\n  config {run.config.name}, metrics {run.metrics.name}, TensorBoard tb/, "
+          f"checkpoints {run.latest.relative_to(run.root)} and {run.best.relative_to(run.root)}")
+    return run

@@ -1,0 +1,64 @@
+"""TorchRL transforms over :class:`~imap.envs.KitchenEnv`: policy image, reward weighting, coverage metrics.
+
+Each transform does one job and edits its specs; :func:`make_transforms` chains the usual ones.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Mapping
+
+from torchrl.envs.transforms import ActionMask, Compose, InitTracker, RewardSum, StepCounter
+
+from imap.transforms.metrics import CoverageMetrics
+from imap.transforms.observation import AffordanceObservation
+from imap.transforms.reward import InteractionNavigationReward
+
+__all__ = ["AffordanceObservation", "CoverageMetrics", "InteractionNavigationReward", "make_transforms"]
+
+_REWARD_KEYS = ("alpha", "beta", "voxel_gain", "voxel_key")
+
+
+def make_transforms(cfg_reward: Mapping[str, Any] | None = None, size: int | tuple[int, int] | None = None,
+                    max_steps: int | None = None, masked_actions: bool = False) -> Compose:
+    """The standard chain for a :class:`~imap.envs.KitchenEnv` (or a batched env of them).
+
+    In order: ``InitTracker`` (``is_init``), ``StepCounter(max_steps)`` only when ``max_steps`` is
+    given (the env already truncates at its own ``max_steps``), :class:`AffordanceObservation`,
+    :class:`InteractionNavigationReward` from ``cfg_reward``, :class:`CoverageMetrics`,
+    ``RewardSum`` (``episode_reward``) and, with ``masked_actions``, ``ActionMask`` (random actions
+    then respect ``action_mask``).
+
+    Args:
+        cfg_reward: the ``reward`` config section (``alpha``, ``beta``, ``voxel_gain``,
+            ``voxel_key``); ``None`` uses the defaults (1.0, 0.2, 0.0).
+        size: output ``(h, w)`` of the observation image (``None`` keeps the camera size).
+        max_steps: add a ``StepCounter`` that truncates after this many steps.
+        masked_actions: add ``ActionMask``. It must sit on the outermost env (it masks that env's
+            action spec), and it raises in ``forward``: do not use this Compose as a replay-buffer
+            transform.
+
+    Raises:
+        ValueError: for an unknown reward key or an invalid value.
+
+    Examples:
+        >>> from torchrl.envs import TransformedEnv
+        >>> from imap.envs import KitchenEnv
+        >>> env = TransformedEnv(KitchenEnv({"scenes": "tiny_kitchen"}, num_envs=2),  # doctest: +SKIP
+        ...                      make_transforms({"alpha": 1.0, "beta": 0.2}, masked_actions=True))
+        >>> env.rollout(5)["next", "episode_reward"].shape  # doctest: +SKIP
+        torch.Size([2, 5, 1])
+    """
+    reward = dict(cfg_reward or {})
+    bad = set(reward) - set(_REWARD_KEYS)
+    if bad:
+        raise ValueError(f"unknown reward option(s) {sorted(bad)}; valid: {', '.join(_REWARD_KEYS)}")
+    if max_steps is not None and (isinstance(max_steps, bool) or not isinstance(max_steps, int) or max_steps < 1):
+        raise ValueError(f"max_steps must be a positive integer or None, got {max_steps!r}")
+    transforms = [InitTracker()]
+    if max_steps is not None:
+        transforms.append(StepCounter(max_steps))
+    transforms += [AffordanceObservation(size=size), InteractionNavigationReward(**reward), CoverageMetrics(),
+                   RewardSum()]
+    if masked_actions:
+        transforms.append(ActionMask())
+    return Compose(*transforms)

@@ -1,0 +1,255 @@
+"""RerunSink (.rrd per episode, throttling) and imap-replay --check; recordings are read back with
+rerun 0.41's ``rerun.chunk.RrdReader``. No viewer or server is ever started here."""
+
+from __future__ import annotations
+
+import io
+import os
+import subprocess
+import time
+
+import numpy as np
+import pytest
+import torch
+from rerun.chunk import RrdReader
+
+from imap.cli import replay
+from imap.cli.replay import find_latest, main, summarize_rrd
+from imap.mapping import rerun_sink as rs
+from imap.mapping.rerun_sink import RerunSink
+
+H = W = 32
+K = np.array([[30.0, 0, W / 2], [0, 30.0, H / 2], [0, 0, 1]], np.float32)
+
+
+def box(half: float) -> tuple[np.ndarray, np.ndarray]:
+    V = np.array([[x, y, z] for x in (-half, half) for y in (-half, half) for z in (-half, half)], np.float32)
+    F = np.array([[0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1],
+                  [2, 3, 7], [2, 7, 6], [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3]], np.int32)
+    return V, F
+
+
+def pose(x: float, y: float = 0.0, z: float = 0.0) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, 3] = (x, y, z)
+    return T
+
+
+def cam_pose(step: int) -> np.ndarray:
+    # OpenCV camera looking along world +x (z forward), y down = world -z, x right = world -y
+    T = np.eye(4)
+    T[:3, :3] = np.array([[0, 0, 1], [-1, 0, 0], [0, -1, 0]], float)
+    T[:3, 3] = (0.1 * step, 0.0, 1.5)
+    return T
+
+
+def comp(summary: dict, entity: str, component: str) -> int:
+    """Non-null rows of ``component`` (e.g. ``"Mesh3D:vertex_positions"``) at ``entity`` (0 if absent)."""
+    return summary["entities"].get("/" + entity, {"components": {}})["components"].get(component, 0)
+
+
+N_STEPS = 25
+HELD = range(8, 16)  # steps at which object 2 is carried
+
+
+def write_synthetic(directory, episode=3, **kw):
+    rng = np.random.default_rng(0)
+    sink = RerunSink(directory, image_every=3, mesh_every=5, trajectory_every=4, **kw)
+    assert sink.begin_episode(episode) == directory / (f"{episode:04d}.rrd" if isinstance(episode, int) else f"{episode}.rrd")
+    names = {1: "Apple_1", 2: "Mug_1"}
+    for step in range(N_STEPS):
+        rgb = rng.integers(0, 255, (H, W, 3), dtype=np.uint8)
+        depth = rng.uniform(0.5, 3.0, (H, W)).astype(np.float32)
+        depth[:4] = 0.0
+        inst = np.zeros((H, W), np.int32)
+        inst[5:15, 5:15] = 1
+        inst[18:28, 10:20] = 2
+        held = 2 if step in HELD else 0
+        T_obj = {1: pose(2.0, 0.5, 0.8),
+                 2: pose(0.1 * step + 0.4, 0.0, 1.3) if held else pose(1.6 if step >= HELD.stop else 2.0, -0.5, 0.8)}
+        sink.log_step(step, rgb, depth, inst, K, cam_pose(step), held_object=held,
+                      observed_voxels={1: 10 * step, 2: 5 * step}, object_names=names, T_world_obj=T_obj)
+        V1, F1 = box(0.05 + 0.002 * step)  # object 1's submap grows: re-logged at every mesh log
+        V2, F2 = box(0.04)  # object 2's never changes: logged once
+        colors = np.full((8, 3), 200, np.uint8)
+        sink.log_meshes(step, {1: (V1, F1, colors), 2: (V2, F2, None)}, T_obj, names=names)
+    return sink, sink.end_episode()
+
+
+def test_synthetic_recording_entities_and_throttling(tmp_path):
+    sink, path = write_synthetic(tmp_path)
+    assert path == tmp_path / "0003.rrd" and path.is_file() and not sink.active
+    s = summarize_rrd(path)
+    ents = set(s["entities"])
+    expected = {rs.ENTITY_WORLD, rs.ENTITY_CAMERA, rs.ENTITY_RGB, rs.ENTITY_DEPTH, rs.ENTITY_INSTANCE,
+                rs.ENTITY_TRAJECTORY, rs.object_entity(1), rs.object_entity(2), rs.ENTITY_HELD,
+                f"{rs.ENTITY_OBSERVED_VOXELS}/1", f"{rs.ENTITY_OBSERVED_VOXELS}/2", rs.ENTITY_HELD_ID, rs.ENTITY_EVENTS}
+    assert {"/" + e for e in expected} <= ents, sorted(ents)
+    assert s["steps"] == (0, N_STEPS - 1) and "step" in s["timelines"]
+    assert len(s["recordings"]) == 1
+
+    n_images = len(range(0, N_STEPS, 3))
+    assert comp(s, rs.ENTITY_RGB, "EncodedImage:blob") == n_images == sink.counts["rgb"]
+    assert comp(s, rs.ENTITY_DEPTH, "DepthImage:buffer") == n_images
+    assert comp(s, rs.ENTITY_INSTANCE, "SegmentationImage:buffer") == n_images
+    assert comp(s, rs.ENTITY_CAMERA, "Transform3D:translation") == N_STEPS  # the pose is logged every step
+    assert comp(s, rs.ENTITY_CAMERA, "Pinhole:image_from_camera") == 1  # K never changed
+    mesh_steps = len(range(0, N_STEPS, 5))
+    assert comp(s, rs.object_entity(1), "Mesh3D:vertex_positions") == mesh_steps
+    assert comp(s, rs.object_entity(2), "Mesh3D:vertex_positions") == 1  # unchanged mesh is not re-logged
+    assert sink.counts["mesh_logs"] == mesh_steps and sink.counts["mesh_unchanged"] == mesh_steps - 1
+    # object 1 never moves; object 2 moves while carried and once when put down
+    assert comp(s, rs.object_entity(1), "Transform3D:translation") == 1
+    assert comp(s, rs.object_entity(2), "Transform3D:translation") == 1 + len(HELD) + 1
+    assert comp(s, rs.ENTITY_HELD, "Points3D:positions") == len(HELD)
+    assert comp(s, rs.ENTITY_EVENTS, "TextLog:text") == 2  # took, put down
+    assert comp(s, rs.ENTITY_TRAJECTORY, "LineStrips3D:strips") == len(range(0, N_STEPS, 4))  # step 24 was the last
+    assert comp(s, f"{rs.ENTITY_OBSERVED_VOXELS}/2", "Scalars:scalars") == N_STEPS
+    assert comp(s, rs.ENTITY_HELD_ID, "Scalars:scalars") == N_STEPS
+
+
+def test_recorded_values_read_back(tmp_path):
+    _, path = write_synthetic(tmp_path, episode="ep_a")
+    assert path.name == "ep_a.rrd"
+    reader = RrdReader(path)
+    chunks = {}
+    for ch in reader.stream():
+        chunks.setdefault(ch.entity_path, []).append(ch.to_record_batch())
+    rgb = [rb for rb in chunks["/" + rs.ENTITY_RGB] if "EncodedImage:media_type" in rb.schema.names][0]
+    assert rgb.column("EncodedImage:media_type").to_pylist()[0] == ["image/jpeg"]
+    assert rgb.column("step").to_pylist() == list(range(0, N_STEPS, 3))
+    cam = [rb for rb in chunks["/" + rs.ENTITY_CAMERA] if "Transform3D:translation" in rb.schema.names][0]
+    trans = np.array([v[0] for v in cam.column("Transform3D:translation").to_pylist()])
+    np.testing.assert_allclose(trans, [cam_pose(i)[:3, 3] for i in range(N_STEPS)], atol=1e-6)
+    depth = [rb for rb in chunks["/" + rs.ENTITY_DEPTH] if "DepthImage:meter" in rb.schema.names][0]
+    assert depth.column("DepthImage:meter").to_pylist()[0] == [1000.0]  # uint16 millimetres by default
+    strips = [rb for rb in chunks["/" + rs.ENTITY_TRAJECTORY] if "LineStrips3D:strips" in rb.schema.names][0]
+    last = strips.column("LineStrips3D:strips").to_pylist()[-1][0]
+    assert len(last) == N_STEPS  # one point per step (the camera moved every step)
+
+
+def test_options_episodes_and_errors(tmp_path):
+    sink = RerunSink(tmp_path / "maps", jpeg_quality=None, log_depth=False, log_instance=False, image_every=0,
+                     mesh_every=0, depth_format="float32", blueprint=False)
+    rgb = np.zeros((3, H, W), np.uint8)  # channels-first (as the env returns it) is accepted
+    for ep in range(2):
+        sink.begin_episode(ep)
+        for step in range(4):
+            sink.log_step(step, torch.from_numpy(rgb), np.ones((1, H, W), np.float32), np.zeros((1, H, W), np.int32),
+                          K, cam_pose(step))
+            assert not sink.log_meshes(step, {1: (*box(0.1), None)}, {1: pose(1.0)})
+    p1 = sink.end_episode()
+    assert sorted(p.name for p in (tmp_path / "maps").iterdir()) == ["0000.rrd", "0001.rrd"] and p1.name == "0001.rrd"
+    s = summarize_rrd(p1)
+    assert "/" + rs.ENTITY_RGB not in s["entities"] and comp(s, rs.object_entity(1), "Mesh3D:vertex_positions") == 0
+    assert s["steps"] == (0, 3) and comp(s, rs.ENTITY_CAMERA, "Transform3D:translation") == 4  # only this episode
+    assert comp(s, rs.ENTITY_TRAJECTORY, "LineStrips3D:strips") == 2  # step 0 and the final strip at end_episode
+    assert sink.end_episode() is None and sink.close() is None
+
+    raw = RerunSink(tmp_path / "one.rrd", jpeg_quality=None, log_depth=True, depth_format="float32")
+    raw.log_step(0, rgb, np.ones((H, W), np.float32), np.zeros((H, W), np.int32), K, cam_pose(0))  # auto-begins
+    assert raw.close() == tmp_path / "one.rrd"
+    s = summarize_rrd(tmp_path / "one.rrd")
+    assert comp(s, rs.ENTITY_RGB, "Image:buffer") == 1 and comp(s, rs.ENTITY_DEPTH, "DepthImage:buffer") == 1
+
+    with pytest.raises(ValueError, match="image_every"):
+        RerunSink(tmp_path, image_every=-1)
+    with pytest.raises(ValueError, match="jpeg_quality"):
+        RerunSink(tmp_path, jpeg_quality=0)
+    bad = RerunSink(tmp_path / "bad")
+    with pytest.raises(ValueError, match="rgb must be"):
+        bad.log_step(0, np.zeros((H, W), np.uint8), np.ones((H, W)), np.zeros((H, W), np.int32), K, np.eye(4))
+    with pytest.raises(ValueError, match="no pose"):
+        bad.log_meshes(0, {7: (*box(0.1), None)}, {})
+    bad.close()
+
+
+# ---------------------------------------------------------------------- real frames
+@pytest.fixture(scope="module")
+def kitchen_frames():
+    from imap.envs import KitchenEnv
+
+    env = KitchenEnv({"scenes": "tiny_kitchen"}, num_envs=None)
+    td = env.reset()
+    kitchen = env.kitchens[0]
+    objs = [inf for inf in kitchen.infos[1:] if inf.kind == "object"][:2]
+    gt = {inf.id: (inf.mesh_vertices.astype(np.float32), inf.mesh_triangles.astype(np.int32), None) for inf in objs}
+    names = {inf.id: inf.name for inf in kitchen.infos[1:]}
+    frames = []
+    for _ in range(12):
+        frames.append({k: td[k].numpy().copy() for k in ("rgb", "depth", "instance", "K", "T_world_cam", "T_world_obj")}
+                      | {"held_object": int(td["held_object"])})
+        td["action"] = torch.tensor(1)
+        td = env.step(td)["next"]
+    env.close()
+    return frames, gt, names
+
+
+def test_real_kitchen_frames(tmp_path, kitchen_frames):
+    frames, gt, names = kitchen_frames
+    sink = RerunSink(tmp_path, image_every=2, mesh_every=5, skip_unchanged_meshes=False)
+    sink.begin_episode("tiny")
+    for step, f in enumerate(frames):
+        sink.log_step(step, f["rgb"], f["depth"], f["instance"], f["K"], f["T_world_cam"], f["held_object"],
+                      observed_voxels={i: 100 + step for i in gt}, object_names=names, T_world_obj=f["T_world_obj"])
+        sink.log_meshes(step, gt, f["T_world_obj"], names=names)
+    path = sink.end_episode()
+    s = summarize_rrd(path)
+    n = len(frames)
+    assert comp(s, rs.ENTITY_RGB, "EncodedImage:blob") == len(range(0, n, 2))
+    assert comp(s, rs.ENTITY_CAMERA, "Transform3D:translation") == n
+    for i in gt:
+        assert comp(s, rs.object_entity(i), "Mesh3D:vertex_positions") == len(range(0, n, 5))
+        assert comp(s, f"{rs.ENTITY_OBSERVED_VOXELS}/{i}", "Scalars:scalars") == n
+    # the JPEG decodes to the camera's resolution
+    from PIL import Image
+
+    rb = [c.to_record_batch() for c in RrdReader(path).stream() if c.entity_path == "/" + rs.ENTITY_RGB][0]
+    blob = bytes(rb.column("EncodedImage:blob").to_pylist()[0][0])
+    assert Image.open(io.BytesIO(blob)).size == (frames[0]["rgb"].shape[2], frames[0]["rgb"].shape[1])
+
+    # imap-replay --check on it
+    assert main(["--check", str(path)]) == 0
+
+
+# ---------------------------------------------------------------------- imap-replay
+def test_replay_check_and_latest(tmp_path, capsys):
+    _, old = write_synthetic(tmp_path / "runs" / "a" / "maps", episode=0)
+    _, new = write_synthetic(tmp_path / "runs" / "b" / "maps", episode=1)
+    os.utime(old, (time.time() - 100, time.time() - 100))
+    assert find_latest(tmp_path / "runs") == new
+    assert main(["--print-only", "--latest", "--runs-dir", str(tmp_path / "runs")]) == 0
+    out = capsys.readouterr().out
+    assert str(new) in out and "/world/camera/rgb" in out and "EncodedImage:blob=9" in out
+
+
+def test_replay_errors(tmp_path):
+    with pytest.raises(SystemExit, match="no such recording: .*missing.rrd"):
+        main(["--check", str(tmp_path / "missing.rrd")])
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(SystemExit, match=f"no recordings found: .*{tmp_path / 'empty'}"):
+        main(["--latest", "--runs-dir", str(tmp_path / "empty")])
+    with pytest.raises(SystemExit, match="does not exist"):
+        main(["--latest", "--runs-dir", str(tmp_path / "nope")])
+    (tmp_path / "junk.rrd").write_bytes(b"not a recording")
+    with pytest.raises(SystemExit, match="not a readable Rerun recording"):
+        main(["--check", str(tmp_path / "junk.rrd")])
+    with pytest.raises(SystemExit, match="give a .rrd file or --latest"):
+        main([])
+
+
+def test_replay_headless_uses_web_viewer(tmp_path, monkeypatch, capsys):
+    """Without a display the viewer command is the localhost web viewer (subprocess is stubbed: nothing runs)."""
+    _, path = write_synthetic(tmp_path)
+    calls = []
+    monkeypatch.setattr(subprocess, "call", lambda cmd, *a, **k: calls.append(cmd) or 0)
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    monkeypatch.setattr(replay.sys, "platform", "linux")
+    assert main([str(path)]) == 0
+    cmd = calls[-1]
+    assert cmd[0] == str(replay.rerun_binary()) and os.path.exists(cmd[0])
+    assert "--web-viewer" in cmd and cmd[cmd.index("--bind") + 1] == "127.0.0.1" and cmd[-1] == str(path)
+    assert "http://127.0.0.1:9090/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A9876%2Fproxy" in capsys.readouterr().out
+    monkeypatch.setenv("DISPLAY", ":0")
+    assert main([str(path)]) == 0 and "--web-viewer" not in calls[-1]

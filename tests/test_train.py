@@ -1,0 +1,135 @@
+"""Training: configs, the policy, real PPO updates on a real KitchenEnv, resume after kill -9."""
+
+from __future__ import annotations
+
+import csv
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+
+from imap.config import ConfigError, load_config
+from imap.models.policy import HIDDEN, make_policy
+from imap.rl.trainer import Trainer, RunPaths, train
+
+ROOT = Path(__file__).resolve().parents[1]
+CONF = ROOT / "conf"
+TINY = ["env.scenes=tiny_kitchen", "env.num_envs=2", "env.num_workers=1", "train.steps_per_env=32",
+        "train.minibatch=32", "train.epochs=2", "env.max_steps=40", "train.eval_episodes=2"]
+
+
+def test_configs_compose_with_defaults_and_overrides():
+    nav = load_config(CONF / "nav.yaml")
+    assert nav.env.interaction is False and nav.reward.alpha == 0.0 and nav.reward.beta == 0.2
+    assert nav.train.lr == 1e-4 and nav.env.num_envs == 12  # from base.yaml
+    both = load_config(CONF / "interact_nav.yaml", ["train.frames=200000", "env.num_envs=4"])
+    assert both.train.frames == 200000 and both.env.num_envs == 4 and both.reward.alpha == 1.0
+    inter = load_config(CONF / "interact.yaml")
+    assert inter.reward.beta == 0.0 and inter.env.interaction is True
+
+
+@pytest.mark.parametrize("override, match", [
+    ("train.framez=3", "unknown config key 'train.framez'.*train.frames"),
+    ("env.max_steps=abc", "env.max_steps must be an integer"),
+    ("reward.alpha=yes", "reward.alpha must be a number"),
+    ("nonsense", "key=value"),
+])
+def test_bad_config_fails_at_start(override, match):
+    with pytest.raises(ConfigError, match=match):
+        load_config(CONF / "interact_nav.yaml", [override])
+
+
+def test_bad_config_from_the_cli_is_one_clear_line():
+    out = subprocess.run([sys.executable, "-m", "imap.cli.train", str(CONF / "nav.yaml"), "env.num_envz=3"],
+                         capture_output=True, text=True, cwd=ROOT)
+    assert out.returncode != 0
+    assert "unknown config key 'env.num_envz'" in out.stderr and "Traceback" not in out.stderr
+
+
+def test_policy_is_the_papers_network():
+    m = make_policy(5, (80, 80), 7)
+    assert m.trunk.module.n_flat == 1152
+    n_params = sum(p.numel() for p in m.parameters())
+    assert 1.1e6 < n_params < 1.3e6
+    td = m.policy(__import__("tensordict").TensorDict({"observation": torch.rand(4, 5, 80, 80)}, [4]))
+    assert td["action"].shape == (4,) and td["logits"].shape == (4, 7) and td["action_log_prob"].shape == (4,)
+
+
+def test_critic_loss_trains_the_shared_trunk(tmp_path):
+    cfg = load_config(CONF / "interact_nav.yaml", TINY)
+    tr = Trainer(cfg, RunPaths(tmp_path))
+    from tensordict import TensorDict
+    n = 8
+    td = TensorDict({"observation": torch.rand(n, 5, 80, 80), "action": torch.randint(0, 7, (n,)),
+                     "action_log_prob": torch.full((n,), -1.9), "advantage": torch.randn(n, 1),
+                     "value_target": torch.randn(n, 1), "action_mask": torch.ones(n, 7, dtype=torch.bool)}, [n])
+    out = tr.loss(td)
+    assert HIDDEN not in td.keys()  # the loss computes the trunk itself, with gradients
+    out["loss_critic"].backward()
+    grad = tr.modules.trunk.module.conv[0].weight.grad
+    assert grad is not None and grad.abs().sum() > 0
+
+
+@pytest.mark.slow
+def test_real_ppo_run_updates_parameters(tmp_path):
+    cfg = load_config(CONF / "interact_nav.yaml", TINY + ["train.frames=2048", "train.eval_every=1024",
+                                                         f"run_dir={tmp_path}"])
+    before = None
+    run = train(cfg, progress=False)
+    ckpt = torch.load(run.latest, weights_only=False)
+    assert ckpt["frames"] == 2048
+    cfg2 = load_config(CONF / "interact_nav.yaml", TINY)
+    fresh = Trainer(cfg2, RunPaths(tmp_path))  # same seed → same initial weights
+    before = fresh.modules.state_dict()["trunk"]
+    after = ckpt["modules"]["trunk"]
+    assert any(not torch.equal(before[k], after[k]) for k in before)
+    with open(run.metrics) as f:
+        rows = list(csv.DictReader(f))
+    assert [int(r["frames"]) for r in rows] == list(range(64, 2049, 64))
+    for r in rows:
+        for k in ("loss_objective", "loss_critic", "loss_entropy", "kl_approx", "clip_fraction"):
+            assert torch.isfinite(torch.tensor(float(r[k]))), (k, r[k])
+    assert any(r["eval_return"] for r in rows) and run.best.exists()
+    assert (run.root / "config.yaml").exists() and any((run.root / "tb").iterdir())
+
+
+@pytest.mark.slow
+def test_resume_after_kill_minus_9(tmp_path):
+    args = [sys.executable, "-m", "imap.cli.train", str(CONF / "interact_nav.yaml"), *TINY, "train.frames=1536",
+            "train.eval_every=100000", f"run_dir={tmp_path}", "--no-progress"]
+    proc = subprocess.Popen(args, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 300
+    latest = None
+    while time.time() < deadline:
+        runs = list(tmp_path.glob("interact_nav__*/checkpoints/latest.pt"))
+        if runs and torch.load(runs[0], weights_only=False)["frames"] >= 384:
+            latest = runs[0]
+            break
+        assert proc.poll() is None, proc.stderr.read()
+        time.sleep(0.5)
+    assert latest is not None, "no checkpoint within 300 s"
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    run_dir = latest.parents[1]
+    killed_at = torch.load(latest, weights_only=False)["frames"]
+    assert killed_at < 1536
+    out = subprocess.run([sys.executable, "-m", "imap.cli.train", str(CONF / "interact_nav.yaml"),
+                          f"resume={run_dir}", "--no-progress"], cwd=ROOT, capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr[-2000:]
+    final = torch.load(latest, weights_only=False)
+    assert final["frames"] == 1536 and final["batches"] == 1536 // 64
+    with open(run_dir / "metrics.csv") as f:
+        frames = [int(r["frames"]) for r in csv.DictReader(f)]
+    assert frames == sorted(set(frames)), "duplicated or out-of-order metric rows"
+    assert frames[-1] == 1536 and killed_at in frames
+
+
+def test_resume_from_a_missing_run_fails_clearly(tmp_path):
+    out = subprocess.run([sys.executable, "-m", "imap.cli.train", str(CONF / "nav.yaml"), f"resume={tmp_path}/nope"],
+                         capture_output=True, text=True, cwd=ROOT)
+    assert out.returncode != 0 and "cannot resume: no checkpoint" in out.stderr
