@@ -27,6 +27,14 @@ reward:
   beta: 0.2              # weight of R_nav (new cells)
   voxel_gain: 0.0        # weight of newly observed object voxels (needs mapping)
 
+mapping:                 # per-object TSDF mapping (imap/mapping); runs when enabled or reward.voxel_gain > 0
+  enabled: false
+  frame: object          # object: submaps in each object's frame; world: the paper's behaviour
+  object_voxel_size: 0.02
+  background_voxel_size: 0.05
+  min_distance_world: 0.5
+  completeness_every: 0  # steps between completeness evaluations against ground truth (0: never)
+
 model:
   channels: [32, 64, 32]
   kernels: [8, 4, 3]

@@ -11,18 +11,25 @@ from imap.envs import KitchenEnv
 
 
 def build_env(env_cfg: dict, reward_cfg: dict, num_envs: int, seed: int, masked_actions: bool = False,
-              **overrides) -> TransformedEnv:
-    """A KitchenEnv with imap's training transforms (observation, reward, coverage, episode return)."""
-    from imap.transforms import make_transforms
+              mapping_cfg: dict | None = None, **overrides) -> TransformedEnv:
+    """A KitchenEnv with imap's training transforms (observation, [mapping,] reward, coverage,
+    episode return). Mapping runs when ``mapping_cfg["enabled"]`` or the reward weights ``voxel_gain``."""
+    from imap.transforms import PanopticMapping, make_transforms
+
+    mapping_cfg = dict(mapping_cfg or {})
+    enabled = bool(mapping_cfg.pop("enabled", False)) or float(reward_cfg.get("voxel_gain", 0.0)) > 0
+    completeness_every = int(mapping_cfg.pop("completeness_every", 0))
+    mapping = PanopticMapping(mapping_cfg, completeness_every=completeness_every) if enabled else None
 
     env_cfg = {k: v for k, v in env_cfg.items() if k not in ("num_envs", "num_workers")}
     env_cfg.update(overrides)
     base = KitchenEnv(env_cfg, num_envs=num_envs, alpha=reward_cfg.get("alpha", 1.0),
                       beta=reward_cfg.get("beta", 0.2), seed=seed)
-    return TransformedEnv(base, make_transforms(reward_cfg, masked_actions=masked_actions))
+    return TransformedEnv(base, make_transforms(reward_cfg, masked_actions=masked_actions, mapping=mapping))
 
 
 def env_factory(env_cfg: dict, reward_cfg: dict, num_envs: int, seed: int, masked_actions: bool = False,
-                **overrides):
+                mapping_cfg: dict | None = None, **overrides):
     """``partial(build_env, ...)``: picklable for collector workers."""
-    return partial(build_env, dict(env_cfg), dict(reward_cfg), num_envs, seed, masked_actions, **overrides)
+    return partial(build_env, dict(env_cfg), dict(reward_cfg), num_envs, seed, masked_actions,
+                   dict(mapping_cfg or {}), **overrides)

@@ -148,10 +148,12 @@ class Trainer:
         # a fresh seed per (run seed, batch): resumed runs do not replay the episodes already seen
         base_seed = int(cfg.seed) * 100_003 + self.batches * 1_009
         masked = bool(cfg.model.masked_actions)
+        map_cfg = to_container(cfg.mapping)
         if n_workers == 1:
-            return Collector(env_factory(env_cfg, reward_cfg, per, base_seed, masked), self.modules.policy,
+            return Collector(env_factory(env_cfg, reward_cfg, per, base_seed, masked, map_cfg), self.modules.policy,
                              frames_per_batch=frames_per_batch, total_frames=total_frames)
-        factories = [env_factory(env_cfg, reward_cfg, per, base_seed + 7919 * i, masked) for i in range(n_workers)]
+        factories = [env_factory(env_cfg, reward_cfg, per, base_seed + 7919 * i, masked, map_cfg)
+                     for i in range(n_workers)]
         # atomic: workers copy the weights on update_policy_weights_(), never read them mid-step
         return MultiSyncCollector(factories, self.modules.policy, frames_per_batch=frames_per_batch,
                                   total_frames=total_frames, cat_results="stack",
@@ -201,7 +203,8 @@ class Trainer:
         """Fixed episodes on the evaluation scenes (same seeds every time), deterministic actions."""
         cfg, t = self.cfg, self.cfg.train
         env = build_env(to_container(cfg.env), to_container(cfg.reward), int(t.eval_episodes), seed=12345,
-                        masked_actions=bool(cfg.model.masked_actions), scenes=t.eval_scenes)
+                        masked_actions=bool(cfg.model.masked_actions), mapping_cfg=to_container(cfg.mapping),
+                        scenes=t.eval_scenes)
         try:
             with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
                 td = env.rollout(int(cfg.env.max_steps), self.modules.policy, break_when_any_done=True)

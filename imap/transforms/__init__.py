@@ -9,17 +9,20 @@ from typing import Any, Mapping
 
 from torchrl.envs.transforms import ActionMask, Compose, InitTracker, RewardSum, StepCounter
 
+from imap.transforms.mapping import PanopticMapping
 from imap.transforms.metrics import CoverageMetrics
 from imap.transforms.observation import AffordanceObservation
 from imap.transforms.reward import InteractionNavigationReward
 
-__all__ = ["AffordanceObservation", "CoverageMetrics", "InteractionNavigationReward", "make_transforms"]
+__all__ = ["AffordanceObservation", "CoverageMetrics", "InteractionNavigationReward", "PanopticMapping",
+           "make_transforms"]
 
 _REWARD_KEYS = ("alpha", "beta", "voxel_gain", "voxel_key")
 
 
 def make_transforms(cfg_reward: Mapping[str, Any] | None = None, size: int | tuple[int, int] | None = None,
-                    max_steps: int | None = None, masked_actions: bool = False) -> Compose:
+                    max_steps: int | None = None, masked_actions: bool = False,
+                    mapping: PanopticMapping | None = None) -> Compose:
     """The standard chain for a :class:`~imap.envs.KitchenEnv` (or a batched env of them).
 
     In order: ``InitTracker`` (``is_init``), ``StepCounter(max_steps)`` only when ``max_steps`` is
@@ -33,6 +36,8 @@ def make_transforms(cfg_reward: Mapping[str, Any] | None = None, size: int | tup
             ``voxel_key``); ``None`` uses the defaults (1.0, 0.2, 0.0).
         size: output ``(h, w)`` of the observation image (``None`` keeps the camera size).
         max_steps: add a ``StepCounter`` that truncates after this many steps.
+        mapping: a :class:`PanopticMapping` to run before the reward (it writes ``voxel_gain``,
+            which ``cfg_reward["voxel_gain"]`` weights).
         masked_actions: add ``ActionMask``. It must sit on the outermost env (it masks that env's
             action spec), and it raises in ``forward``: do not use this Compose as a replay-buffer
             transform.
@@ -57,8 +62,10 @@ def make_transforms(cfg_reward: Mapping[str, Any] | None = None, size: int | tup
     transforms = [InitTracker()]
     if max_steps is not None:
         transforms.append(StepCounter(max_steps))
-    transforms += [AffordanceObservation(size=size), InteractionNavigationReward(**reward), CoverageMetrics(),
-                   RewardSum()]
+    transforms.append(AffordanceObservation(size=size))
+    if mapping is not None:
+        transforms.append(mapping)
+    transforms += [InteractionNavigationReward(**reward), CoverageMetrics(), RewardSum()]
     if masked_actions:
         transforms.append(ActionMask())
     return Compose(*transforms)

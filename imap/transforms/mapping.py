@@ -1,0 +1,223 @@
+"""``PanopticMapping``: fuse every frame into per-object TSDF submaps, as a TorchRL transform.
+
+The mapper state (one :class:`~imap.mapping.PanopticMapper` per env) lives in the process of the
+env the transform is attached to — inside a ``ParallelEnv`` worker or a collector worker when the
+transform is part of the env factory — and only numbers travel through the TensorDict:
+
+========================  ======================  ===========================================
+key                       dtype, shape            meaning
+========================  ======================  ===========================================
+``observed_voxels``       int64 (max_ids,)        observed surface voxels of each id's submap
+``completeness``          float32 (max_ids,)      fraction of each object's ground-truth mesh
+                                                  within one voxel of its observed surface
+                                                  (updated every ``completeness_every`` steps;
+                                                  NaN for ids never evaluated)
+``map_observed_voxels``   int64 (1,)              total over objects and parts
+``voxel_gain``            float32 (1,)            newly observed object + part voxels this step
+                                                  (the paper's direct mapping reward)
+========================  ======================  ===========================================
+
+Ids are the env's ``instance`` ids: movable objects and doors/drawers get fine object submaps,
+the room and furniture coarse background submaps. A reset clears the reset envs' maps.
+Optionally every episode is written to ``<record_dir>/<episode>.rrd`` with
+:class:`~imap.mapping.rerun_sink.RerunSink`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+import torch
+from tensordict import TensorDictBase
+from torchrl.data import Composite, Unbounded
+from torchrl.envs.transforms import Transform
+
+from imap import keys
+from imap.mapping import Frame, MappingConfig, ObjectState, PanopticMapper
+from imap.mapping.metrics import evaluate_object
+
+OBSERVED_VOXELS = "observed_voxels"
+COMPLETENESS = "completeness"
+MAP_OBSERVED_VOXELS = "map_observed_voxels"
+VOXEL_GAIN = "voxel_gain"
+
+_KIND = {"object": "object", "part": "part", "fixture": "background", "structure": "background"}
+
+
+def mapping_config(cfg: MappingConfig | Mapping[str, Any] | None) -> MappingConfig:
+    """A :class:`MappingConfig` from a dataclass or a mapping (unknown keys raise ``ValueError``)."""
+    if isinstance(cfg, MappingConfig):
+        return cfg
+    items = dict(cfg or {})
+    valid = {f.name for f in dataclasses.fields(MappingConfig)}
+    bad = set(items) - valid
+    if bad:
+        raise ValueError(f"unknown mapping option(s) {sorted(bad)}; valid: {', '.join(sorted(valid))}")
+    return MappingConfig(**items)
+
+
+class PanopticMapping(Transform):
+    """Per-object multi-TSDF mapping of the env's frames (see the module docstring for the keys).
+
+    Args:
+        config: mapper settings (:class:`~imap.mapping.MappingConfig` or a mapping of its fields).
+        completeness_every: evaluate completeness against ground-truth meshes every this many
+            steps (0: never; it costs a few ms per visible object).
+        record_dir: write one Rerun recording per episode there (``None``: no recording).
+        mesh_every: steps between mesh logs in the recording.
+
+    Examples:
+        >>> from torchrl.envs import TransformedEnv                                       # doctest: +SKIP
+        >>> env = TransformedEnv(KitchenEnv({"scenes": "tiny_kitchen"}), PanopticMapping())  # doctest: +SKIP
+        >>> env.rollout(10)["next", "voxel_gain"].shape                                    # doctest: +SKIP
+        torch.Size([1, 10, 1])
+    """
+
+    def __init__(self, config: MappingConfig | Mapping[str, Any] | None = None, completeness_every: int = 0,
+                 record_dir: str | Path | None = None, mesh_every: int = 10):
+        super().__init__(in_keys=[keys.RGB, keys.DEPTH, keys.INSTANCE, keys.K, keys.T_WORLD_CAM, keys.T_WORLD_OBJ],
+                         out_keys=[OBSERVED_VOXELS, COMPLETENESS, MAP_OBSERVED_VOXELS, VOXEL_GAIN])
+        self.map_config = mapping_config(config)
+        if not isinstance(completeness_every, int) or completeness_every < 0:
+            raise ValueError(f"completeness_every must be an integer >= 0, got {completeness_every!r}")
+        self.completeness_every = completeness_every
+        self.record_dir = None if record_dir is None else Path(record_dir)
+        self.mesh_every = int(mesh_every)
+        self._mappers: list[PanopticMapper] = []
+        self._steps: list[int] = []
+        self._completeness: list[np.ndarray] = []
+        self._sinks: list = []
+        self._episodes: list[int] = []
+
+    # ------------------------------------------------------------------ helpers
+    def _base(self):
+        env = self.parent
+        if env is None:
+            raise RuntimeError("PanopticMapping needs to be attached to a KitchenEnv (it reads the ground truth)")
+        return env.base_env
+
+    def _ensure(self, n: int) -> None:
+        while len(self._mappers) < n:
+            self._mappers.append(PanopticMapper(self.map_config))
+            self._steps.append(0)
+            self._completeness.append(np.full(self._base().cfg.max_ids, np.nan, dtype=np.float32))
+            self._sinks.append(None)
+            self._episodes.append(-1)
+
+    def _start_episode(self, i: int) -> None:
+        self._mappers[i].reset()
+        self._steps[i] = 0
+        self._completeness[i][:] = np.nan
+        if self.record_dir is not None:
+            from imap.mapping.rerun_sink import RerunSink
+
+            if self._sinks[i] is not None:
+                self._sinks[i].end_episode()
+            else:
+                self._sinks[i] = RerunSink(self.record_dir, mesh_every=self.mesh_every)
+            self._episodes[i] += 1
+            self._sinks[i].begin_episode(f"env{i}_ep{self._episodes[i]:04d}")
+
+    def _map(self, td: TensorDictBase) -> TensorDictBase:
+        base = self._base()
+        flat = td.reshape(-1) if td.batch_dims else td.unsqueeze(0)
+        n = flat.shape[0]
+        self._ensure(n)
+        max_ids = base.cfg.max_ids
+        rgb = flat.get(keys.RGB).numpy()
+        depth = flat.get(keys.DEPTH).numpy()
+        inst = flat.get(keys.INSTANCE).numpy()
+        K = flat.get(keys.K).numpy().astype(np.float64)
+        T_cam = flat.get(keys.T_WORLD_CAM).numpy().astype(np.float64)
+        T_obj = flat.get(keys.T_WORLD_OBJ).numpy().astype(np.float64)
+        held = flat.get(keys.HELD_OBJECT).numpy() if keys.HELD_OBJECT in flat.keys() else np.zeros(n, np.int64)
+        observed = np.zeros((n, max_ids), dtype=np.int64)
+        totals = np.zeros((n, 1), dtype=np.int64)
+        gains = np.zeros((n, 1), dtype=np.float32)
+        for i in range(n):
+            kitchen = base.kitchens[i]
+            objects = {info.id: ObjectState(T_obj[i, info.id], _KIND[info.kind]) for info in kitchen.infos[1:]}
+            frame = Frame(np.ascontiguousarray(rgb[i].transpose(1, 2, 0)), depth[i, 0], inst[i, 0], K[i], T_cam[i])
+            mapper = self._mappers[i]
+            result = mapper.integrate(frame, objects)
+            for oid, r in result["objects"].items():
+                if oid < max_ids:
+                    observed[i, oid] = r["observed_voxels"]
+            totals[i, 0] = result["observed_voxels"]
+            gains[i, 0] = result["new_voxels"]
+            self._steps[i] += 1
+            if self.completeness_every and self._steps[i] % self.completeness_every == 0:
+                for info in kitchen.infos[1:]:
+                    if info.kind in ("object", "part") and mapper.observed_voxels(info.id) > 0:
+                        ev = evaluate_object(mapper, info.id, info.mesh_vertices, info.mesh_triangles,
+                                             T_obj[i, info.id], n_samples=1000)
+                        self._completeness[i][info.id] = ev["completeness"]
+            sink = self._sinks[i] if self.record_dir is not None else None
+            if sink is not None:
+                sink.log_step(self._steps[i], rgb[i], depth[i, 0], inst[i, 0], K[i], T_cam[i],
+                              held_object=int(held[i]), observed_voxels={k: v for k, v in enumerate(observed[i]) if v},
+                              T_world_obj=T_obj[i])
+                if self._steps[i] % self.mesh_every == 0:
+                    meshes = {}
+                    for oid, m in mapper.extract_meshes(in_world=False, kinds=("object", "part")).items():
+                        meshes[oid] = (np.asarray(m.vertices, np.float32), np.asarray(m.triangles, np.int32),
+                                       (np.asarray(m.vertex_colors) * 255).astype(np.uint8) if m.has_vertex_colors() else None)
+                    sink.log_meshes(self._steps[i], meshes, {oid: T_obj[i, oid] for oid in meshes})
+        shape = td.batch_size
+        td.set(OBSERVED_VOXELS, torch.from_numpy(observed).reshape(*shape, max_ids))
+        td.set(COMPLETENESS, torch.from_numpy(np.stack([self._completeness[i] for i in range(n)])).reshape(*shape, max_ids))
+        td.set(MAP_OBSERVED_VOXELS, torch.from_numpy(totals).reshape(*shape, 1))
+        td.set(VOXEL_GAIN, torch.from_numpy(gains).reshape(*shape, 1))
+        return td
+
+    # ------------------------------------------------------------------ Transform hooks
+    def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
+        return self._map(next_tensordict)
+
+    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+        base = self._base()
+        n = max(1, int(np.prod(tensordict_reset.batch_size)))
+        self._ensure(n)
+        mask = None
+        if tensordict is not None and "_reset" in tensordict.keys():
+            mask = tensordict.get("_reset").reshape(-1).tolist()
+        for i in range(n):
+            if mask is None or mask[i]:
+                self._start_episode(i)
+        del base
+        return self._map(tensordict_reset)
+
+    def transform_observation_spec(self, observation_spec: Composite) -> Composite:
+        B = tuple(observation_spec.shape)
+        max_ids = self._base().cfg.max_ids
+        observation_spec[OBSERVED_VOXELS] = Unbounded(B + (max_ids,), dtype=torch.int64, device=observation_spec.device)
+        observation_spec[COMPLETENESS] = Unbounded(B + (max_ids,), dtype=torch.float32, device=observation_spec.device)
+        observation_spec[MAP_OBSERVED_VOXELS] = Unbounded(B + (1,), dtype=torch.int64, device=observation_spec.device)
+        observation_spec[VOXEL_GAIN] = Unbounded(B + (1,), dtype=torch.float32, device=observation_spec.device)
+        return observation_spec
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        raise RuntimeError("PanopticMapping keeps per-env map state: use it inside a TransformedEnv, not on stored data")
+
+    # ------------------------------------------------------------------ outputs
+    @property
+    def mappers(self) -> list[PanopticMapper]:
+        """The per-env mappers (this process)."""
+        return self._mappers
+
+    def export_ply(self, directory: str | Path, env_index: int = 0) -> list[Path]:
+        """Write the current map of env ``env_index`` as one coloured ``.ply`` per submap."""
+        return self._mappers[env_index].export_ply(directory)
+
+    def close_recordings(self) -> list[Path]:
+        """Finish every open recording; returns their paths."""
+        out = []
+        for s in self._sinks:
+            if s is not None:
+                p = s.end_episode()
+                if p is not None:
+                    out.append(p)
+        return out

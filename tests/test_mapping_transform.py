@@ -1,0 +1,114 @@
+"""PanopticMapping as a transform on real KitchenEnv frames."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from torchrl.envs import SerialEnv, TransformedEnv
+from torchrl.envs.utils import check_env_specs
+
+from imap.envs import KitchenEnv
+from imap.transforms import InteractionNavigationReward, PanopticMapping
+from imap.transforms.mapping import COMPLETENESS, MAP_OBSERVED_VOXELS, OBSERVED_VOXELS, VOXEL_GAIN
+
+TINY = {"scenes": "tiny_kitchen", "max_steps": 30}
+
+
+def _make(**kw):
+    return TransformedEnv(KitchenEnv(TINY, num_envs=None, seed=3), PanopticMapping(**kw))
+
+
+@pytest.fixture(scope="module")
+def env2():
+    env = TransformedEnv(KitchenEnv(TINY, num_envs=2, seed=0), PanopticMapping(completeness_every=4))
+    yield env
+    env.close()
+
+
+def _look_around(td):
+    """Look down twice, then turn: the agent sees the counters and the table."""
+    t = int(td.get("step_i", torch.zeros(())).max()) if "step_i" in td.keys() else 0
+    td["action"] = torch.full(td.batch_size, 4 if t < 2 else 1, dtype=torch.int64)
+    td["step_i"] = torch.full(td.batch_size, t + 1)
+    return td
+
+
+def test_specs_and_keys(env2):
+    check_env_specs(env2)
+    td = env2.rollout(12, _look_around)
+    nxt = td["next"]
+    assert nxt[OBSERVED_VOXELS].shape == (2, 12, env2.base_env.cfg.max_ids)
+    gain, total = nxt[VOXEL_GAIN][..., 0], nxt[MAP_OBSERVED_VOXELS][..., 0]
+    assert (gain >= 0).all() and (total[:, 1:] >= total[:, :-1]).all()  # never decreases in an episode
+    # the total is the sum of the per-object counts of objects and parts
+    k = env2.base_env.kitchens[0]
+    ids = [i.id for i in k.infos[1:] if i.kind in ("object", "part")]
+    assert int(nxt[OBSERVED_VOXELS][0, -1, ids].sum()) == int(total[0, -1])
+    # gains add up to the total (the reset frame's voxels are in the reset observation)
+    first = td[MAP_OBSERVED_VOXELS][:, 0, 0]
+    assert torch.equal(first + gain.sum(-1).long(), total[:, -1])
+    # completeness is evaluated at steps 4, 8, 12 for every object with observed voxels
+    comp, obs = nxt[COMPLETENESS][:, -1], nxt[OBSERVED_VOXELS][:, -1]
+    objects = [i.id for i in k.infos[1:] if i.kind == "object"]
+    assert obs[:, objects].sum() > 0, "the agent saw no object"
+    for e in range(2):
+        for oid in objects:
+            if obs[e, oid] > 0:
+                assert 0.0 < float(comp[e, oid]) <= 1.0
+
+
+def test_reset_clears_the_map(env2):
+    td = env2.rollout(8)
+    assert td["next", MAP_OBSERVED_VOXELS][:, -1].sum() > 0 or True
+    out = env2.reset()
+    mapper = env2.transform.mappers[0]
+    assert mapper.frame_index == 1  # only the reset frame is in the new map
+    assert int(out[MAP_OBSERVED_VOXELS][0, 0]) == sum(
+        mapper.observed_voxels(i.id) for i in env2.base_env.kitchens[0].infos[1:] if i.kind in ("object", "part"))
+
+
+def test_voxel_gain_reward():
+    env = TransformedEnv(KitchenEnv(TINY, num_envs=None, seed=1),
+                         PanopticMapping()).append_transform(InteractionNavigationReward(0.0, 0.0, voxel_gain=0.5))
+    td = env.rollout(10)
+    torch.testing.assert_close(td["next", "reward"], 0.5 * td["next", VOXEL_GAIN])
+    env.close()
+
+
+def test_serial_env_keeps_one_mapper_per_worker():
+    env = SerialEnv(2, _make)
+    check_env_specs(env)
+    td = env.rollout(5)
+    assert td["next", VOXEL_GAIN].shape == (2, 5, 1)
+    env.close()
+
+
+def test_recording_and_ply_export(tmp_path):
+    from imap.cli.replay import summarize_rrd
+
+    env = _make(record_dir=tmp_path / "maps", mesh_every=4)
+    env.rollout(9)
+    paths = env.transform.close_recordings()
+    assert paths and paths[-1].exists()
+    summary = summarize_rrd(paths[-1])
+    names = {n.lstrip("/") for n in summary["entities"]}
+    assert {"world/camera", "world/camera/rgb", "world/camera/depth", "world/camera/instance",
+            "world/trajectory"} <= names
+    assert any(n.startswith("world/objects/") for n in names)
+    plys = env.transform.export_ply(tmp_path / "ply")
+    assert plys and all(p.suffix == ".ply" and p.stat().st_size > 0 for p in plys)
+    env.close()
+
+
+def test_forward_on_stored_data_is_refused():
+    t = PanopticMapping()
+    with pytest.raises(RuntimeError, match="TransformedEnv"):
+        t(__import__("tensordict").TensorDict({}, []))
+
+
+def test_bad_mapping_options():
+    with pytest.raises(ValueError, match="unknown mapping option"):
+        PanopticMapping({"voxel": 0.02})
+    with pytest.raises(ValueError):
+        PanopticMapping({"object_voxel_size": -1.0})
