@@ -60,18 +60,35 @@ def test_policy_is_the_papers_network():
     assert td["action"].shape == (4,) and td["logits"].shape == (4, 7) and td["action_log_prob"].shape == (4,)
 
 
+def test_pixel_trunk_matches_the_observation_transform():
+    from tensordict import TensorDict
+
+    from imap.transforms import AffordanceObservation
+
+    m = make_policy(5, (80, 80), 7)
+    pix = make_policy(5, (80, 80), 7, obs_key=None)
+    pix.trunk.module.cnn.load_state_dict(m.trunk.module.state_dict())
+    td = TensorDict({"rgb": torch.randint(0, 256, (3, 3, 80, 80), dtype=torch.uint8),
+                     "affordance": torch.randint(0, 2, (3, 2, 80, 80), dtype=torch.uint8)}, [3])
+    a = m.trunk(AffordanceObservation()(td.clone()))["hidden"]
+    b = pix.trunk(td.clone())["hidden"]
+    torch.testing.assert_close(a, b)
+
+
 def test_critic_loss_trains_the_shared_trunk(tmp_path):
     cfg = load_config(CONF / "interact_nav.yaml", TINY)
     tr = Trainer(cfg, RunPaths(tmp_path))
     from tensordict import TensorDict
     n = 8
-    td = TensorDict({"observation": torch.rand(n, 5, 80, 80), "action": torch.randint(0, 7, (n,)),
+    td = TensorDict({"rgb": torch.randint(0, 256, (n, 3, 80, 80), dtype=torch.uint8),
+                     "affordance": torch.randint(0, 2, (n, 2, 80, 80), dtype=torch.uint8),
+                     "action": torch.randint(0, 7, (n,)),
                      "action_log_prob": torch.full((n,), -1.9), "advantage": torch.randn(n, 1),
                      "value_target": torch.randn(n, 1), "action_mask": torch.ones(n, 7, dtype=torch.bool)}, [n])
     out = tr.loss(td)
     assert HIDDEN not in td.keys()  # the loss computes the trunk itself, with gradients
     out["loss_critic"].backward()
-    grad = tr.modules.trunk.module.conv[0].weight.grad
+    grad = tr.modules.trunk.module.cnn.conv[0].weight.grad
     assert grad is not None and grad.abs().sum() > 0
 
 
@@ -133,3 +150,24 @@ def test_resume_from_a_missing_run_fails_clearly(tmp_path):
     out = subprocess.run([sys.executable, "-m", "imap.cli.train", str(CONF / "nav.yaml"), f"resume={tmp_path}/nope"],
                          capture_output=True, text=True, cwd=ROOT)
     assert out.returncode != 0 and "cannot resume: no checkpoint" in out.stderr
+
+
+@pytest.mark.slow
+def test_short_training_beats_the_random_policy_on_position_coverage(tmp_path):
+    from imap.config import to_container
+    from imap.rl.envs import build_env
+
+    over = ["env.scenes=tiny_kitchen", "env.num_envs=4", "env.num_workers=1", "train.steps_per_env=64",
+            "env.max_steps=100", "train.frames=8192", "train.eval_every=100000", "train.eval_episodes=6",
+            "train.eval_scenes=tiny_kitchen", "train.lr=3e-4", f"run_dir={tmp_path}"]
+    cfg = load_config(CONF / "nav.yaml", over)
+    run = train(cfg, progress=False)
+    trainer = Trainer(cfg, run)
+    trainer.load(torch.load(run.latest, weights_only=False))
+    trained = trainer.evaluate()["eval_position_coverage"]
+    env = build_env(to_container(cfg.env), to_container(cfg.reward), 6, seed=12345, scenes="tiny_kitchen")
+    torch.manual_seed(0)
+    td = env.rollout(100, break_when_any_done=True)  # uniformly random actions, the same episodes
+    random_pc = float(td[..., -1]["next", "position_coverage"].mean())
+    env.close()
+    assert trained > random_pc + 0.03, (trained, random_pc)

@@ -60,6 +60,23 @@ class NatureCNN(nn.Module):
         return self.fc(self.conv(x)).reshape(*batch, -1)
 
 
+class PixelTrunk(nn.Module):
+    """The trunk fed straight from the env's uint8 ``rgb`` and ``affordance``: it builds the
+    5-channel observation itself (exactly :class:`~imap.transforms.AffordanceObservation`'s
+    conversion: ``rgb / 255`` then the 0/1 masks), so rollouts store 4x fewer bytes than the
+    float observation."""
+
+    def __init__(self, cnn: NatureCNN):
+        super().__init__()
+        from imap.transforms.observation import AffordanceObservation
+
+        self.cnn = cnn
+        self.to_observation = AffordanceObservation()
+
+    def forward(self, rgb: torch.Tensor, affordance: torch.Tensor) -> torch.Tensor:
+        return self.cnn(self.to_observation._convert(rgb, affordance))
+
+
 def _head(hidden: int, width: int, out: int) -> nn.Module:
     return nn.Sequential(nn.Linear(hidden, width), nn.ReLU(), nn.Linear(width, out))
 
@@ -85,6 +102,7 @@ class PolicyModules:
     def parameters(self):
         """Every trainable parameter once."""
         mods = nn.ModuleList([self.trunk.module, self.actor_head.module, self.value_head.module])
+        # (PixelTrunk's AffordanceObservation has no parameters)
         return mods.parameters()
 
     def state_dict(self) -> dict:
@@ -98,12 +116,20 @@ class PolicyModules:
 
 
 def make_policy(in_channels: int, image_hw: tuple[int, int], n_actions: int, model_cfg: dict | None = None,
-                obs_key: str = keys.OBSERVATION) -> PolicyModules:
-    """Build the actor-critic from the ``model`` config section."""
+                obs_key: str | None = keys.OBSERVATION) -> PolicyModules:
+    """Build the actor-critic from the ``model`` config section.
+
+    ``obs_key`` names the float observation the trunk reads (from
+    :class:`~imap.transforms.AffordanceObservation`); ``None`` makes the trunk read ``rgb`` and
+    ``affordance`` directly (:class:`PixelTrunk`), which the trainer uses for speed.
+    """
     cfg = {"channels": (32, 64, 32), "kernels": (8, 4, 3), "strides": (4, 2, 1), "hidden": 512, "head_hidden": 512,
            "masked_actions": False, **(model_cfg or {})}
     cnn = NatureCNN(in_channels, image_hw, cfg["channels"], cfg["kernels"], cfg["strides"], cfg["hidden"])
-    trunk = TensorDictModule(cnn, in_keys=[obs_key], out_keys=[HIDDEN])
+    if obs_key is None:
+        trunk = TensorDictModule(PixelTrunk(cnn), in_keys=[keys.RGB, keys.AFFORDANCE], out_keys=[HIDDEN])
+    else:
+        trunk = TensorDictModule(cnn, in_keys=[obs_key], out_keys=[HIDDEN])
     actor_head = TensorDictModule(_head(cfg["hidden"], cfg["head_hidden"], n_actions), in_keys=[HIDDEN],
                                   out_keys=[LOGITS])
     value_head = TensorDictModule(_head(cfg["hidden"], cfg["head_hidden"], 1), in_keys=[HIDDEN], out_keys=[VALUE])

@@ -7,7 +7,10 @@ from functools import partial
 
 from torchrl.envs import TransformedEnv
 
+from imap import keys
 from imap.envs import KitchenEnv
+
+TRAINING_EXCLUDE = (keys.DEPTH, keys.INSTANCE, keys.T_WORLD_OBJ, keys.K, keys.T_WORLD_CAM)
 
 
 def build_env(env_cfg: dict, reward_cfg: dict, num_envs: int, seed: int, masked_actions: bool = False,
@@ -25,7 +28,10 @@ def build_env(env_cfg: dict, reward_cfg: dict, num_envs: int, seed: int, masked_
     env_cfg.update(overrides)
     base = KitchenEnv(env_cfg, num_envs=num_envs, alpha=reward_cfg.get("alpha", 1.0),
                       beta=reward_cfg.get("beta", 0.2), seed=seed)
-    return TransformedEnv(base, make_transforms(reward_cfg, masked_actions=masked_actions, mapping=mapping))
+    # the policy builds its observation from rgb + affordance (PixelTrunk); large arrays that no
+    # training step reads are dropped before they reach the collector
+    return TransformedEnv(base, make_transforms(reward_cfg, masked_actions=masked_actions, mapping=mapping,
+                                                observation=False, exclude=TRAINING_EXCLUDE))
 
 
 def env_factory(env_cfg: dict, reward_cfg: dict, num_envs: int, seed: int, masked_actions: bool = False,

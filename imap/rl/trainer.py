@@ -101,7 +101,7 @@ def _obs_shape(cfg) -> tuple[int, tuple[int, int], int]:
 
 def build_modules(cfg) -> PolicyModules:
     c, hw, n = _obs_shape(cfg)
-    return make_policy(c, hw, n, to_container(cfg.model))
+    return make_policy(c, hw, n, to_container(cfg.model), obs_key=None)
 
 
 class Trainer:
@@ -154,10 +154,15 @@ class Trainer:
                              frames_per_batch=frames_per_batch, total_frames=total_frames)
         factories = [env_factory(env_cfg, reward_cfg, per, base_seed + 7919 * i, masked, map_cfg)
                      for i in range(n_workers)]
+        threads = torch.get_num_threads()
         # atomic: workers copy the weights on update_policy_weights_(), never read them mid-step
-        return MultiSyncCollector(factories, self.modules.policy, frames_per_batch=frames_per_batch,
-                                  total_frames=total_frames, cat_results="stack",
-                                  weight_sync_schemes={"policy": SharedMemWeightSyncScheme(atomic=True)})
+        collector = MultiSyncCollector(factories, self.modules.policy, frames_per_batch=frames_per_batch,
+                                       total_frames=total_frames, cat_results="stack",
+                                       weight_sync_schemes={"policy": SharedMemWeightSyncScheme(atomic=True)})
+        # the collector lowers this process's torch threads to leave cores to its workers; in a
+        # synchronous collector the workers are idle while we update, so take the cores back
+        torch.set_num_threads(threads)
+        return collector
 
     # ------------------------------------------------------------------ update
     def update(self, batch: TensorDict) -> dict:
@@ -200,13 +205,16 @@ class Trainer:
 
     # ------------------------------------------------------------------ evaluation
     def evaluate(self) -> dict:
-        """Fixed episodes on the evaluation scenes (same seeds every time), deterministic actions."""
+        """Fixed episodes on the evaluation scenes: the same episode seeds and the same action-sampling
+        seed every time, so evaluations differ only through the policy. Actions are sampled (the
+        argmax of an untrained or entropic discrete policy repeats one action forever)."""
         cfg, t = self.cfg, self.cfg.train
         env = build_env(to_container(cfg.env), to_container(cfg.reward), int(t.eval_episodes), seed=12345,
                         masked_actions=bool(cfg.model.masked_actions), mapping_cfg=to_container(cfg.mapping),
                         scenes=t.eval_scenes)
         try:
-            with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+            with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM), torch.random.fork_rng():
+                torch.manual_seed(2024)
                 td = env.rollout(int(cfg.env.max_steps), self.modules.policy, break_when_any_done=True)
             last = td[..., -1].get("next")
             return {"eval_return": float(last.get("episode_reward").mean()),

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from typing import Any, Mapping
 
-from torchrl.envs.transforms import ActionMask, Compose, InitTracker, RewardSum, StepCounter
+from torchrl.envs.transforms import ActionMask, Compose, ExcludeTransform, InitTracker, RewardSum, StepCounter
 
 from imap.transforms.mapping import PanopticMapping
 from imap.transforms.metrics import CoverageMetrics
@@ -22,7 +22,8 @@ _REWARD_KEYS = ("alpha", "beta", "voxel_gain", "voxel_key")
 
 def make_transforms(cfg_reward: Mapping[str, Any] | None = None, size: int | tuple[int, int] | None = None,
                     max_steps: int | None = None, masked_actions: bool = False,
-                    mapping: PanopticMapping | None = None) -> Compose:
+                    mapping: PanopticMapping | None = None, observation: bool = True,
+                    exclude: tuple[str, ...] = ()) -> Compose:
     """The standard chain for a :class:`~imap.envs.KitchenEnv` (or a batched env of them).
 
     In order: ``InitTracker`` (``is_init``), ``StepCounter(max_steps)`` only when ``max_steps`` is
@@ -36,6 +37,10 @@ def make_transforms(cfg_reward: Mapping[str, Any] | None = None, size: int | tup
             ``voxel_key``); ``None`` uses the defaults (1.0, 0.2, 0.0).
         size: output ``(h, w)`` of the observation image (``None`` keeps the camera size).
         max_steps: add a ``StepCounter`` that truncates after this many steps.
+        observation: add :class:`AffordanceObservation` (the trainer builds the observation inside
+            its model instead, see :class:`imap.models.policy.PixelTrunk`).
+        exclude: keys to drop at the end of the chain (``ExcludeTransform``), e.g. the large
+            ``depth``/``instance``/``T_world_obj`` arrays a training rollout does not need.
         mapping: a :class:`PanopticMapping` to run before the reward (it writes ``voxel_gain``,
             which ``cfg_reward["voxel_gain"]`` weights).
         masked_actions: add ``ActionMask``. It must sit on the outermost env (it masks that env's
@@ -62,10 +67,13 @@ def make_transforms(cfg_reward: Mapping[str, Any] | None = None, size: int | tup
     transforms = [InitTracker()]
     if max_steps is not None:
         transforms.append(StepCounter(max_steps))
-    transforms.append(AffordanceObservation(size=size))
+    if observation:
+        transforms.append(AffordanceObservation(size=size))
     if mapping is not None:
         transforms.append(mapping)
     transforms += [InteractionNavigationReward(**reward), CoverageMetrics(), RewardSum()]
+    if exclude:
+        transforms.append(ExcludeTransform(*exclude))
     if masked_actions:
         transforms.append(ActionMask())
     return Compose(*transforms)
