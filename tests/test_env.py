@@ -40,6 +40,7 @@ def test_check_env_specs_unbatched_and_options():
     env.close()
 
 
+@pytest.mark.slow
 def test_serial_and_parallel_envs():
     serial = SerialEnv(2, lambda: make_env(TINY))
     check_env_specs(serial)

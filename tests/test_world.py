@@ -135,41 +135,30 @@ def test_take_and_put_succeed_and_fail_where_they_should(tiny_world):
     # a second take fails while holding
     obs = tiny_world.step(A["take"])
     assert not obs["action_success"]
-    # put it on the table
+    # put it on the table: search the poses next to it for one where put can succeed
     table = k.info("table_9")
-    assert _aim_at(tiny_world, table.id, mask_key="put_surface") if False else True
     placed = False
-    for pitch in range(0, 5):
+    tx, ty = table.T_world_obj[0, 3], table.T_world_obj[1, 3]
+    for i, j in k.grid.reachable_cells:
+        x, y = k.grid.cell_center(int(i), int(j))
+        if placed or np.hypot(x - tx, y - ty) > 0.9:
+            continue
+        tiny_world.agent.x, tiny_world.agent.y = x, y
         for yaw in range(12):
-            tiny_world.agent.yaw_steps, tiny_world.agent.pitch_steps = yaw, pitch
-            obs = tiny_world._observe(True, 0.0, 0.0)
-            if obs["action_mask"][A["put"]]:
-                obs = tiny_world.step(A["put"])
-                placed = True
-                break
-        if placed:
-            break
-    if not placed:  # move next to the table and try again
-        for i, j in k.grid.reachable_cells:
-            x, y = k.grid.cell_center(int(i), int(j))
-            if np.hypot(x - table.T_world_obj[0, 3], y - table.T_world_obj[1, 3]) < 0.9:
-                tiny_world.agent.x, tiny_world.agent.y = x, y
-                for yaw in range(12):
-                    for pitch in range(1, 5):
-                        tiny_world.agent.yaw_steps, tiny_world.agent.pitch_steps = yaw, pitch
-                        obs = tiny_world._observe(True, 0.0, 0.0)
-                        if obs["action_mask"][A["put"]]:
-                            obs = tiny_world.step(A["put"])
-                            placed = True
-                            break
-                    if placed:
-                        break
+            for pitch in range(1, 5):
+                tiny_world.agent.yaw_steps, tiny_world.agent.pitch_steps = yaw, pitch
+                obs = tiny_world._observe(True, 0.0, 0.0)
+                if obs["action_mask"][A["put"]]:
+                    obs = tiny_world.step(A["put"])
+                    placed = True
+                    break
             if placed:
                 break
     assert placed and obs["action_success"] and obs["held_object"] == 0
-    # it settled on a surface: at rest, above the floor, not floating
+    # it settled on the targeted surface: at rest, on its top, not floating or fallen
+    surf = k.surfaces[k.support[apple.index]]
     z = apple.T_world_obj[2, 3]
-    assert z > 0.3
+    assert z > 0.3 and abs(z - surf.T_world_surface[2, 3]) < 0.03
     body = apple.entity.find_component_by_type(__import__("sapien").physx.PhysxRigidDynamicComponent)
     assert np.linalg.norm(body.linear_velocity) < 0.05
     # taking it again is not a *new* interaction
@@ -200,6 +189,7 @@ def test_open_and_close_reveal_objects(tiny_world):
     assert obs["action_success"] and not k.part_is_open(part)
 
 
+@pytest.mark.slow
 def test_occlusion_shelf_hides_the_back_row_until_a_front_object_is_taken(shelf_world):
     shelf_world.reset(0)
     k = shelf_world.kitchen
