@@ -56,7 +56,9 @@ train:
   clip: 0.2
   max_grad_norm: 0.5
   anneal_lr: false
-  eval_every: 2560       # frames between evaluations (the original: every 2,560 steps)
+  eval_every: 30720      # frames between evaluations: the original's SB3 EvalCallback ran every 2,560
+                         # vectorised steps of 12 envs = 30,720 frames
+
   eval_episodes: 8
   eval_scenes: eval
   checkpoint_every: 1    # batches between checkpoints

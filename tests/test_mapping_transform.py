@@ -112,3 +112,38 @@ def test_bad_mapping_options():
         PanopticMapping({"voxel": 0.02})
     with pytest.raises(ValueError):
         PanopticMapping({"object_voxel_size": -1.0})
+
+
+def test_replay_records_a_checkpoint_episode(tmp_path):
+    from pathlib import Path
+
+    from imap.cli.replay import main, summarize_rrd
+    from imap.config import load_config
+    from imap.rl.trainer import RunPaths, Trainer, atomic_save
+
+    conf = Path(__file__).resolve().parents[1] / "conf" / "interact_nav.yaml"
+    cfg = load_config(conf, ["env.scenes=tiny_kitchen", "env.max_steps=12"])
+    ckpt = tmp_path / "ckpt.pt"
+    atomic_save(Trainer(cfg, RunPaths(tmp_path)).state(), ckpt)
+    out = tmp_path / "rec"
+    assert main(["--checkpoint", str(ckpt), "--scene", "tiny_kitchen", "--steps", "12", "--out", str(out),
+                 "--check"]) == 0
+    files = list(out.glob("*.rrd"))
+    assert len(files) == 1
+    summary = summarize_rrd(files[0])
+    assert summary["steps"] is not None and summary["steps"][1] >= 12
+    with pytest.raises(SystemExit, match="no such checkpoint"):
+        main(["--checkpoint", str(tmp_path / "missing.pt"), "--scene", "tiny_kitchen", "--check"])
+    with pytest.raises(SystemExit, match="unknown scene"):
+        main(["--checkpoint", "random", "--scene", "nowhere", "--check"])
+
+
+@pytest.mark.slow
+def test_parallel_env_maps_in_the_workers():
+    from torchrl.envs import ParallelEnv
+
+    env = ParallelEnv(2, _make, mp_start_method="spawn")
+    td = env.rollout(6)
+    assert td["next", MAP_OBSERVED_VOXELS].shape == (2, 6, 1)
+    assert (td["next", MAP_OBSERVED_VOXELS][:, 1:] >= td["next", MAP_OBSERVED_VOXELS][:, :-1]).all()
+    env.close()

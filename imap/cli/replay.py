@@ -169,6 +169,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("file", nargs="?", help="the .rrd recording to open")
     p.add_argument("--latest", action="store_true", help="open the newest .rrd under --runs-dir")
     p.add_argument("--runs-dir", default="runs", help="where --latest looks (recursively; default: runs)")
+    p.add_argument("--checkpoint", help="record a new episode with this training checkpoint's policy "
+                   "(or 'random'), then open it")
+    p.add_argument("--scene", default="kitchen_eval_00", help="scene of the recorded episode (default kitchen_eval_00)")
+    p.add_argument("--seed", type=int, default=0, help="episode seed of the recorded episode")
+    p.add_argument("--steps", type=int, default=None, help="episode length (default: the checkpoint's max_steps)")
+    p.add_argument("--out", default=None, help="where the new recording goes (default runs/replays/<scene>)")
     p.add_argument("--check", "--print-only", dest="check", action="store_true",
                    help="only load the file and print its entity paths and row counts (no viewer)")
     g = p.add_mutually_exclusive_group()
@@ -184,10 +190,20 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    if args.latest and args.file:
-        raise SystemExit("imap-replay: give either a file or --latest, not both")
-    if not args.latest and not args.file:
-        raise SystemExit("imap-replay: give a .rrd file or --latest (see imap-replay --help)")
+    if sum(map(bool, (args.latest, args.file, args.checkpoint))) != 1:
+        raise SystemExit("imap-replay: give exactly one of a .rrd file, --latest or --checkpoint (see imap-replay --help)")
+    if args.checkpoint:
+        from imap.rl.record import record_episode
+        from imap.sim.scenes import resolve_scenes
+
+        try:
+            resolve_scenes(args.scene)
+            out = Path(args.out or Path(args.runs_dir) / "replays" / args.scene)
+            ckpt = None if args.checkpoint == "random" else args.checkpoint
+            args.file = str(record_episode(ckpt, args.scene, out, seed=args.seed, steps=args.steps))
+        except (FileNotFoundError, ValueError) as err:
+            raise SystemExit(f"imap-replay: {err}") from None
+        print(f"imap-replay: recorded {args.file}", flush=True)
     try:
         path = find_latest(args.runs_dir) if args.latest else Path(args.file)
         if not path.is_file():

@@ -1,0 +1,53 @@
+"""Record a mapping episode of a trained policy (or of the random policy) as a Rerun file."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+from torchrl.envs import TransformedEnv
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+from imap.envs import KitchenEnv
+from imap.transforms import PanopticMapping, make_transforms
+
+
+def record_episode(checkpoint: str | Path | None, scene: str, out_dir: str | Path, seed: int = 0,
+                   steps: int | None = None, mesh_every: int = 10) -> Path:
+    """Run one episode on ``scene`` with the checkpoint's policy (``None``: uniformly random
+    actions), mapping every frame, and write ``<out_dir>/env0_ep0000.rrd``; returns its path."""
+    from omegaconf import OmegaConf
+
+    from imap.rl.trainer import build_modules
+
+    modules, cfg = None, None
+    if checkpoint is not None:
+        path = Path(checkpoint)
+        if not path.is_file():
+            raise FileNotFoundError(f"no such checkpoint: {path.resolve()}")
+        ckpt = torch.load(path, weights_only=False, map_location="cpu")
+        if "modules" not in ckpt or "config" not in ckpt:
+            raise ValueError(f"{path} is not an imap training checkpoint (no 'modules'/'config')")
+        cfg = OmegaConf.create(ckpt["config"])
+        modules = build_modules(cfg)
+        modules.load_state_dict(ckpt["modules"])
+        env_cfg = {k: v for k, v in OmegaConf.to_container(cfg.env).items() if k not in ("num_envs", "num_workers")}
+        reward = OmegaConf.to_container(cfg.reward)
+        map_cfg = {k: v for k, v in OmegaConf.to_container(cfg.mapping).items()
+                   if k not in ("enabled", "completeness_every")}
+    else:
+        env_cfg, reward, map_cfg = {}, {"alpha": 1.0, "beta": 0.2}, {}
+    env_cfg["scenes"] = scene
+    if steps is not None:
+        env_cfg["max_steps"] = int(steps)
+    out_dir = Path(out_dir)
+    mapping = PanopticMapping(map_cfg, record_dir=out_dir, mesh_every=mesh_every)
+    base = KitchenEnv(env_cfg, num_envs=1, seed=seed)
+    env = TransformedEnv(base, make_transforms(reward, observation=False, mapping=mapping))
+    try:
+        with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
+            env.rollout(base.cfg.max_steps, modules.policy if modules is not None else None, break_when_any_done=True)
+        paths = mapping.close_recordings()
+    finally:
+        env.close()
+    return paths[-1]
