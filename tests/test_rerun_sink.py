@@ -234,7 +234,7 @@ def test_replay_errors(tmp_path):
     (tmp_path / "junk.rrd").write_bytes(b"not a recording")
     with pytest.raises(SystemExit, match="not a readable Rerun recording"):
         main(["--check", str(tmp_path / "junk.rrd")])
-    with pytest.raises(SystemExit, match="give a .rrd file or --latest"):
+    with pytest.raises(SystemExit, match="give exactly one of a .rrd file, --latest or --checkpoint"):
         main([])
 
 

@@ -1,17 +1,15 @@
 """A short random-policy rollout on a config's env that writes observation images: a smoke test of
-the whole simulator stack (``imap-train ... --rollout`` or ``python -m imap.cli.rollout conf/x.yaml``)."""
+the whole simulator stack (``imap-train CONFIG --rollout``)."""
 
 from __future__ import annotations
 
-import argparse
-import sys
 import time
 from pathlib import Path
 
 import torch
 from tqdm import tqdm
 
-from imap.config import ConfigError, load_config, to_container
+from imap.config import to_container
 from imap.envs import KitchenEnv
 from imap.viz import observation_panels, save_grid
 
@@ -50,21 +48,3 @@ def rollout(cfg, out_dir: Path) -> Path:
           f"return {total_reward:.2f}, visited {int(td['visited_cells'])}/{int(td['reachable_cells'])} cells")
     env.close()
     return path
-
-
-def main(argv=None) -> None:
-    p = argparse.ArgumentParser(prog="imap-rollout", description=__doc__)
-    p.add_argument("config")
-    p.add_argument("overrides", nargs="*", help="dotted key=value overrides")
-    args = p.parse_args(argv)
-    try:
-        cfg = load_config(args.config, args.overrides)
-    except ConfigError as err:
-        sys.exit(f"imap: {err}")
-    out = Path(cfg.run_dir) / f"{cfg.name}__rollout"
-    out.mkdir(parents=True, exist_ok=True)
-    print(f"wrote {rollout(cfg, out)}")
-
-
-if __name__ == "__main__":
-    main()
