@@ -137,3 +137,13 @@ def test_gymnasium_registration_and_checker():
     obs, reward, terminated, truncated, info = env.step(0)
     assert isinstance(reward, float)
     env.close()
+
+
+def test_partitioned_scenes_cover_the_split_disjointly():
+    from imap.sim.scenes import TRAIN_SCENES
+
+    env = KitchenEnv({"scenes": "train"}, num_envs=4, partition_scenes=True)
+    shares = [w.scene_names for w in env.worlds]
+    assert sorted(sum(shares, [])) == sorted(TRAIN_SCENES)
+    assert all(not set(a) & set(b) for i, a in enumerate(shares) for b in shares[i + 1:])
+    env.close()

@@ -171,3 +171,19 @@ def test_short_training_beats_the_random_policy_on_position_coverage(tmp_path):
     random_pc = float(td[..., -1]["next", "position_coverage"].mean())
     env.close()
     assert trained > random_pc + 0.03, (trained, random_pc)
+
+
+def test_fast_advantages_match_torchrl_gae(tmp_path):
+    cfg = load_config(CONF / "interact_nav.yaml", TINY + ["env.max_steps=20"])  # episode ends inside the batch
+    tr = Trainer(cfg, RunPaths(tmp_path))
+    col = tr.make_collector(64)
+    batch = next(iter(col))
+    col.shutdown()
+    batch = batch.exclude(HIDDEN, ("next", HIDDEN)).reshape(-1, batch.shape[-1])
+    assert batch["next", "done"].any()
+    ref, ours = batch.clone(), batch.clone()
+    with torch.no_grad():
+        tr.gae(ref)
+    tr.advantages(ours)
+    torch.testing.assert_close(ours["advantage"], ref["advantage"], atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(ours["value_target"], ref["value_target"], atol=1e-5, rtol=1e-5)

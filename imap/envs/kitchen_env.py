@@ -88,6 +88,10 @@ class KitchenEnv(EnvBase):
         alpha / beta: weights of the default ``reward = alpha * new_interaction + beta * new_cell``.
         device: torch device of the outputs.
         seed: seed of the env's local generator (episode seeds are drawn from it).
+        partition_scenes: give each of the ``num_envs`` kitchens its own share of the scene list
+            (kitchen i draws from ``scenes[i::num_envs]``) instead of all of it, so that each one
+            cycles through few scenes and its scene cache (``scene_cache``) avoids rebuilds; the
+            batch as a whole still covers every scene.
         **overrides: fields of ``config`` to override.
 
     Examples:
@@ -102,7 +106,7 @@ class KitchenEnv(EnvBase):
 
     def __init__(self, config: WorldConfig | Mapping[str, Any] | None = None, num_envs: int | None = 1,
                  alpha: float = 1.0, beta: float = 0.2, device: str | torch.device = "cpu", seed: int | None = None,
-                 **overrides):
+                 partition_scenes: bool = False, **overrides):
         if num_envs is not None and (isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1):
             raise ValueError(f"num_envs must be a positive integer or None (unbatched), got {num_envs!r}")
         cfg = world_config(config, **overrides)
@@ -111,7 +115,13 @@ class KitchenEnv(EnvBase):
         self.n = num_envs or 1
         super().__init__(batch_size=torch.Size([self.n] if self.batched else []), device=device)
         self.alpha, self.beta = float(alpha), float(beta)
-        self.worlds = [KitchenWorld(cfg) for _ in range(self.n)]
+        from imap.sim.scenes import resolve_scenes
+
+        names = resolve_scenes(cfg.scenes)
+        if partition_scenes and len(names) >= self.n > 1:
+            self.worlds = [KitchenWorld(dataclasses.replace(cfg, scenes=names[i :: self.n])) for i in range(self.n)]
+        else:
+            self.worlds = [KitchenWorld(cfg) for _ in range(self.n)]
         self.actions = cfg.actions
         self._last: list[dict | None] = [None] * self.n
         self._rng = torch.Generator()

@@ -14,7 +14,7 @@ TRAINING_EXCLUDE = (keys.DEPTH, keys.INSTANCE, keys.T_WORLD_OBJ, keys.K, keys.T_
 
 
 def build_env(env_cfg: dict, reward_cfg: dict, num_envs: int, seed: int, masked_actions: bool = False,
-              mapping_cfg: dict | None = None, **overrides) -> TransformedEnv:
+              mapping_cfg: dict | None = None, partition_scenes: bool = False, **overrides) -> TransformedEnv:
     """A KitchenEnv with imap's training transforms (observation, [mapping,] reward, coverage,
     episode return). Mapping runs when ``mapping_cfg["enabled"]`` or the reward weights ``voxel_gain``."""
     from imap.transforms import PanopticMapping, make_transforms
@@ -27,7 +27,7 @@ def build_env(env_cfg: dict, reward_cfg: dict, num_envs: int, seed: int, masked_
     env_cfg = {k: v for k, v in env_cfg.items() if k not in ("num_envs", "num_workers")}
     env_cfg.update(overrides)
     base = KitchenEnv(env_cfg, num_envs=num_envs, alpha=reward_cfg.get("alpha", 1.0),
-                      beta=reward_cfg.get("beta", 0.2), seed=seed)
+                      beta=reward_cfg.get("beta", 0.2), seed=seed, partition_scenes=partition_scenes)
     # the policy builds its observation from rgb + affordance (PixelTrunk); large arrays that no
     # training step reads are dropped before they reach the collector
     return TransformedEnv(base, make_transforms(reward_cfg, masked_actions=masked_actions, mapping=mapping,
@@ -35,7 +35,7 @@ def build_env(env_cfg: dict, reward_cfg: dict, num_envs: int, seed: int, masked_
 
 
 def env_factory(env_cfg: dict, reward_cfg: dict, num_envs: int, seed: int, masked_actions: bool = False,
-                mapping_cfg: dict | None = None, **overrides):
+                mapping_cfg: dict | None = None, partition_scenes: bool = False, **overrides):
     """``partial(build_env, ...)``: picklable for collector workers."""
     return partial(build_env, dict(env_cfg), dict(reward_cfg), num_envs, seed, masked_actions,
-                   dict(mapping_cfg or {}), **overrides)
+                   dict(mapping_cfg or {}), partition_scenes, **overrides)

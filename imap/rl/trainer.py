@@ -33,7 +33,7 @@ from tqdm import tqdm
 
 from imap import keys
 from imap.config import to_container
-from imap.models.policy import HIDDEN, PolicyModules, make_policy
+from imap.models.policy import HIDDEN, VALUE as VALUE_KEY, PolicyModules, make_policy
 from imap.rl.envs import build_env, env_factory
 
 METRIC_FIELDS = ["frames", "batch", "time_s", "fps", "collect_fps", "update_fps", "loss_objective", "loss_critic",
@@ -149,11 +149,18 @@ class Trainer:
         base_seed = int(cfg.seed) * 100_003 + self.batches * 1_009
         masked = bool(cfg.model.masked_actions)
         map_cfg = to_container(cfg.mapping)
+        # each worker, and each kitchen in it, cycles through its own share of the scenes, so that
+        # scene caches hold them all (a rebuild costs ~0.2 s); together they cover every scene
+        from imap.sim.scenes import resolve_scenes
+
+        names = resolve_scenes(env_cfg["scenes"])
+        shares = [names[w::n_workers] if len(names) >= n_envs else names for w in range(n_workers)]
         if n_workers == 1:
-            return Collector(env_factory(env_cfg, reward_cfg, per, base_seed, masked, map_cfg), self.modules.policy,
+            return Collector(env_factory(env_cfg, reward_cfg, per, base_seed, masked, map_cfg, True, scenes=shares[0]),
+                             self.modules.policy,
                              frames_per_batch=frames_per_batch, total_frames=total_frames)
-        factories = [env_factory(env_cfg, reward_cfg, per, base_seed + 7919 * i, masked, map_cfg)
-                     for i in range(n_workers)]
+        factories = [env_factory(env_cfg, reward_cfg, per, base_seed + 7919 * i, masked, map_cfg, True,
+                                 scenes=shares[i]) for i in range(n_workers)]
         threads = torch.get_num_threads()
         # atomic: workers copy the weights on update_policy_weights_(), never read them mid-step
         collector = MultiSyncCollector(factories, self.modules.policy, frames_per_batch=frames_per_batch,
@@ -165,13 +172,41 @@ class Trainer:
         return collector
 
     # ------------------------------------------------------------------ update
+    @torch.no_grad()
+    def advantages(self, batch: TensorDict) -> None:
+        """GAE over ``batch`` (B, T), writing ``advantage``, ``value_target`` and ``state_value``.
+
+        Same result as TorchRL's ``GAE`` module (tested), with half the value passes: the value of
+        ``next`` observation t is the value of observation t + 1 unless the episode ended at t, so
+        only the last step and episode ends need a pass over their ``next`` observation.
+        """
+        from torchrl.objectives.value.functional import generalized_advantage_estimate
+
+        B, T = batch.shape
+        value = self.modules.value
+        v = value(batch.select(*value.in_keys).reshape(-1))[VALUE_KEY].reshape(B, T, 1)
+        nxt = batch.get("next")
+        done = nxt.get(keys.DONE)
+        terminated = nxt.get(keys.TERMINATED)
+        v_next = torch.empty_like(v)
+        v_next[:, :-1] = v[:, 1:]
+        need = done.squeeze(-1).clone()
+        need[:, -1] = True
+        if need.any():
+            sub = nxt[need].select(*value.in_keys)
+            v_next[need] = value(sub)[VALUE_KEY]
+        adv, target = generalized_advantage_estimate(float(self.cfg.train.gamma), float(self.cfg.train.lmbda), v, v_next,
+                                                     nxt.get(keys.REWARD), done, terminated, time_dim=-2)
+        batch.set("advantage", adv)
+        batch.set("value_target", target)
+        batch.set(VALUE_KEY, v)
+
     def update(self, batch: TensorDict) -> dict:
         t = self.cfg.train
         batch = batch.exclude(HIDDEN, ("next", HIDDEN))
         T = batch.shape[-1]
         batch = batch.reshape(-1, T)
-        with torch.no_grad():
-            self.gae(batch)
+        self.advantages(batch)
         data = batch.reshape(-1).exclude(HIDDEN, ("next", HIDDEN))  # GAE's value pass wrote "hidden": drop it
         n, mb = data.shape[0], int(t.minibatch)
         logs: dict[str, list[float]] = {}
