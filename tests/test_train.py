@@ -181,9 +181,12 @@ def test_fast_advantages_match_torchrl_gae(tmp_path):
     col.shutdown()
     batch = batch.exclude(HIDDEN, ("next", HIDDEN)).reshape(-1, batch.shape[-1])
     assert batch["next", "done"].any()
-    ref, ours = batch.clone(), batch.clone()
+    assert "state_value" in batch.keys()  # written during collection by collect_policy
+    ref, ours, fresh = batch.exclude("state_value"), batch.clone(), batch.exclude("state_value")
     with torch.no_grad():
         tr.gae(ref)
     tr.advantages(ours)
+    tr.advantages(fresh)  # without collected values it computes them
+    torch.testing.assert_close(fresh["advantage"], ref["advantage"], atol=1e-5, rtol=1e-5)
     torch.testing.assert_close(ours["advantage"], ref["advantage"], atol=1e-5, rtol=1e-5)
     torch.testing.assert_close(ours["value_target"], ref["value_target"], atol=1e-5, rtol=1e-5)

@@ -62,19 +62,24 @@ class NatureCNN(nn.Module):
 
 class PixelTrunk(nn.Module):
     """The trunk fed straight from the env's uint8 ``rgb`` and ``affordance``: it builds the
-    5-channel observation itself (exactly :class:`~imap.transforms.AffordanceObservation`'s
-    conversion: ``rgb / 255`` then the 0/1 masks), so rollouts store 4x fewer bytes than the
-    float observation."""
+    observation of :class:`~imap.transforms.AffordanceObservation` itself (``rgb / 255`` then the
+    0/1 masks, channel order rgb, masks; tested equal), so rollouts store 4x fewer bytes than the
+    float observation. The image is assembled channels-last in uint8 and converted to float in one
+    pass, which is the layout the conv stack wants."""
 
     def __init__(self, cnn: NatureCNN):
         super().__init__()
-        from imap.transforms.observation import AffordanceObservation
-
         self.cnn = cnn
-        self.to_observation = AffordanceObservation()
 
     def forward(self, rgb: torch.Tensor, affordance: torch.Tensor) -> torch.Tensor:
-        return self.cnn(self.to_observation._convert(rgb, affordance))
+        if rgb.shape[-3] != 3 or affordance.shape[:-3] != rgb.shape[:-3] or affordance.shape[-2:] != rgb.shape[-2:]:
+            raise ValueError(f"rgb must be (..., 3, H, W) and affordance (..., A, H, W) of the same H, W; got "
+                             f"{tuple(rgb.shape)} and {tuple(affordance.shape)}")
+        hwc = torch.cat([rgb.movedim(-3, -1), affordance.to(rgb.dtype).movedim(-3, -1)], dim=-1)
+        scale = torch.ones(hwc.shape[-1], dtype=torch.float32)
+        scale[:3] = 1.0 / 255.0
+        x = (hwc.to(torch.float32) * scale).movedim(-1, -3)  # (..., C, H, W) with channels-last strides
+        return self.cnn(x)
 
 
 def _head(hidden: int, width: int, out: int) -> nn.Module:
@@ -91,6 +96,8 @@ class PolicyModules:
         value_head: the critic head alone (reads ``hidden``), for the PPO loss.
         value: trunk + critic head, for advantage estimation.
         trunk, actor_head: the parts.
+        collect_policy: ``policy`` that also writes ``state_value`` from the same trunk pass, for
+            collection: advantage estimation then needs no second pass over the observations.
     """
 
     policy: ProbabilisticActor
@@ -98,6 +105,7 @@ class PolicyModules:
     value: TensorDictSequential
     trunk: TensorDictModule
     actor_head: TensorDictModule
+    collect_policy: ProbabilisticActor | None = None
 
     def parameters(self):
         """Every trainable parameter once."""
@@ -139,4 +147,6 @@ def make_policy(in_channels: int, image_hw: tuple[int, int], n_actions: int, mod
         dist_keys, dist_cls = [LOGITS], Categorical
     policy = ProbabilisticActor(TensorDictSequential(trunk, actor_head), in_keys=dist_keys, out_keys=[keys.ACTION],
                                 distribution_class=dist_cls, return_log_prob=True)
-    return PolicyModules(policy, value_head, TensorDictSequential(trunk, value_head), trunk, actor_head)
+    collect = ProbabilisticActor(TensorDictSequential(trunk, actor_head, value_head), in_keys=dist_keys,
+                                 out_keys=[keys.ACTION], distribution_class=dist_cls, return_log_prob=True)
+    return PolicyModules(policy, value_head, TensorDictSequential(trunk, value_head), trunk, actor_head, collect)
