@@ -16,7 +16,6 @@ from collections.abc import Sequence
 
 import numpy as np
 import sapien
-from sapien.wrapper.actor_builder import CollisionShapeRecord
 from sapien.wrapper.articulation_builder import ArticulationBuilder, LinkBuilder
 
 from imap.sim.geometry import shape_mesh
@@ -179,5 +178,5 @@ def visual_shape_ids(entity: sapien.Entity) -> list[int]:
     return [int(s.per_scene_id) for s in comp.render_shapes]
 
 
-__all__ = ["CollisionShapeRecord", "MeshActorBuilder", "MeshArticulationBuilder", "add_shapes", "build_body",
+__all__ = ["MeshActorBuilder", "MeshArticulationBuilder", "add_shapes", "build_body",
            "render_material", "visual_groups", "visual_shape_ids"]

@@ -119,6 +119,7 @@ class Kitchen:
         self._fixture_ids: dict[str, int] = {}
         self._fixture_surfaces: dict[tuple[str, str], int] = {}
         self._articulations = []
+        self._shape_surface: dict[int, int] = {}  # render-shape id -> surface index
         self._build_lights()
         for f in spec.fixtures:
             self._build_fixture(f)
@@ -198,8 +199,6 @@ class Kitchen:
 
     def _surface_shapes_of(self, links, entities, fname) -> None:
         """Remember which render shape ids show which surface (for the ``put`` affordance)."""
-        if not hasattr(self, "_shape_surface"):
-            self._shape_surface: dict[int, int] = {}
         for link, ent in zip(links, entities):
             ids = builder.visual_shape_ids(ent)
             visuals = builder.visual_groups(link.shapes)
@@ -229,8 +228,6 @@ class Kitchen:
             visuals = builder.visual_groups(model.shapes)
             for sid, s in zip(ids, visuals):
                 if s.surface is not None:
-                    if not hasattr(self, "_shape_surface"):
-                        self._shape_surface = {}
                     self._shape_surface[sid] = idx
         body = ent.find_component_by_type(sapien.physx.PhysxRigidDynamicComponent)
         body.set_linear_damping(0.5)
@@ -243,7 +240,7 @@ class Kitchen:
         for info in self.infos[1:]:
             self.shape_to_object[list(info.shape_ids)] = info.id
         self.shape_to_surface = np.full(max_sid + 1, -1, dtype=np.int32)
-        for sid, idx in getattr(self, "_shape_surface", {}).items():
+        for sid, idx in self._shape_surface.items():
             self.shape_to_surface[sid] = idx
         n = len(self.infos)
         self.pickupable = np.zeros(n, dtype=bool)
