@@ -190,3 +190,12 @@ def test_fast_advantages_match_torchrl_gae(tmp_path):
     torch.testing.assert_close(fresh["advantage"], ref["advantage"], atol=1e-5, rtol=1e-5)
     torch.testing.assert_close(ours["advantage"], ref["advantage"], atol=1e-5, rtol=1e-5)
     torch.testing.assert_close(ours["value_target"], ref["value_target"], atol=1e-5, rtol=1e-5)
+
+
+def test_rollout_mode_writes_images(tmp_path):
+    out = subprocess.run([sys.executable, "-m", "imap.cli.train", str(CONF / "interact_nav.yaml"), "--rollout",
+                          "env.scenes=tiny_kitchen", "rollout.steps=12", "rollout.image_every=4", f"run_dir={tmp_path}"],
+                         capture_output=True, text=True, cwd=ROOT)
+    assert out.returncode == 0, out.stderr[-1500:]
+    png = tmp_path / "interact_nav__rollout" / "rollout.png"
+    assert png.exists() and png.stat().st_size > 10_000

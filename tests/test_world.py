@@ -260,3 +260,17 @@ def test_ground_truth_tables(train_world):
     enclosed = sum(bool(k.surfaces[s].enclosed_by) for s in k.support)
     assert 1 <= enclosed < len(k.objects)
     assert k.grid.num_reachable >= 40
+
+
+def test_missing_vulkan_device_gives_one_clear_message():
+    import os
+    import subprocess
+    import sys
+
+    env = {**os.environ, "VK_ICD_FILENAMES": "/nonexistent.json", "VK_DRIVER_FILES": "/nonexistent.json"}
+    out = subprocess.run([sys.executable, "-c", "from imap.sim.render import ensure_renderer; ensure_renderer()"],
+                         capture_output=True, text=True, env=env)
+    assert out.returncode != 0
+    last = out.stderr.strip().splitlines()[-1]
+    assert last.startswith("imap.sim.render.RenderDeviceError") and "lavapipe" in last and "24.3" in last
+    assert "bookworm-backports" in last

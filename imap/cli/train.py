@@ -14,6 +14,7 @@ import sys
 from pathlib import Path
 
 from imap.config import ConfigError, load_config
+from imap.sim.render import RenderDeviceError
 
 
 def main(argv=None) -> None:
@@ -40,7 +41,7 @@ def main(argv=None) -> None:
         if cfg.resume:  # the run's saved config wins; explicit overrides (e.g. train.frames) still apply
             cfg = resume_config(cfg.resume, args.overrides, schema=Path(args.config).parent / "base.yaml")
         train(cfg, resume=cfg.resume, progress=not args.no_progress)
-    except (ValueError, FileNotFoundError, ConfigError) as err:
+    except (ValueError, FileNotFoundError, ConfigError, RenderDeviceError) as err:
         sys.exit(f"imap-train: {err}")
 
 
