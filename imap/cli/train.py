@@ -23,7 +23,7 @@ def main(argv=None) -> None:
     p.add_argument("overrides", nargs="*", help="dotted overrides, e.g. train.frames=200000 env.num_envs=4")
     p.add_argument("--rollout", action="store_true", help="only run a short random-policy rollout that writes images")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    args = p.parse_args(argv)
+    args = p.parse_intermixed_args(argv)  # flags may stand between the config and its overrides
     try:
         cfg = load_config(args.config, args.overrides)
     except ConfigError as err:
