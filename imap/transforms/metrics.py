@@ -5,9 +5,9 @@ from __future__ import annotations
 import torch
 from tensordict import TensorDictBase
 from torchrl.data import Bounded, Composite, TensorSpec
-from torchrl.envs.transforms import Transform
 
 from imap import keys
+from imap.transforms._base import StepTransform
 
 
 def _ratio(num: torch.Tensor, den: torch.Tensor) -> torch.Tensor:
@@ -15,7 +15,7 @@ def _ratio(num: torch.Tensor, den: torch.Tensor) -> torch.Tensor:
     return torch.where(den > 0, num / den.clamp_min(1.0), torch.zeros_like(num))
 
 
-class CoverageMetrics(Transform):
+class CoverageMetrics(StepTransform):
     """Add ``object_coverage`` (OC) and ``position_coverage`` (PC), float32 ``(..., 1)``, at reset and every step.
 
     * OC = ``interacted_objects / interactable_objects``: objects the agent successfully took (or
@@ -56,21 +56,9 @@ class CoverageMetrics(Transform):
         td.set(keys.POSITION_COVERAGE, _ratio(visited, reachable))
         return td
 
-    def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
-        return self._transform_td(next_tensordict, strict=True)
-
-    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
-        # the env returns every env's counters on reset (reset ones fresh, the others unchanged)
-        return self._transform_td(tensordict_reset, strict=False)
-
-    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        """Compute from the root counters, and from ``"next"`` if it holds them (offline data)."""
-        nxt = tensordict.get("next", None)
-        has_next = isinstance(nxt, TensorDictBase) and keys.VISITED_CELLS in nxt.keys()
-        self._transform_td(tensordict, strict=not has_next)
-        if has_next:
-            self._transform_td(nxt, strict=True)
-        return tensordict
+    @property
+    def probe_key(self):
+        return keys.VISITED_CELLS
 
     def transform_observation_spec(self, observation_spec: TensorSpec) -> TensorSpec:
         if not isinstance(observation_spec, Composite) or keys.VISITED_CELLS not in observation_spec.keys():

@@ -15,9 +15,9 @@ import torch.nn.functional as F
 from tensordict import TensorDictBase, unravel_key
 from tensordict.utils import NestedKey
 from torchrl.data import Bounded, Composite, TensorSpec
-from torchrl.envs.transforms import Transform
 
 from imap import keys
+from imap.transforms._base import StepTransform
 
 
 def _check_size(size) -> tuple[int, int] | None:
@@ -48,7 +48,7 @@ def _resize(x: torch.Tensor, size: tuple[int, int], mode: str) -> torch.Tensor:
     return out.reshape(*lead, *out.shape[-3:])
 
 
-class AffordanceObservation(Transform):
+class AffordanceObservation(StepTransform):
     """Concatenate ``rgb / 255`` and the 0/1 ``affordance`` masks into one float32 image.
 
     Output ``out_key`` is float32 ``(..., 3 + A, h, w)``: channels 0-2 are RGB in [0, 1], channels
@@ -127,23 +127,6 @@ class AffordanceObservation(Transform):
         if self.del_keys:
             td.exclude(*(k for k in self.in_keys if k != self.out_keys[0]), inplace=True)
         return td
-
-    # ------------------------------------------------------------------ TorchRL hooks
-    def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
-        return self._transform_td(next_tensordict, strict=True)
-
-    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
-        # the reset observation needs the image too (the base Transform._reset does nothing)
-        return self._transform_td(tensordict_reset, strict=False)
-
-    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        """Convert ``tensordict`` (and its ``"next"`` sub-tensordict if it has one) without an env."""
-        nxt = tensordict.get("next", None)
-        has_next = isinstance(nxt, TensorDictBase) and self.in_keys[0] in nxt.keys(True)
-        self._transform_td(tensordict, strict=not has_next)
-        if has_next:
-            self._transform_td(nxt, strict=True)
-        return tensordict
 
     def transform_observation_spec(self, observation_spec: TensorSpec) -> TensorSpec:
         rgb_key, aff_key = self.in_keys

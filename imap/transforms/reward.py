@@ -8,9 +8,9 @@ import warnings
 import torch
 from tensordict import TensorDictBase, unravel_key
 from tensordict.utils import NestedKey
-from torchrl.envs.transforms import Transform
 
 from imap import keys
+from imap.transforms._base import StepTransform
 
 
 def _finite(name: str, value) -> float:
@@ -19,7 +19,7 @@ def _finite(name: str, value) -> float:
     return float(value)
 
 
-class InteractionNavigationReward(Transform):
+class InteractionNavigationReward(StepTransform):
     """Write ``reward = alpha * new_interaction + beta * new_cell (+ voxel_gain * next[voxel_key])``.
 
     ``new_interaction`` counts objects interacted with for the first time this episode (R_int),
@@ -75,17 +75,11 @@ class InteractionNavigationReward(Transform):
         td.set(keys.REWARD, reward)
         return td
 
-    def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
-        return self._transform_td(next_tensordict, strict=True)
+    compute_on_reset = False  # no reward at reset
 
-    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        """Relabel offline data: the root, and ``"next"`` if it holds the components (replay buffers)."""
-        nxt = tensordict.get("next", None)
-        has_next = isinstance(nxt, TensorDictBase) and keys.NEW_CELL in nxt.keys()
-        self._transform_td(tensordict, strict=not has_next)
-        if has_next:
-            self._transform_td(nxt, strict=True)
-        return tensordict
+    @property
+    def probe_key(self):
+        return keys.NEW_CELL
 
     def __repr__(self) -> str:
         return (f"{type(self).__name__}(alpha={self.alpha}, beta={self.beta}, voxel_gain={self.voxel_gain}, "
