@@ -183,8 +183,12 @@ def test_fast_advantages_match_torchrl_gae(tmp_path):
     assert batch["next", "done"].any()
     assert "state_value" in batch.keys()  # written during collection by collect_policy
     ref, ours, fresh = batch.exclude("state_value"), batch.clone(), batch.exclude("state_value")
+    from torchrl.objectives.value import GAE
+
+    gae = GAE(gamma=float(cfg.train.gamma), lmbda=float(cfg.train.lmbda), value_network=tr.modules.value,
+              average_gae=False, deactivate_vmap=True)
     with torch.no_grad():
-        tr.gae(ref)
+        gae(ref)
     tr.advantages(ours)
     tr.advantages(fresh)  # without collected values it computes them
     torch.testing.assert_close(fresh["advantage"], ref["advantage"], atol=1e-5, rtol=1e-5)

@@ -9,17 +9,15 @@ from pathlib import Path
 import torch
 from tqdm import tqdm
 
-from imap.config import to_container
 from imap.envs import KitchenEnv
 from imap.viz import observation_panels, save_grid
 
 
 def env_from_config(cfg, num_envs: int | None = 1, **kw) -> KitchenEnv:
     """The KitchenEnv described by the ``env`` section of a loaded config."""
-    env_cfg = to_container(cfg.env)
-    env_cfg.pop("num_envs", None)
-    env_cfg.pop("num_workers", None)
-    return KitchenEnv(env_cfg, num_envs=num_envs, alpha=cfg.reward.alpha, beta=cfg.reward.beta, seed=cfg.seed, **kw)
+    from imap.rl.envs import world_options
+
+    return KitchenEnv(world_options(cfg.env), num_envs=num_envs, alpha=cfg.reward.alpha, beta=cfg.reward.beta, seed=cfg.seed, **kw)
 
 
 def rollout(cfg, out_dir: Path) -> Path:

@@ -11,6 +11,15 @@ from imap import keys
 from imap.envs import KitchenEnv
 
 TRAINING_EXCLUDE = (keys.DEPTH, keys.INSTANCE, keys.T_WORLD_OBJ, keys.K, keys.T_WORLD_CAM)
+_LAYOUT_KEYS = ("num_envs", "num_workers")  # how envs are spread, not how one behaves
+
+
+def world_options(env_cfg) -> dict:
+    """The ``env`` config section as ``WorldConfig`` options (without ``num_envs``/``num_workers``)."""
+    from omegaconf import DictConfig, OmegaConf
+
+    items = OmegaConf.to_container(env_cfg, resolve=True) if isinstance(env_cfg, DictConfig) else dict(env_cfg)
+    return {k: v for k, v in items.items() if k not in _LAYOUT_KEYS}
 
 
 def build_env(env_cfg: dict, reward_cfg: dict, num_envs: int, seed: int, masked_actions: bool = False,
@@ -24,8 +33,7 @@ def build_env(env_cfg: dict, reward_cfg: dict, num_envs: int, seed: int, masked_
     completeness_every = int(mapping_cfg.pop("completeness_every", 0))
     mapping = PanopticMapping(mapping_cfg, completeness_every=completeness_every) if enabled else None
 
-    env_cfg = {k: v for k, v in env_cfg.items() if k not in ("num_envs", "num_workers")}
-    env_cfg.update(overrides)
+    env_cfg = {**world_options(env_cfg), **overrides}
     base = KitchenEnv(env_cfg, num_envs=num_envs, alpha=reward_cfg.get("alpha", 1.0),
                       beta=reward_cfg.get("beta", 0.2), seed=seed, partition_scenes=partition_scenes)
     # the policy builds its observation from rgb + affordance (PixelTrunk); large arrays that no

@@ -18,6 +18,7 @@ def record_episode(checkpoint: str | Path | None, scene: str, out_dir: str | Pat
     actions), mapping every frame, and write ``<out_dir>/env0_ep0000.rrd``; returns its path."""
     from omegaconf import OmegaConf
 
+    from imap.rl.envs import world_options
     from imap.rl.trainer import build_modules
 
     modules, cfg = None, None
@@ -31,7 +32,7 @@ def record_episode(checkpoint: str | Path | None, scene: str, out_dir: str | Pat
         cfg = OmegaConf.create(ckpt["config"])
         modules = build_modules(cfg)
         modules.load_state_dict(ckpt["modules"])
-        env_cfg = {k: v for k, v in OmegaConf.to_container(cfg.env).items() if k not in ("num_envs", "num_workers")}
+        env_cfg = world_options(cfg.env)
         reward = OmegaConf.to_container(cfg.reward)
         map_cfg = {k: v for k, v in OmegaConf.to_container(cfg.mapping).items()
                    if k not in ("enabled", "completeness_every")}

@@ -28,13 +28,12 @@ from torchrl.collectors import Collector, MultiSyncCollector
 from torchrl.weight_update import SharedMemWeightSyncScheme
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.objectives import ClipPPOLoss
-from torchrl.objectives.value import GAE
 from tqdm import tqdm
 
 from imap import keys
 from imap.config import to_container
 from imap.models.policy import HIDDEN, VALUE as VALUE_KEY, PolicyModules, make_policy
-from imap.rl.envs import build_env, env_factory
+from imap.rl.envs import build_env, env_factory, world_options
 
 METRIC_FIELDS = ["frames", "batch", "time_s", "fps", "collect_fps", "update_fps", "loss_objective", "loss_critic",
                  "loss_entropy", "entropy", "kl_approx", "clip_fraction", "explained_variance", "lr",
@@ -94,8 +93,7 @@ def _obs_shape(cfg) -> tuple[int, tuple[int, int], int]:
     from imap.sim.world import WorldConfig
     from imap.envs.kitchen_env import world_config
 
-    env_cfg = {k: v for k, v in to_container(cfg.env).items() if k not in ("num_envs", "num_workers")}
-    wc: WorldConfig = world_config(env_cfg)
+    wc: WorldConfig = world_config(world_options(cfg.env))
     return 3 + len(wc.affordances), (wc.camera.height, wc.camera.width), len(wc.actions)
 
 
@@ -115,8 +113,6 @@ class Trainer:
         self.loss = ClipPPOLoss(self.modules.policy, self.modules.value_head, clip_epsilon=float(t.clip),
                                 entropy_bonus=True, entropy_coeff=float(t.entropy_coef),
                                 critic_coeff=float(t.critic_coef), loss_critic_type="l2", normalize_advantage=True)
-        self.gae = GAE(gamma=float(t.gamma), lmbda=float(t.lmbda), value_network=self.modules.value,
-                       average_gae=False, deactivate_vmap=True)
         # fused: one kernel for all 1.2M parameters (the per-tensor loop cost ~9 % of an update)
         self.optim = torch.optim.Adam(self.modules.parameters(), lr=float(t.lr), eps=1e-5, fused=True)
         self.frames, self.batches = 0, 0
@@ -213,7 +209,7 @@ class Trainer:
         T = batch.shape[-1]
         batch = batch.reshape(-1, T)
         self.advantages(batch)
-        data = batch.reshape(-1).exclude(HIDDEN, ("next", HIDDEN))  # GAE's value pass wrote "hidden": drop it
+        data = batch.reshape(-1)
         n, mb = data.shape[0], int(t.minibatch)
         logs: dict[str, list[float]] = {}
         gen = torch.Generator().manual_seed(int(self.cfg.seed) * 31 + self.batches)

@@ -116,7 +116,6 @@ class Kitchen:
         self.surfaces: list[SurfaceInfo] = []
         self.parts: list[PartState] = []
         self.objects: list[ObjectInfo] = []  # movable objects, in spec order
-        self._fixture_ids: dict[str, int] = {}
         self._fixture_surfaces: dict[tuple[str, str], int] = {}
         self._articulations = []
         self._shape_surface: dict[int, int] = {}  # render-shape id -> surface index
@@ -188,7 +187,6 @@ class Kitchen:
                 joint.set_drive_target(link.closed_q)
                 self.infos[oid].index = len(self.parts)
                 self.parts.append(PartState(oid, art, k, link.closed_q, link.open_q))
-        self._fixture_ids[f.name] = ids[0]
         # receptacle surfaces: the visual shape with a matching ``surface`` name renders each one
         for s in f.surfaces:
             idx = len(self.surfaces)
@@ -365,8 +363,7 @@ class Kitchen:
         placed: dict[int, list[tuple[float, float, float]]] = {}
         fixed = {p.index: p for p in self.spec.fixed_placements}
         fixture_surfaces = [s for s in self.surfaces if not s.on_object]
-        order = np.arange(len(self.objects))
-        for oi in order:
+        for oi in range(len(self.objects)):
             model = self.spec.objects[oi]
             if oi in fixed:
                 fp = fixed[oi]

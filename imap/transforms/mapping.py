@@ -178,7 +178,6 @@ class PanopticMapping(Transform):
         return self._map(next_tensordict)
 
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
-        base = self._base()
         n = max(1, int(np.prod(tensordict_reset.batch_size)))
         self._ensure(n)
         mask = None
@@ -187,7 +186,6 @@ class PanopticMapping(Transform):
         for i in range(n):
             if mask is None or mask[i]:
                 self._start_episode(i)
-        del base
         return self._map(tensordict_reset)
 
     def transform_observation_spec(self, observation_spec: Composite) -> Composite:
