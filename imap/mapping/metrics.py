@@ -78,7 +78,8 @@ def accuracy(reconstructed_points: np.ndarray, V: np.ndarray, F: np.ndarray, thr
     return float(np.mean(distance_to_mesh(reconstructed_points, V, F) < threshold))
 
 
-def _to_object(points: np.ndarray, T_world_submap: np.ndarray, T_world_obj: np.ndarray) -> np.ndarray:
+def to_object_frame(points: np.ndarray, T_world_submap: np.ndarray, T_world_obj: np.ndarray) -> np.ndarray:
+    """Submap-frame points in the frame of the object at its pose ``T_world_obj``."""
     T = np.linalg.inv(T_world_obj) @ T_world_submap
     return np.asarray(points, np.float64) @ T[:3, :3].T + T[:3, 3]
 
@@ -114,8 +115,8 @@ def evaluate_object(
     if sm is None:
         return {"completeness": 0.0, "accuracy": 0.0, "observed_voxels": 0, "surface_points": 0}
     thr = sm.voxel_size if threshold is None else float(threshold)
-    observed = _to_object(sm.observed_points(), sm.T_world_submap, T_world_obj)
-    surface = _to_object(sm.surface_points(mapper.config.mesh_weight_threshold), sm.T_world_submap, T_world_obj)
+    observed = to_object_frame(sm.observed_points(), sm.T_world_submap, T_world_obj)
+    surface = to_object_frame(sm.surface_points(mapper.config.mesh_weight_threshold), sm.T_world_submap, T_world_obj)
     gt = sample_mesh_points(V, F, n_samples, seed)
     return {
         "completeness": completeness(gt, observed, thr),

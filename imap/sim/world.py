@@ -162,6 +162,12 @@ class KitchenWorld:
     def kitchen(self) -> Kitchen:
         return self.built.kitchen
 
+    @property
+    def targets(self) -> dict:
+        """What ``take``/``open``/``close`` would act on now (object ids, 0 = nothing) and where ``put``
+        would place the held object (``(surface index, T_world_obj)`` or ``None``)."""
+        return dict(self._targets)
+
     # ------------------------------------------------------------------ episode
     def reset(self, seed: int) -> dict:
         """Start an episode from ``seed``: same seed → same scene, placement, start and images."""

@@ -1,0 +1,115 @@
+"""``imap-eval PROTOCOL [options]``: compare exploration policies on the paper's protocols.
+
+Protocols (defaults are the paper's budgets):
+    coverage   OC and PC per step: 5 evaluation scenes x 10 episodes x 1024 steps (Figure 4)
+    voxels     observed voxels / completeness of the objects: eval scenes x 2 episodes x 400 steps,
+               every episode's map as a Rerun recording (Figures 5 and 6)
+    occlusion  hidden objects behind occluders on a shelf (occlusion_shelf), 5 episodes x 400 steps (Figure 7)
+
+Policies: random, frontier (scripted explorer with greedy take/put), a shipped checkpoint name
+(imap/checkpoints/*.pt: interact_nav, nav, interact, ...), a checkpoint file or a training run directory.
+
+Examples:
+    imap-eval coverage
+    imap-eval coverage --policies random frontier interact_nav --episodes 2 --steps 400 --workers 2
+    imap-eval voxels --policies interact_nav nav --categories Apple Mug Bowl
+    imap-eval occlusion --policies frontier nav runs/interact_nav__0__20261213-192309
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+
+def default_policies() -> list[str]:
+    from imap.eval.policies import BUILTINS, shipped_checkpoints
+
+    return list(BUILTINS) + list(shipped_checkpoints())
+
+
+def main(argv=None) -> None:
+    from imap.eval.protocols import DEFAULTS, PROTOCOLS
+
+    p = argparse.ArgumentParser(prog="imap-eval", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("protocol", help=f"one of {', '.join(PROTOCOLS)}")
+    p.add_argument("--policies", nargs="+", default=None,
+                   help="policies to compare (default: random, frontier and every shipped checkpoint)")
+    p.add_argument("--seed", type=int, default=0, help="evaluation seed: fixes the episodes and action sampling")
+    p.add_argument("--scenes", nargs="+", default=None, help="scenes or splits (default: the protocol's)")
+    p.add_argument("--episodes", type=int, default=None, help="episodes per scene (default: the protocol's)")
+    p.add_argument("--steps", type=int, default=None, help="steps per episode (default: the protocol's)")
+    p.add_argument("--workers", type=int, default=1, help="processes to run (policy, scene) jobs in")
+    p.add_argument("--out", default=None, help="output directory (default: runs/eval/<protocol>__<seed>__<time>)")
+    p.add_argument("--categories", nargs="+", default=[], help="voxels: only these object categories")
+    p.add_argument("--completeness-every", type=int, default=None,
+                   help="voxels/occlusion: steps between completeness evaluations")
+    p.add_argument("--no-record", action="store_true", help="voxels/occlusion: no Rerun recordings")
+    p.add_argument("--open-close", action="store_true", help="give the built-in baselines open/close actions")
+    p.add_argument("--deterministic", action="store_true", help="checkpoints act by argmax instead of sampling")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    args = p.parse_args(argv)
+    try:
+        summary, out = _run(args, DEFAULTS, PROTOCOLS)
+    except (ValueError, FileNotFoundError, KeyError) as err:
+        sys.exit(f"imap-eval: {err}")
+    print(_table(summary))
+    print(f"wrote {out}/ (summary.json, *.csv, *.png)")
+
+
+def _run(args, DEFAULTS, PROTOCOLS):
+    from imap.eval.policies import resolve_policies
+    from imap.eval.protocols import EvalSettings, run_protocol
+    from imap.sim.render import RenderDeviceError
+    from imap.sim.scenes import resolve_scenes
+
+    if args.protocol not in PROTOCOLS:
+        raise ValueError(f"unknown protocol {args.protocol!r}; choose one of {', '.join(PROTOCOLS)}")
+    d = DEFAULTS[args.protocol]
+    for name in ("episodes", "steps", "workers"):
+        v = getattr(args, name)
+        if v is not None and v < 1:
+            raise ValueError(f"--{name} must be >= 1, got {v}")
+    if args.completeness_every is not None and args.completeness_every < 0:
+        raise ValueError(f"--completeness-every must be >= 0, got {args.completeness_every}")
+    scenes = resolve_scenes(args.scenes or d["scenes"])
+    policies = resolve_policies(args.policies or default_policies(), args.open_close, args.deterministic)
+    out = Path(args.out) if args.out else Path("runs") / "eval" / (
+        f"{args.protocol}__{args.seed}__{time.strftime('%Y%m%d-%H%M%S')}")
+    s = EvalSettings(args.protocol, policies, out, seed=args.seed, scenes=scenes,
+                     episodes=args.episodes or d["episodes"], steps=args.steps or d["steps"], workers=args.workers,
+                     completeness_every=(args.completeness_every if args.completeness_every is not None
+                                         else d.get("completeness_every", 0)),
+                     record=not args.no_record, categories=list(args.categories), progress=not args.no_progress)
+    try:
+        return run_protocol(s), out
+    except RenderDeviceError as err:
+        raise ValueError(str(err)) from None
+
+
+def _fmt(st: dict) -> str:
+    return f"{st['mean']:.3f} ± {st['std']:.3f}"
+
+
+def _table(summary: dict) -> str:
+    """The headline numbers, one line per policy."""
+    rows = []
+    for label, s in summary["policies"].items():
+        if summary["protocol"] == "coverage":
+            T = summary["steps"]
+            cells = [f"OC@{T} {_fmt(s[f'OC@{T}'])}", f"PC@{T} {_fmt(s[f'PC@{T}'])}"]
+        elif summary["protocol"] == "voxels":
+            cells = [f"voxels {_fmt(s['observed_voxels_final'])}", f"completeness {_fmt(s['completeness_final'])}"]
+        else:
+            cells = [f"hidden voxels {_fmt(s['hidden_observed_voxels_final'])}",
+                     f"hidden seen in {s['episodes_with_a_hidden_object_seen']:.0%} of episodes",
+                     f"shelf completeness {_fmt(s['shelf_completeness_final'])}"]
+        rows.append(f"  {label:<24} " + "   ".join(cells))
+    return f"{summary['protocol']} ({summary['wall_s']} s):\n" + "\n".join(rows)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,338 @@
+"""The policies ``imap-eval`` compares: built-in baselines and trained checkpoints.
+
+A :class:`PolicySpec` is a small picklable description (what a worker process receives); a worker
+turns it into an :class:`EvalPolicy` bound to its env with :func:`build_policy`. Every policy acts on
+a batch of envs with its own ``torch.Generator`` / ``numpy`` generator, so an evaluation is
+reproducible from its seed and independent of the global RNGs.
+
+Built-ins:
+
+* ``random``: uniformly random actions over the env's whole action set (the paper's baseline).
+* ``frontier``: a scripted, non-learned explorer. It walks (shortest path on the navigation grid,
+  4-connected, breadth-first) to the nearest grid cell it has not visited yet — the frontier of its
+  visited region — looks down at counter height, and on entering a cell next to furniture turns
+  to face it (unless a neighbouring cell already looked that way); it takes an object whenever
+  ``take`` can succeed (the env's ``action_mask``) on an object it has not taken before, puts the
+  held object down whenever ``put`` can succeed, and opens doors/drawers whenever ``open`` can
+  (with open/close enabled). It uses privileged knowledge a learned agent does not have: the
+  floor plan (reachable cells), its exact grid pose and which object ``take`` would pick.
+
+Checkpoints: a training checkpoint (``runs/<run>/checkpoints/best.pt`` or ``latest.pt``), a run
+directory (its ``best.pt``, else ``latest.pt``), an exported policy file, or the name of a policy
+shipped in ``imap/checkpoints/`` (``interact_nav``, ``nav``, ...). Actions are sampled from the
+policy's distribution (``deterministic=True``: its argmax), masked by ``action_mask`` when the
+policy was trained with masked actions.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from imap import keys
+
+BUILTINS = ("random", "frontier")
+CHECKPOINT_DIR = Path(__file__).resolve().parent.parent / "checkpoints"
+
+
+# --------------------------------------------------------------------------- specs
+@dataclass(frozen=True)
+class PolicySpec:
+    """What to evaluate (picklable).
+
+    Attributes:
+        label: name in tables and plots.
+        kind: ``"random"``, ``"frontier"`` or ``"checkpoint"``.
+        path: the checkpoint file (``kind == "checkpoint"``).
+        env: the env options the policy acts in (``WorldConfig`` fields; a checkpoint's own
+            training options, e.g. ``interaction: false`` for the navigation-only policy).
+        deterministic: take the argmax action instead of sampling (checkpoints only).
+        meta: what is known about a checkpoint (config name, frames trained).
+    """
+
+    label: str
+    kind: str
+    path: str | None = None
+    env: dict = field(default_factory=dict)
+    deterministic: bool = False
+    meta: dict = field(default_factory=dict)
+
+
+def shipped_checkpoints() -> dict[str, Path]:
+    """The policies shipped with imap: ``{name: path}`` of ``imap/checkpoints/*.pt``."""
+    return {p.stem: p for p in sorted(CHECKPOINT_DIR.glob("*.pt"))}
+
+
+def _checkpoint_file(spec: str) -> Path:
+    shipped = shipped_checkpoints()
+    if spec in shipped:
+        return shipped[spec]
+    p = Path(spec)
+    if p.is_dir():
+        for cand in (p / "checkpoints" / "best.pt", p / "checkpoints" / "latest.pt", p / "best.pt", p / "latest.pt"):
+            if cand.is_file():
+                return cand
+        raise FileNotFoundError(f"run directory {p} has no checkpoints/best.pt or checkpoints/latest.pt")
+    if p.is_file():
+        return p
+    raise FileNotFoundError(
+        f"unknown policy {spec!r}: not a built-in ({', '.join(BUILTINS)}), not a shipped checkpoint "
+        f"({', '.join(shipped) or 'none in ' + str(CHECKPOINT_DIR)}), and no such file or run directory")
+
+
+def load_checkpoint(path: str | Path) -> dict:
+    """Load a training checkpoint or an exported policy; checks it has ``modules`` and ``config``."""
+    path = Path(path)
+    try:
+        ckpt = torch.load(path, weights_only=False, map_location="cpu")
+    except Exception as err:  # a truncated or foreign file
+        raise ValueError(f"{path} is not a readable PyTorch checkpoint ({type(err).__name__}: {err})") from None
+    if not isinstance(ckpt, dict) or "modules" not in ckpt or "config" not in ckpt:
+        raise ValueError(f"{path} is not an imap policy checkpoint (it needs 'modules' and 'config' entries)")
+    return ckpt
+
+
+def policy_env_options(config: dict) -> dict:
+    """The env options a checkpoint was trained with, minus where and how long it runs."""
+    from imap.rl.envs import world_options
+
+    opts = world_options(config["env"])
+    for k in ("scenes", "max_steps"):
+        opts.pop(k, None)
+    return opts
+
+
+def resolve_policy(spec: str, open_close: bool = False, deterministic: bool = False) -> PolicySpec:
+    """A :class:`PolicySpec` from a command-line name (see the module docstring).
+
+    ``open_close`` gives the built-in baselines the open/close actions; a checkpoint always acts
+    with the actions it was trained with. Raises ``FileNotFoundError``/``ValueError`` with the
+    accepted forms.
+    """
+    if spec in BUILTINS:
+        return PolicySpec(spec, spec, env={"interaction": True, "open_close": bool(open_close)})
+    path = _checkpoint_file(spec)
+    ckpt = load_checkpoint(path)
+    cfg = ckpt["config"]
+    label = spec if spec in shipped_checkpoints() else str(cfg.get("name", path.stem))
+    meta = {"config": cfg.get("name"), "frames": int(ckpt.get("frames", 0)), "file": str(path),
+            **dict(ckpt.get("meta", {}))}
+    return PolicySpec(label, "checkpoint", str(path), policy_env_options(cfg), deterministic, meta)
+
+
+def resolve_policies(specs, open_close: bool = False, deterministic: bool = False) -> list[PolicySpec]:
+    """Resolve several names; labels are made unique (``name``, ``name#2``, ...)."""
+    out, seen = [], {}
+    for s in specs:
+        p = resolve_policy(str(s), open_close, deterministic)
+        n = seen.get(p.label, 0) + 1
+        seen[p.label] = n
+        if n > 1:
+            p = PolicySpec(f"{p.label}#{n}", p.kind, p.path, p.env, p.deterministic, p.meta)
+        out.append(p)
+    return out
+
+
+# --------------------------------------------------------------------------- policies
+class EvalPolicy:
+    """A policy over a batched :class:`~imap.envs.KitchenEnv` (possibly inside a ``TransformedEnv``)."""
+
+    def __init__(self, env, seed: int):
+        self.env = env
+        self.base = env.base_env if hasattr(env, "base_env") else env
+        self.n = self.base.n
+        self.actions = tuple(self.base.actions)
+
+    def reset(self) -> None:
+        """Called after ``env.reset()``: a new episode in every env."""
+
+    def act(self, td) -> torch.Tensor:
+        """Actions ``(n,)`` int64 for the observation TensorDict ``td`` (batch ``[n]``)."""
+        raise NotImplementedError
+
+
+class RandomPolicy(EvalPolicy):
+    """Uniform over all actions, from a local generator."""
+
+    def __init__(self, env, seed: int):
+        super().__init__(env, seed)
+        self.gen = torch.Generator().manual_seed(int(seed))
+
+    def act(self, td) -> torch.Tensor:
+        return torch.randint(0, len(self.actions), (self.n,), generator=self.gen, dtype=torch.int64)
+
+
+class CheckpointPolicy(EvalPolicy):
+    """A trained actor: trunk + actor head → logits; sampled with a local generator (or argmax)."""
+
+    def __init__(self, env, seed: int, path: str | Path, deterministic: bool = False):
+        super().__init__(env, seed)
+        from omegaconf import OmegaConf
+
+        from imap.rl.trainer import build_modules
+
+        ckpt = load_checkpoint(path)
+        cfg = OmegaConf.create(ckpt["config"])
+        self.modules = build_modules(cfg)
+        self.modules.load_state_dict(ckpt["modules"])
+        n_out = self.modules.actor_head.module[-1].out_features
+        if n_out != len(self.actions):
+            raise ValueError(f"{path}: the policy has {n_out} actions but the env has {len(self.actions)} "
+                             f"({', '.join(self.actions)}); evaluate it with the env options it was trained with")
+        self.masked = bool(cfg.model.masked_actions)
+        self.deterministic = bool(deterministic)
+        self.gen = torch.Generator().manual_seed(int(seed))
+
+    @torch.no_grad()
+    def act(self, td) -> torch.Tensor:
+        from imap.models.policy import LOGITS
+
+        sub = td.select(keys.RGB, keys.AFFORDANCE).clone(False)
+        logits = self.modules.actor_head(self.modules.trunk(sub)).get(LOGITS)
+        if self.masked:
+            logits = logits.masked_fill(~td.get(keys.ACTION_MASK), float("-inf"))
+        if self.deterministic:
+            return logits.argmax(-1)
+        probs = torch.softmax(logits, -1)
+        return torch.multinomial(probs, 1, generator=self.gen).squeeze(-1)
+
+
+_HEADINGS = ((1, 0), (0, 1), (-1, 0), (0, -1))  # grid steps along yaw 0, 90, 180, 270 degrees
+
+
+class _FrontierState:
+    """Per-env memory of :class:`FrontierPolicy`."""
+
+    def __init__(self, free: np.ndarray):
+        self.blocked = ~free  # the floor plan, plus edges found blocked by failed moves
+        self.visited = np.zeros_like(free)
+        self.path: list[tuple[int, int]] = []
+        self.looks: list[int] = []  # headings (0..3) still to face in the current cell
+        self.looked: set = set()  # (cell, heading) views taken
+        self.last_cell: tuple[int, int] | None = None
+        self.failed_moves = 0
+
+
+class FrontierPolicy(EvalPolicy):
+    """Scripted frontier exploration with greedy interaction (see the module docstring)."""
+
+    SCAN_PITCH_DEG = 30.0  # looks down at counter height while exploring
+
+    def __init__(self, env, seed: int):
+        super().__init__(env, seed)
+        cfg = self.base.cfg
+        if abs(90.0 / cfg.rotate_deg - round(90.0 / cfg.rotate_deg)) > 1e-9:
+            raise ValueError(f"the frontier policy needs rotate_deg to divide 90 degrees, got {cfg.rotate_deg}")
+        if abs(cfg.move_step - 0.25) > 1e-9:
+            raise ValueError(f"the frontier policy moves cell by cell: it needs move_step = 0.25 (the grid cell), "
+                             f"got {cfg.move_step}")
+        self.quarter = int(round(90.0 / cfg.rotate_deg))
+        self.n_yaw = 4 * self.quarter
+        self.scan_pitch = int(round(self.SCAN_PITCH_DEG / cfg.look_deg))
+        self.a = {name: i for i, name in enumerate(self.actions)}
+        self.rng = np.random.default_rng(int(seed))
+        self.state: list[_FrontierState] = []
+
+    def reset(self) -> None:
+        self.state = [_FrontierState(w.kitchen.grid.reachable.copy()) for w in self.base.worlds]
+
+    def act(self, td) -> torch.Tensor:
+        mask = td.get(keys.ACTION_MASK).numpy()
+        held = td.get(keys.HELD_OBJECT).reshape(-1).numpy()
+        out = np.empty(self.n, dtype=np.int64)
+        for i, world in enumerate(self.base.worlds):
+            out[i] = self._act_one(world, self.state[i], mask[i], int(held[i]))
+        return torch.from_numpy(out)
+
+    # ------------------------------------------------------------------ one env
+    def _act_one(self, world, st: _FrontierState, mask: np.ndarray, held: int) -> int:
+        a, grid = world.agent, world.kitchen.grid
+        cell = grid.cell_of(a.x, a.y)
+        if cell != st.last_cell:  # entered a cell (or a new episode): look at the furniture around it
+            st.visited[cell] = True
+            st.looks = [h for h, (di, dj) in enumerate(_HEADINGS)
+                        if self._blocked(st, cell[0] + di, cell[1] + dj) and not self._looked_near(st, cell, h)]
+            st.looked.update((cell, h) for h in st.looks)
+            st.last_cell = cell
+        # greedy interaction first: take what it has not taken yet, put down as soon as it can
+        if "take" in self.a and mask[self.a["take"]] and not held and not world.interacted[world.targets["take"]]:
+            return self.a["take"]
+        if "put" in self.a and mask[self.a["put"]] and held:
+            return self.a["put"]
+        if "open" in self.a and mask[self.a["open"]]:
+            return self.a["open"]
+        if a.pitch_steps < self.scan_pitch and mask[self.a["look_down"]]:
+            return self.a["look_down"]
+        if a.pitch_steps > self.scan_pitch and mask[self.a["look_up"]]:
+            return self.a["look_up"]
+        heading = a.yaw_steps % self.n_yaw
+        while st.looks:
+            target = st.looks[0] * self.quarter
+            if heading == target:
+                st.looks.pop(0)
+                continue
+            return self._turn_towards(heading, target)
+        # walk to the nearest unvisited cell
+        if len(st.path) < 2 or st.path[0] != cell:
+            st.path = self._plan(st, cell)
+        if len(st.path) < 2:  # everything reachable is visited: wander
+            return int(self.rng.choice([self.a["move_ahead"], self.a["rotate_left"], self.a["rotate_right"]]))
+        nxt = st.path[1]
+        h = _HEADINGS.index((nxt[0] - cell[0], nxt[1] - cell[1]))
+        if heading != h * self.quarter:
+            return self._turn_towards(heading, h * self.quarter)
+        if not mask[self.a["move_ahead"]]:  # the continuous collision check disagrees with the grid
+            st.blocked[nxt] = True
+            st.path = []
+            st.failed_moves += 1
+            return self._act_one(world, st, mask, held) if st.failed_moves < 50 else self.a["rotate_left"]
+        st.path.pop(0)
+        return self.a["move_ahead"]
+
+    @staticmethod
+    def _looked_near(st: _FrontierState, cell: tuple[int, int], h: int) -> bool:
+        """A 4-neighbour already looked the same way (walking along a counter: every other cell)."""
+        return any(((cell[0] + di, cell[1] + dj), h) in st.looked for di, dj in _HEADINGS)
+
+    @staticmethod
+    def _blocked(st: _FrontierState, i: int, j: int) -> bool:
+        nx, ny = st.blocked.shape
+        return not (0 <= i < nx and 0 <= j < ny) or bool(st.blocked[i, j])
+
+    def _turn_towards(self, heading: int, target: int) -> int:
+        diff = (target - heading) % self.n_yaw
+        return self.a["rotate_left"] if diff <= self.n_yaw // 2 else self.a["rotate_right"]
+
+    def _plan(self, st: _FrontierState, start: tuple[int, int]) -> list[tuple[int, int]]:
+        """Breadth-first shortest path to the nearest unvisited free cell ([] if none)."""
+        nx, ny = st.blocked.shape
+        parent = {start: None}
+        q = deque([start])
+        while q:
+            c = q.popleft()
+            if not st.visited[c] and c != start:
+                path = [c]
+                while parent[path[-1]] is not None:
+                    path.append(parent[path[-1]])
+                return path[::-1]
+            for di, dj in _HEADINGS:
+                n = (c[0] + di, c[1] + dj)
+                if 0 <= n[0] < nx and 0 <= n[1] < ny and not st.blocked[n] and n not in parent:
+                    parent[n] = c
+                    q.append(n)
+        return []
+
+
+def build_policy(spec: PolicySpec, env, seed: int) -> EvalPolicy:
+    """The :class:`EvalPolicy` for ``spec`` acting in ``env``."""
+    if spec.kind == "random":
+        return RandomPolicy(env, seed)
+    if spec.kind == "frontier":
+        return FrontierPolicy(env, seed)
+    if spec.kind == "checkpoint":
+        return CheckpointPolicy(env, seed, spec.path, spec.deterministic)
+    raise ValueError(f"unknown policy kind {spec.kind!r}; expected random, frontier or checkpoint")

@@ -1,0 +1,411 @@
+"""The evaluation protocols of ``imap-eval``: coverage, voxels, occlusion (the paper's Figures 4–7).
+
+Each protocol turns settings into :class:`~imap.eval.runner.Job` s (one per policy and scene), runs
+them (in this process or in worker processes), and writes into its output directory:
+
+* ``settings.json``: the arguments, the resolved policies (env options, checkpoint file, frames).
+* ``*.csv``: per-step curves (mean and standard deviation over episodes) and per-episode rows.
+* ``summary.json``: the headline numbers per policy.
+* ``*.png``: the plots; ``arrays.npz``: the raw per-step arrays.
+* ``recordings/<policy>/<scene>/*.rrd`` (voxels, occlusion): every episode's map for ``imap-replay``.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from imap.eval.policies import PolicySpec
+from imap.eval.runner import Job, run_job
+
+PROTOCOLS = ("coverage", "voxels", "occlusion")
+
+#: defaults per protocol: the paper's budgets
+DEFAULTS = {
+    "coverage": {"scenes": "eval", "episodes": 10, "steps": 1024},
+    "voxels": {"scenes": "eval", "episodes": 2, "steps": 400, "completeness_every": 20},
+    "occlusion": {"scenes": "occlusion_shelf", "episodes": 5, "steps": 400, "completeness_every": 10},
+}
+
+
+@dataclass
+class EvalSettings:
+    """What one ``imap-eval`` run does.
+
+    Attributes:
+        protocol: ``coverage``, ``voxels`` or ``occlusion``.
+        policies: the resolved policies (:func:`imap.eval.policies.resolve_policies`).
+        out_dir: where the outputs go.
+        seed: evaluation seed: it fixes every episode (scene placement, start pose) and the
+            policies' action sampling.
+        scenes: scene names (a split is resolved by the CLI).
+        episodes: episodes per scene (run side by side in one env batch).
+        steps: steps per episode.
+        workers: processes to run jobs in (1: this process).
+        completeness_every: steps between completeness evaluations (voxels, occlusion).
+        record: write a Rerun recording of every episode (voxels, occlusion).
+        categories: restrict the voxels protocol to these object categories (empty: every movable object).
+        progress: show a progress bar.
+    """
+
+    protocol: str
+    policies: list[PolicySpec]
+    out_dir: Path
+    seed: int = 0
+    scenes: list[str] = field(default_factory=list)
+    episodes: int = 10
+    steps: int = 1024
+    workers: int = 1
+    completeness_every: int = 20
+    record: bool = True
+    categories: list[str] = field(default_factory=list)
+    progress: bool = True
+
+
+# --------------------------------------------------------------------------- running jobs
+_COUNTER = None
+
+
+def _init_worker(counter) -> None:
+    import torch
+
+    global _COUNTER
+    _COUNTER = counter
+    torch.set_num_threads(1)
+
+
+def _report(n: int) -> None:
+    with _COUNTER.get_lock():
+        _COUNTER.value += n
+
+
+def _run_in_worker(job: Job) -> dict:
+    return run_job(job, progress=_report)
+
+
+def run_jobs(jobs: list[Job], workers: int = 1, progress: bool = True, desc: str = "eval") -> list[dict]:
+    """Run ``jobs`` (in order of the returned list), with a progress bar over env steps."""
+    from tqdm.auto import tqdm
+
+    total = sum(j.total_steps for j in jobs)
+    bar = tqdm(total=total, desc=desc, unit="step", disable=not progress, dynamic_ncols=True)
+    try:
+        if workers <= 1 or len(jobs) == 1:
+            results = []
+            for j in jobs:
+                bar.set_postfix_str(f"{j.policy.label} @ {j.scene}")
+                results.append(run_job(j, progress=bar.update))
+            return results
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
+
+        ctx = mp.get_context("spawn")  # SAPIEN and torch do not survive fork
+        counter = ctx.Value("q", 0)
+        with ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=ctx, initializer=_init_worker,
+                                 initargs=(counter,)) as pool:
+            futures = [pool.submit(_run_in_worker, j) for j in jobs]
+            while not all(f.done() for f in futures):
+                time.sleep(0.5)
+                bar.update(counter.value - bar.n)
+                for f in futures:  # fail fast
+                    if f.done() and f.exception() is not None:
+                        raise f.exception()
+            bar.update(counter.value - bar.n)
+            return [f.result() for f in futures]
+    finally:
+        bar.close()
+
+
+# --------------------------------------------------------------------------- outputs
+def _write_csv(path: Path, header: list[str], rows) -> Path:
+    with open(path, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(header)
+        for r in rows:
+            w.writerow([f"{v:.6g}" if isinstance(v, (float, np.floating)) else v for v in r])
+    return path
+
+
+def _mean_std(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    return x.mean(axis=0), x.std(axis=0)
+
+
+def _stats(x: np.ndarray) -> dict:
+    x = np.asarray(x, np.float64)
+    return {"mean": float(x.mean()), "std": float(x.std()), "n": int(x.size)}
+
+
+def _policy_info(p: PolicySpec) -> dict:
+    return {"kind": p.kind, "env": p.env, "deterministic": p.deterministic, **({"checkpoint": p.meta} if p.meta else {})}
+
+
+def _write_settings(s: EvalSettings) -> None:
+    d = asdict(s)
+    d["out_dir"] = str(s.out_dir)
+    d["policies"] = [{"label": p.label, **_policy_info(p), "path": p.path} for p in s.policies]
+    try:
+        import subprocess
+
+        d["git_commit"] = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
+                                         cwd=Path(__file__).parent, timeout=10).stdout.strip() or None
+    except Exception:  # not a checkout
+        d["git_commit"] = None
+    d["machine"] = {"cpus": os.cpu_count(), "node": os.uname().nodename}
+    (s.out_dir / "settings.json").write_text(json.dumps(d, indent=2))
+
+
+def _jobs(s: EvalSettings, extra=None) -> list[Job]:
+    """One job per (policy, scene); ``extra(policy, scene)`` gives further :class:`Job` fields."""
+    return [Job(p, scene, s.episodes, s.steps, s.seed, **(extra(p, scene) if extra else {}))
+            for p in s.policies for scene in s.scenes]
+
+
+def _by_policy(s: EvalSettings, jobs: list[Job], results: list[dict]) -> dict[str, list[tuple[Job, dict]]]:
+    out: dict[str, list] = {p.label: [] for p in s.policies}
+    for j, r in zip(jobs, results):
+        out[j.policy.label].append((j, r))
+    return out
+
+
+# --------------------------------------------------------------------------- coverage
+def coverage(s: EvalSettings) -> dict:
+    """OC and PC per step over ``scenes × episodes`` episodes of ``steps`` steps (Figure 4a/4b)."""
+    from imap.eval.plots import plot_curves
+
+    jobs = _jobs(s)
+    results = run_jobs(jobs, s.workers, s.progress, desc="coverage")
+    per = _by_policy(s, jobs, results)
+    T = s.steps
+    marks = sorted({m for m in (100, 200, 400, T) if m <= T})
+    curve_rows, episode_rows, summary, arrays, curves = [], [], {}, {}, {}
+    for label, items in per.items():
+        oc = np.concatenate([r["object_coverage"] for _, r in items])
+        pc = np.concatenate([r["position_coverage"] for _, r in items])
+        arrays[f"{label}/object_coverage"], arrays[f"{label}/position_coverage"] = oc, pc
+        (ocm, ocs), (pcm, pcs) = _mean_std(oc), _mean_std(pc)
+        curves[label] = {"OC": (ocm, ocs), "PC": (pcm, pcs)}
+        curve_rows += [(label, t + 1, ocm[t], ocs[t], pcm[t], pcs[t]) for t in range(T)]
+        for j, r in items:
+            for e in range(j.episodes):
+                episode_rows.append((label, j.scene, e, int(r["episode_seeds"][e]), int(r["interactable"][e]),
+                                     int(r["reachable"][e]), *[v for m in marks for v in
+                                                               (r["object_coverage"][e, m - 1],
+                                                                r["position_coverage"][e, m - 1])]))
+        p = next(p for p in s.policies if p.label == label)
+        summary[label] = {
+            **_policy_info(p),
+            **{f"OC@{m}": _stats(oc[:, m - 1]) for m in marks},
+            **{f"PC@{m}": _stats(pc[:, m - 1]) for m in marks},
+            "per_scene": {j.scene: {"OC": float(r["object_coverage"][:, -1].mean()),
+                                    "PC": float(r["position_coverage"][:, -1].mean())} for j, r in items},
+        }
+    _write_csv(s.out_dir / "coverage_curves.csv", ["policy", "step", "oc_mean", "oc_std", "pc_mean", "pc_std"],
+               curve_rows)
+    _write_csv(s.out_dir / "coverage_episodes.csv",
+               ["policy", "scene", "episode", "episode_seed", "interactable_objects", "reachable_cells"]
+               + [f"{k}@{m}" for m in marks for k in ("oc", "pc")], episode_rows)
+    np.savez_compressed(s.out_dir / "arrays.npz", **arrays)
+    plot_curves(curves, s.out_dir / "coverage.png",
+                title=f"coverage: {len(s.scenes)} scenes x {s.episodes} episodes x {T} steps (mean ± std)",
+                ylabels={"OC": "object coverage", "PC": "position coverage"})
+    reach = np.concatenate([r["reachable"] for r in results[: len(s.scenes)]])
+    inter = np.concatenate([r["interactable"] for r in results[: len(s.scenes)]])
+    out = {"protocol": "coverage", "seed": s.seed, "scenes": s.scenes, "episodes_per_scene": s.episodes,
+           "steps": T, "reachable_cells_mean": float(reach.mean()), "interactable_objects_mean": float(inter.mean()),
+           "policies": summary}
+    return out
+
+
+# --------------------------------------------------------------------------- voxels
+def _selected(ids: list[dict], categories: list[str], kinds=("object",)) -> np.ndarray:
+    cats = {c.lower() for c in categories}
+    return np.array([d["id"] for d in ids if d["kind"] in kinds and (not cats or d["category"].lower() in cats)],
+                    np.int64)
+
+
+def _completeness_filled(c: np.ndarray) -> np.ndarray:
+    """Completeness with never-evaluated (NaN) entries as 0."""
+    return np.nan_to_num(c.astype(np.float32), nan=0.0)
+
+
+def voxels(s: EvalSettings) -> dict:
+    """Observed voxels and completeness of the selected objects over time (Figures 5 and 6)."""
+    from imap.eval.plots import plot_bars, plot_curves, plot_reconstructions
+
+    def extra(p, scene):
+        rec = str(s.out_dir / "recordings" / p.label / scene) if s.record else None
+        return {"mapping": True, "completeness_every": s.completeness_every, "record_dir": rec,
+                "keep_points": ("*objects",)}
+
+    jobs = _jobs(s, extra)
+    results = run_jobs(jobs, s.workers, s.progress, desc="voxels")
+    per = _by_policy(s, jobs, results)
+    curve_rows, object_rows, summary, curves, arrays, by_cat = [], [], {}, {}, {}, {}
+    for label, items in per.items():
+        vox, comp = [], []
+        cat_vox: dict[str, list[float]] = {}
+        for j, r in items:
+            for e in range(j.episodes):
+                sel = _selected(r["ids"][e], s.categories)
+                if len(sel) == 0:
+                    continue
+                vox.append(r["observed_voxels"][e][:, sel].sum(axis=1))
+                comp.append(_completeness_filled(r["completeness"][e][:, sel]).mean(axis=1))
+                final = r["final"][e]
+                names = {d["id"]: d for d in r["ids"][e]}
+                for oid in sel:
+                    d, f = names[int(oid)], final.get(int(oid), {})
+                    object_rows.append((label, j.scene, e, d["name"], d["category"],
+                                        int(r["observed_voxels"][e][-1, oid]), float(f.get("completeness", 0.0)),
+                                        float(f.get("accuracy", 0.0)), bool(r["interacted"][e, oid])))
+                    cat_vox.setdefault(d["category"], []).append(float(r["observed_voxels"][e][-1, oid]))
+        if not vox:
+            raise ValueError(f"no object of categories {s.categories} in scenes {s.scenes}")
+        vox, comp = np.stack(vox).astype(np.float64), np.stack(comp)
+        arrays[f"{label}/observed_voxels"], arrays[f"{label}/completeness"] = vox, comp
+        (vm, vs), (cm, cs) = _mean_std(vox), _mean_std(comp)
+        curves[label] = {"voxels": (vm, vs), "completeness": (cm, cs)}
+        curve_rows += [(label, t + 1, vm[t], vs[t], cm[t], cs[t]) for t in range(s.steps)]
+        by_cat[label] = {c: float(np.mean(v)) for c, v in cat_vox.items()}
+        rows = [r for r in object_rows if r[0] == label]
+        p = next(p for p in s.policies if p.label == label)
+        summary[label] = {
+            **_policy_info(p),
+            "observed_voxels_final": _stats(vox[:, -1]),
+            "completeness_final": _stats(comp[:, -1]),
+            "objects_observed_fraction": float(np.mean([r[5] > 0 for r in rows])),
+            "objects_interacted_fraction": float(np.mean([r[8] for r in rows])),
+            "recordings": [rec for _, r in items for rec in r.get("recordings", [])],
+        }
+    _write_csv(s.out_dir / "voxels_curves.csv",
+               ["policy", "step", "voxels_mean", "voxels_std", "completeness_mean", "completeness_std"], curve_rows)
+    _write_csv(s.out_dir / "voxels_objects.csv", ["policy", "scene", "episode", "object", "category",
+                                                  "observed_voxels", "completeness", "accuracy", "interacted"],
+               object_rows)
+    np.savez_compressed(s.out_dir / "arrays.npz", **arrays)
+    what = ", ".join(s.categories) if s.categories else "all movable objects"
+    plot_curves(curves, s.out_dir / "voxels.png",
+                title=f"{what}: {len(s.scenes)} scenes x {s.episodes} episodes (mean ± std per episode)",
+                ylabels={"voxels": "observed object voxels (sum)", "completeness": "mean object completeness"})
+    plot_bars(by_cat, s.out_dir / "voxels_by_category.png", ylabel="observed voxels per object (final, mean)")
+    # Figure 6: the reconstructed objects of the first scene's first episode, side by side per policy
+    first = {label: items[0][1] for label, items in per.items()}
+    plot_reconstructions(first, s.out_dir / "reconstructions.png", title=f"{s.scenes[0]}, episode 0")
+    return {"protocol": "voxels", "seed": s.seed, "scenes": s.scenes, "episodes_per_scene": s.episodes,
+            "steps": s.steps, "objects": what, "policies": summary}
+
+
+# --------------------------------------------------------------------------- occlusion
+def occlusion_groups(scenes: list[str]) -> dict:
+    """``{scene: {"hidden": names, "occluders": names, "shelf": [fixture name]}}``; a clear error for a
+    scene without these groups."""
+    from imap.sim.scenes import get_scene
+
+    groups = {}
+    for scene in scenes:
+        spec = get_scene(scene)
+        if "hidden" not in spec.groups or "occluders" not in spec.groups:
+            raise ValueError(f"the occlusion protocol needs a scene with 'hidden' and 'occluders' object groups "
+                             f"(occlusion_shelf); {scene!r} has {sorted(spec.groups) or 'none'}")
+        groups[scene] = {g: [spec.object_names[k] for k in spec.groups[g]] for g in ("hidden", "occluders")}
+        groups[scene]["shelf"] = [next(f.name for f in spec.fixtures if f.name.startswith("bookcase"))]
+    return groups
+
+
+def occlusion(s: EvalSettings) -> dict:
+    """Hidden objects behind occluders on a shelf, with and without interaction (Figure 7)."""
+    from imap.eval.plots import plot_curves, plot_reconstructions
+
+    groups = occlusion_groups(s.scenes)
+    def extra(p, scene):
+        return {"mapping": True, "completeness_every": s.completeness_every,
+                "record_dir": str(s.out_dir / "recordings" / p.label / scene) if s.record else None,
+                "keep_points": tuple(n for g in ("hidden", "occluders", "shelf") for n in groups[scene][g])}
+
+    jobs = _jobs(s, extra)
+    results = run_jobs(jobs, s.workers, s.progress, desc="occlusion")
+    per = _by_policy(s, jobs, results)
+    curve_rows, episode_rows, summary, curves, arrays = [], [], {}, {}, {}
+    for label, items in per.items():
+        series = {"hidden_voxels": [], "hidden_completeness": [], "shelf_voxels": []}
+        fin = {"hidden_completeness": [], "shelf_completeness": [], "hidden_seen": [], "occluders_taken": []}
+        for j, r in items:
+            names = {d["name"]: d["id"] for d in r["ids"][0]}
+            hid = np.array([names[n] for n in groups[j.scene]["hidden"]])
+            occ = np.array([names[n] for n in groups[j.scene]["occluders"]])
+            shelf = names[groups[j.scene]["shelf"][0]]
+            for e in range(j.episodes):
+                ov = r["observed_voxels"][e]
+                series["hidden_voxels"].append(ov[:, hid].sum(axis=1))
+                series["hidden_completeness"].append(_completeness_filled(r["completeness"][e][:, hid]).mean(axis=1))
+                series["shelf_voxels"].append(ov[:, shelf])
+                f = r["final"][e]
+                hc = float(np.mean([f[int(h)]["completeness"] for h in hid]))
+                sc = float(f[int(shelf)]["completeness"])
+                seen = int((ov[-1, hid] > 0).sum())
+                taken = int(r["interacted"][e, occ].sum())
+                fin["hidden_completeness"].append(hc)
+                fin["shelf_completeness"].append(sc)
+                fin["hidden_seen"].append(seen)
+                fin["occluders_taken"].append(taken)
+                episode_rows.append((label, j.scene, e, int(ov[-1, hid].sum()), hc, seen, len(hid), taken,
+                                     int(ov[-1, shelf]), sc))
+        arr = {k: np.stack(v).astype(np.float64) for k, v in series.items()}
+        for k, v in arr.items():
+            arrays[f"{label}/{k}"] = v
+        curves[label] = {k: _mean_std(v) for k, v in arr.items()}
+        hv, hc, sv = (curves[label][k] for k in ("hidden_voxels", "hidden_completeness", "shelf_voxels"))
+        curve_rows += [(label, t + 1, hv[0][t], hv[1][t], hc[0][t], hc[1][t], sv[0][t], sv[1][t])
+                       for t in range(s.steps)]
+        p = next(p for p in s.policies if p.label == label)
+        summary[label] = {
+            **_policy_info(p),
+            "hidden_observed_voxels_final": _stats(arr["hidden_voxels"][:, -1]),
+            "hidden_completeness_final": _stats(fin["hidden_completeness"]),
+            "episodes_with_a_hidden_object_seen": float(np.mean(np.asarray(fin["hidden_seen"]) > 0)),
+            "hidden_objects_seen_mean": float(np.mean(fin["hidden_seen"])),
+            "occluders_taken_mean": float(np.mean(fin["occluders_taken"])),
+            "shelf_observed_voxels_final": _stats(arr["shelf_voxels"][:, -1]),
+            "shelf_completeness_final": _stats(fin["shelf_completeness"]),
+        }
+    _write_csv(s.out_dir / "occlusion_curves.csv",
+               ["policy", "step", "hidden_voxels_mean", "hidden_voxels_std", "hidden_completeness_mean",
+                "hidden_completeness_std", "shelf_voxels_mean", "shelf_voxels_std"], curve_rows)
+    _write_csv(s.out_dir / "occlusion_episodes.csv",
+               ["policy", "scene", "episode", "hidden_voxels", "hidden_completeness", "hidden_seen", "hidden_total",
+                "occluders_taken", "shelf_voxels", "shelf_completeness"], episode_rows)
+    np.savez_compressed(s.out_dir / "arrays.npz", **arrays)
+    plot_curves(curves, s.out_dir / "occlusion.png",
+                title=f"{', '.join(s.scenes)}: {s.episodes} episodes x {s.steps} steps (mean ± std)",
+                ylabels={"hidden_voxels": "hidden objects: observed voxels", "hidden_completeness":
+                         "hidden objects: completeness", "shelf_voxels": "shelf: observed voxels (5 cm)"})
+    first = {label: items[0][1] for label, items in per.items()}
+    plot_reconstructions(first, s.out_dir / "reconstructions.png", title=f"{s.scenes[0]}, episode 0",
+                         only=lambda r: [d["id"] for d in r["ids"][0] if d["name"] in
+                                         groups[s.scenes[0]]["hidden"] + groups[s.scenes[0]]["occluders"]])
+    return {"protocol": "occlusion", "seed": s.seed, "scenes": s.scenes, "episodes_per_scene": s.episodes,
+            "steps": s.steps, "groups": groups, "policies": summary}
+
+
+RUNNERS = {"coverage": coverage, "voxels": voxels, "occlusion": occlusion}
+
+
+def run_protocol(s: EvalSettings) -> dict:
+    """Run ``s.protocol``, write its outputs into ``s.out_dir`` and return (and write) its summary."""
+    if s.protocol not in RUNNERS:
+        raise ValueError(f"unknown protocol {s.protocol!r}; choose one of {', '.join(PROTOCOLS)}")
+    if s.protocol == "occlusion":
+        occlusion_groups(s.scenes)  # fail before anything is written
+    s.out_dir.mkdir(parents=True, exist_ok=True)
+    _write_settings(s)
+    t0 = time.time()
+    summary = RUNNERS[s.protocol](s)
+    summary["wall_s"] = round(time.time() - t0, 1)
+    (s.out_dir / "summary.json").write_text(json.dumps(summary, indent=2))
+    return summary

@@ -1,0 +1,154 @@
+"""Run one evaluation job — one policy, one scene, a batch of episodes — and return per-step arrays.
+
+A job owns its env (``num_envs`` = episodes of that scene, all run side by side), so jobs are
+independent and can run in worker processes. The env's episode seeds come from a seed derived from
+(evaluation seed, scene) only, so every policy sees the same episodes: same object placement, same
+start pose (a paired comparison).
+"""
+
+from __future__ import annotations
+
+import zlib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from torchrl.envs import Compose, TransformedEnv
+
+from imap import keys
+from imap.eval.policies import PolicySpec, build_policy
+
+
+@dataclass(frozen=True)
+class Job:
+    """One policy on one scene for ``episodes`` episodes of ``steps`` steps.
+
+    Attributes:
+        mapping: run :class:`~imap.transforms.PanopticMapping` (observed voxels per object id).
+        completeness_every: steps between completeness evaluations (mapping only; 0: never).
+        record_dir: write each episode's map as a Rerun recording there (mapping only).
+        keep_points: ids to evaluate at the end of each episode (and whose observed points and
+            ground-truth meshes to return for episode 0): object/fixture names (``"Apple_1"``,
+            ``"bookcase_1"``) or ``("*objects",)`` for every movable object.
+    """
+
+    policy: PolicySpec
+    scene: str
+    episodes: int
+    steps: int
+    seed: int
+    mapping: bool = False
+    completeness_every: int = 0
+    record_dir: str | None = None
+    keep_points: tuple[str, ...] = ()
+    mapping_options: dict = field(default_factory=dict)
+
+    @property
+    def env_seed(self) -> int:
+        """Seed of the env's episode-seed generator: depends on the evaluation seed and the scene only."""
+        return zlib.crc32(f"{self.seed}/{self.scene}".encode()) & 0x7FFFFFFF
+
+    @property
+    def total_steps(self) -> int:
+        return self.episodes * self.steps
+
+
+def _ids_table(kitchen) -> list[dict]:
+    return [{"id": info.id, "name": info.name, "category": info.category, "kind": info.kind,
+             "pickupable": bool(info.pickupable)} for info in kitchen.infos[1:]]
+
+
+def run_job(job: Job, progress=None) -> dict:
+    """Run ``job``; returns numpy arrays indexed ``[episode, step]`` (step 0 = after the first action).
+
+    Keys: ``object_coverage``, ``position_coverage`` (E, T) float32; ``interactable``, ``reachable``
+    (E,) int; ``episode_seeds`` (E,); ``ids`` (a list per episode of id tables); with mapping:
+    ``observed_voxels`` (E, T, max_ids) int32, ``completeness`` (E, T, max_ids) float16 (NaN until
+    evaluated), ``recordings`` (paths), ``points`` ({id: (N, 3)} observed voxel centres of episode 0),
+    ``gt`` ({id: (V, F) ground-truth mesh} of episode 0), both in the object's frame, ``final`` (per episode
+    {id: completeness, accuracy, observed voxels at the end}, any kind of id, furniture included);
+    ``interacted`` (E, max_ids) bool: ids the agent took (or opened) during the episode.
+    ``progress(n)`` is called with the number of steps done since the last call.
+    """
+    from imap.envs import KitchenEnv
+    from imap.transforms import CoverageMetrics, PanopticMapping
+
+    env_opts = {**job.policy.env, "scenes": job.scene, "max_steps": int(job.steps)}
+    base = KitchenEnv(env_opts, num_envs=int(job.episodes), seed=job.env_seed)
+    mapping = None
+    transforms = [CoverageMetrics()]
+    if job.mapping:
+        record = None
+        if job.record_dir is not None:
+            record = Path(job.record_dir)
+        mapping = PanopticMapping(dict(job.mapping_options), completeness_every=int(job.completeness_every),
+                                  record_dir=record)
+        transforms.insert(0, mapping)
+    env = TransformedEnv(base, Compose(*transforms))
+    E, T = int(job.episodes), int(job.steps)
+    out = {"object_coverage": np.zeros((E, T), np.float32), "position_coverage": np.zeros((E, T), np.float32)}
+    if mapping is not None:
+        max_ids = base.cfg.max_ids
+        out["observed_voxels"] = np.zeros((E, T, max_ids), np.int32)
+        out["completeness"] = np.full((E, T, max_ids), np.nan, np.float16)
+    try:
+        policy = build_policy(job.policy, env, seed=job.env_seed + 1)
+        with torch.no_grad():
+            td = env.reset()
+            policy.reset()
+            out["episode_seeds"] = np.array([w.episode_seed for w in base.worlds], np.int64)
+            out["ids"] = [_ids_table(k) for k in base.kitchens]
+            out["interactable"] = np.array([w.interactable for w in base.worlds], np.int64)
+            out["reachable"] = np.array([k.grid.num_reachable for k in base.kitchens], np.int64)
+            pending = 0
+            for t in range(T):
+                td.set(keys.ACTION, policy.act(td))
+                td = env.step(td).get("next")
+                out["object_coverage"][:, t] = td.get(keys.OBJECT_COVERAGE).reshape(E).numpy()
+                out["position_coverage"][:, t] = td.get(keys.POSITION_COVERAGE).reshape(E).numpy()
+                if mapping is not None:
+                    out["observed_voxels"][:, t] = td.get("observed_voxels").reshape(E, -1).numpy()
+                    out["completeness"][:, t] = td.get("completeness").reshape(E, -1).numpy()
+                pending += E
+                if progress is not None and (pending >= 64 or t == T - 1):
+                    progress(pending)
+                    pending = 0
+        ids_max = base.cfg.max_ids
+        out["interacted"] = np.zeros((E, ids_max), bool)
+        for i, w in enumerate(base.worlds):
+            out["interacted"][i, : len(w.interacted)] = w.interacted
+        if mapping is not None:
+            out.update(_final_geometry(job, base, mapping))
+            out["recordings"] = [str(p) for p in mapping.close_recordings()]
+    finally:
+        env.close()
+    return out
+
+
+def _kept(job: Job, kitchen) -> list:
+    if job.keep_points == ("*objects",):
+        return [i for i in kitchen.infos[1:] if i.kind == "object"]
+    return [kitchen.info(n) for n in job.keep_points]
+
+
+def _final_geometry(job: Job, base, mapping) -> dict:
+    """Final completeness/accuracy of the kept ids in every episode; observed points and
+    ground-truth meshes of episode 0, both in each object's frame."""
+    from imap.mapping.metrics import to_object_frame, evaluate_object
+
+    points, gt, final = {}, {}, []
+    if not job.keep_points:
+        return {"points": points, "gt": gt, "final": final}
+    for e, (kitchen, mapper) in enumerate(zip(base.kitchens, mapping.mappers)):
+        per = {}
+        for info in _kept(job, kitchen):
+            T = info.T_world_obj
+            per[info.id] = evaluate_object(mapper, info.id, info.mesh_vertices, info.mesh_triangles, T, n_samples=4000)
+            if e == 0:  # in the object's frame, as the metrics compare them
+                gt[info.id] = (np.asarray(info.mesh_vertices, np.float32), np.asarray(info.mesh_triangles, np.int32))
+                sm = mapper.submaps.get(info.id)
+                points[info.id] = (np.zeros((0, 3), np.float32) if sm is None else
+                                   to_object_frame(sm.observed_points(), sm.T_world_submap, T).astype(np.float32))
+        final.append(per)
+    return {"points": points, "gt": gt, "final": final}

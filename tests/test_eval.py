@@ -1,0 +1,188 @@
+"""imap-eval: every protocol end to end on short budgets with the random and scripted policies, a
+checkpoint from the training code, the frontier baseline's behaviour, and clear errors."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from torchrl.envs import TransformedEnv
+
+from imap.cli.eval import main as eval_main
+from imap.envs import KitchenEnv
+from imap.eval import Job, resolve_policies, resolve_policy, run_job
+from imap.eval.policies import build_policy, shipped_checkpoints
+from imap.transforms import CoverageMetrics
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _rows(path: Path) -> list[dict]:
+    with open(path) as f:
+        return list(csv.DictReader(f))
+
+
+def _png_ok(path: Path) -> None:
+    assert path.stat().st_size > 5000, path
+    assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_coverage_protocol_end_to_end(tmp_path, capsys):
+    out = tmp_path / "cov"
+    eval_main(["coverage", "--policies", "random", "frontier", "--scenes", "tiny_kitchen", "--episodes", "2",
+               "--steps", "40", "--out", str(out), "--no-progress"])
+    assert "frontier" in capsys.readouterr().out
+    summary = json.loads((out / "summary.json").read_text())
+    assert set(summary["policies"]) == {"random", "frontier"}
+    curves = _rows(out / "coverage_curves.csv")
+    assert len(curves) == 2 * 40 and curves[0]["step"] == "1"
+    episodes = _rows(out / "coverage_episodes.csv")
+    assert len(episodes) == 4
+    # the same episodes (seeds) for every policy: a paired comparison
+    seeds = {p: [r["episode_seed"] for r in episodes if r["policy"] == p] for p in ("random", "frontier")}
+    assert seeds["random"] == seeds["frontier"]
+    oc = np.array([float(r["oc_mean"]) for r in curves if r["policy"] == "frontier"])
+    assert np.all(np.diff(oc) >= 0) and 0.0 <= oc[-1] <= 1.0  # cumulative per episode
+    _png_ok(out / "coverage.png")
+    arrays = np.load(out / "arrays.npz")
+    assert arrays["frontier/position_coverage"].shape == (2, 40)
+    settings = json.loads((out / "settings.json").read_text())
+    assert settings["policies"][1]["kind"] == "frontier" and settings["steps"] == 40
+
+
+def test_same_seed_same_result_and_workers_agree(tmp_path):
+    job = Job(resolve_policy("random"), "tiny_kitchen", 2, 25, seed=3)
+    a, b = run_job(job), run_job(job)
+    np.testing.assert_array_equal(a["position_coverage"], b["position_coverage"])
+    from imap.eval.protocols import run_jobs
+
+    two = run_jobs([job, Job(resolve_policy("frontier"), "tiny_kitchen", 2, 25, seed=3)], workers=2, progress=False)
+    np.testing.assert_array_equal(two[0]["position_coverage"], a["position_coverage"])
+
+
+def test_frontier_explores_and_interacts_better_than_random():
+    pol = {p: run_job(Job(resolve_policy(p), "kitchen_eval_00", 2, 150, seed=0)) for p in ("random", "frontier")}
+    for k in ("position_coverage", "object_coverage"):
+        assert pol["frontier"][k][:, -1].mean() > pol["random"][k][:, -1].mean() + 0.05, k
+
+
+def test_frontier_only_takes_what_it_can():
+    base = KitchenEnv({"scenes": "tiny_kitchen", "max_steps": 120}, num_envs=1, seed=1)
+    env = TransformedEnv(base, CoverageMetrics())
+    try:
+        policy = build_policy(resolve_policy("frontier"), env, seed=0)
+        td = env.reset()
+        policy.reset()
+        take, put = base.actions.index("take"), base.actions.index("put")
+        taken = 0
+        for _ in range(120):
+            a = policy.act(td)
+            if int(a) in (take, put):
+                assert td["action_mask"][0, int(a)], "the frontier policy chose an infeasible interaction"
+            td.set("action", a)
+            td = env.step(td)["next"]
+            taken += int(int(a) == take)
+        assert taken >= 1 and td["object_coverage"].item() > 0
+    finally:
+        env.close()
+
+
+def test_voxels_protocol_writes_recordings_and_images(tmp_path):
+    out = tmp_path / "vox"
+    eval_main(["voxels", "--policies", "random", "frontier", "--scenes", "tiny_kitchen", "--episodes", "1",
+               "--steps", "30", "--completeness-every", "10", "--out", str(out), "--no-progress"])
+    summary = json.loads((out / "summary.json").read_text())
+    for p in ("random", "frontier"):
+        assert summary["policies"][p]["observed_voxels_final"]["mean"] >= 0
+        recs = summary["policies"][p]["recordings"]
+        assert len(recs) == 1 and Path(recs[0]).stat().st_size > 10_000
+    assert summary["policies"]["frontier"]["observed_voxels_final"]["mean"] > 0
+    rows = _rows(out / "voxels_curves.csv")
+    vox = [float(r["voxels_mean"]) for r in rows if r["policy"] == "frontier"]
+    assert len(vox) == 30 and all(b >= a for a, b in zip(vox, vox[1:]))  # observed voxels never decrease
+    objects = _rows(out / "voxels_objects.csv")
+    assert objects and {"object", "category", "completeness", "interacted"} <= set(objects[0])
+    for name in ("voxels.png", "voxels_by_category.png", "reconstructions.png"):
+        _png_ok(out / name)
+
+
+def test_occlusion_protocol(tmp_path):
+    out = tmp_path / "occ"
+    eval_main(["occlusion", "--policies", "random", "frontier", "--episodes", "1", "--steps", "30", "--no-record",
+               "--out", str(out), "--no-progress"])
+    summary = json.loads((out / "summary.json").read_text())
+    assert set(summary["groups"]["occlusion_shelf"]) == {"hidden", "occluders", "shelf"}
+    for p in ("random", "frontier"):
+        s = summary["policies"][p]
+        assert 0.0 <= s["shelf_completeness_final"]["mean"] <= 1.0
+        assert s["hidden_objects_seen_mean"] <= len(summary["groups"]["occlusion_shelf"]["hidden"])
+    assert len(_rows(out / "occlusion_episodes.csv")) == 2
+    _png_ok(out / "occlusion.png")
+    _png_ok(out / "reconstructions.png")
+
+
+@pytest.fixture(scope="module")
+def trained_run(tmp_path_factory):
+    from imap.config import load_config
+    from imap.rl.trainer import train
+
+    tmp = tmp_path_factory.mktemp("run")
+    cfg = load_config(ROOT / "conf" / "nav.yaml",
+                      ["env.scenes=tiny_kitchen", "env.num_envs=2", "env.num_workers=1", "train.steps_per_env=32",
+                       "train.minibatch=32", "train.epochs=1", "env.max_steps=40", "train.frames=128",
+                       "train.eval_every=1000000", f"run_dir={tmp}"])
+    return train(cfg, progress=False).root
+
+
+def test_a_training_checkpoint_loads_into_imap_eval(trained_run, tmp_path):
+    from imap.rl.export import export_policy
+
+    exported = tmp_path / "nav.pt"
+    meta = export_policy(trained_run, exported)
+    assert meta["frames"] == 128 and exported.stat().st_size < (trained_run / "checkpoints" / "latest.pt").stat().st_size
+    out = tmp_path / "cov"
+    eval_main(["coverage", "--policies", str(trained_run), str(exported), "random", "--scenes", "tiny_kitchen",
+               "--episodes", "1", "--steps", "20", "--out", str(out), "--no-progress"])
+    summary = json.loads((out / "summary.json").read_text())
+    assert list(summary["policies"]) == ["nav", "nav#2", "random"]
+    nav = summary["policies"]["nav"]
+    assert nav["kind"] == "checkpoint" and nav["env"]["interaction"] is False and nav["checkpoint"]["frames"] == 128
+    # the run directory and its export are the same network: same seed → same actions → same coverage
+    arr = np.load(out / "arrays.npz")
+    np.testing.assert_array_equal(arr["nav/position_coverage"], arr["nav#2/position_coverage"])
+
+
+@pytest.mark.parametrize("name", sorted(shipped_checkpoints()))
+def test_shipped_checkpoints_load_and_act(name):
+    spec = resolve_policy(name)
+    assert spec.kind == "checkpoint" and spec.meta["frames"] > 0
+    r = run_job(Job(spec, "tiny_kitchen", 1, 5, seed=0))
+    assert r["position_coverage"].shape == (1, 5)
+
+
+@pytest.mark.parametrize("argv, match", [
+    (["bogus"], "unknown protocol 'bogus'; choose one of coverage, voxels, occlusion"),
+    (["coverage", "--policies", "no/such/ckpt.pt"], "unknown policy 'no/such/ckpt.pt'"),
+    (["coverage", "--scenes", "kitchen_eval_99"], "unknown scene 'kitchen_eval_99'"),
+    (["coverage", "--episodes", "0"], "--episodes must be >= 1"),
+    (["occlusion", "--scenes", "tiny_kitchen", "--policies", "random"], "needs a scene with 'hidden'"),
+])
+def test_bad_arguments_give_clear_errors(argv, match, capsys):
+    with pytest.raises(SystemExit) as exc:
+        eval_main(argv + ["--no-progress", "--out", "/tmp/imap-eval-never-written"])
+    assert match in str(exc.value)
+
+
+def test_a_file_that_is_not_a_checkpoint_is_rejected(tmp_path):
+    bad = tmp_path / "weights.pt"
+    torch.save({"state_dict": {}}, bad)
+    with pytest.raises(ValueError, match="not an imap policy checkpoint"):
+        resolve_policies([str(bad)])
+    junk = tmp_path / "junk.pt"
+    junk.write_bytes(b"not a checkpoint")
+    with pytest.raises(ValueError, match="not a readable PyTorch checkpoint"):
+        resolve_policies([str(junk)])
