@@ -12,10 +12,11 @@ from torchrl.envs.transforms import ActionMask, Compose, ExcludeTransform, InitT
 from imap.transforms.mapping import PanopticMapping
 from imap.transforms.metrics import CoverageMetrics
 from imap.transforms.observation import AffordanceObservation
+from imap.transforms.quality_map import QualityMap, QualityMapConfig
 from imap.transforms.reward import InteractionNavigationReward
 
 __all__ = ["AffordanceObservation", "CoverageMetrics", "InteractionNavigationReward", "PanopticMapping",
-           "make_transforms"]
+           "QualityMap", "QualityMapConfig", "make_transforms"]
 
 _REWARD_KEYS = ("alpha", "beta", "voxel_gain", "voxel_key")
 
