@@ -16,7 +16,7 @@ from imap.cli.eval import main as eval_main
 from imap.envs import KitchenEnv
 from imap.eval import Job, resolve_policies, resolve_policy, run_job
 from imap.eval.policies import build_policy, shipped_checkpoints
-from imap.transforms import CoverageMetrics
+from imap.transforms import CoverageMetrics, PanopticMapping
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -101,6 +101,9 @@ def test_voxels_protocol_writes_recordings_and_images(tmp_path):
         recs = summary["policies"][p]["recordings"]
         assert len(recs) == 1 and Path(recs[0]).stat().st_size > 10_000
     assert summary["policies"]["frontier"]["observed_voxels_final"]["mean"] > 0
+    for p in ("random", "frontier"):  # ScanBot's metrics, for every policy
+        assert 0.0 < summary["policies"][p]["SC"]["mean"] < 1.0 and 0.0 <= summary["policies"][p]["OQ"]["mean"] < 1.0
+    assert len(_rows(out / "voxels_scene.csv")) == 2
     rows = _rows(out / "voxels_curves.csv")
     vox = [float(r["voxels_mean"]) for r in rows if r["policy"] == "frontier"]
     assert len(vox) == 30 and all(b >= a for a, b in zip(vox, vox[1:]))  # observed voxels never decrease
@@ -162,6 +165,25 @@ def test_shipped_checkpoints_load_and_act(name):
     assert spec.kind == "checkpoint" and spec.meta["frames"] > 0
     r = run_job(Job(spec, "tiny_kitchen", 1, 5, seed=0))
     assert r["position_coverage"].shape == (1, 5)
+
+
+def test_scene_metrics_grow_with_what_was_seen():
+    from imap.eval.scene_metrics import scene_metrics
+    from imap.mapping import PanopticMapper
+
+    base = KitchenEnv({"scenes": "tiny_kitchen"}, num_envs=1, seed=0)
+    try:
+        env = TransformedEnv(base, PanopticMapping())
+        env.reset()
+        empty = scene_metrics(base.kitchens[0], PanopticMapper())
+        assert empty["SC"] == 0.0 and empty["OQ"] == 0.0
+        first = scene_metrics(base.kitchens[0], env.transform.mappers[0])
+        td = env.rollout(12, lambda td: td.set("action", torch.full((1,), 1)))  # turn on the spot
+        after = scene_metrics(base.kitchens[0], env.transform.mappers[0])
+        assert 0.0 < first["SC"] < after["SC"] < 1.0 and after["OQ"] >= first["OQ"]
+        assert td.shape[-1] == 12
+    finally:
+        base.close()
 
 
 @pytest.mark.parametrize("argv, match", [

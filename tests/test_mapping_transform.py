@@ -68,6 +68,17 @@ def test_reset_clears_the_map(env2):
         mapper.observed_voxels(i.id) for i in env2.base_env.kitchens[0].infos[1:] if i.kind in ("object", "part"))
 
 
+def test_partial_reset_maps_only_the_reset_env(env2):
+    td = env2.rollout(5, _look_around, auto_reset=False, tensordict=env2.reset())
+    m0, m1 = env2.transform.mappers
+    before = (m0.frame_index, m1.frame_index)
+    voxels1 = int(td["next", MAP_OBSERVED_VOXELS][1, -1, 0])
+    out = env2.reset(td[:, -1]["next"].clone().set("_reset", torch.tensor([[True], [False]])))
+    assert m0.frame_index == 1  # a new map with the reset frame
+    assert m1.frame_index == before[1], "the env that was not reset had its last frame fused again"
+    assert int(out[MAP_OBSERVED_VOXELS][1, 0]) == voxels1  # and keeps its outputs
+
+
 def test_voxel_gain_reward():
     env = TransformedEnv(KitchenEnv(TINY, num_envs=None, seed=1),
                          PanopticMapping()).append_transform(InteractionNavigationReward(0.0, 0.0, voxel_gain=0.5))

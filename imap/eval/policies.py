@@ -16,6 +16,9 @@ Built-ins:
   held object down whenever ``put`` can succeed, and opens doors/drawers whenever ``open`` can
   (with open/close enabled). It uses privileged knowledge a learned agent does not have: the
   floor plan (reachable cells), its exact grid pose and which object ``take`` would pick.
+* ``autoscan``: ScanBot's hierarchical autoscan agent (:class:`imap.scanbot.AutoscanPolicy`): an ROI
+  goal on its quality map (frontier heuristic), D* Lite to it, then next-best views of the unscanned
+  objects near it (five-nearest-views heuristic); it does not interact. See ``docs/scanbot.md``.
 
 Checkpoints: a training checkpoint (``runs/<run>/checkpoints/best.pt`` or ``latest.pt``), a run
 directory (its ``best.pt``, else ``latest.pt``), an exported policy file, or the name of a policy
@@ -35,7 +38,7 @@ import torch
 
 from imap import keys
 
-BUILTINS = ("random", "frontier")
+BUILTINS = ("random", "frontier", "autoscan")
 CHECKPOINT_DIR = Path(__file__).resolve().parent.parent / "checkpoints"
 
 
@@ -333,6 +336,10 @@ def build_policy(spec: PolicySpec, env, seed: int) -> EvalPolicy:
         return RandomPolicy(env, seed)
     if spec.kind == "frontier":
         return FrontierPolicy(env, seed)
+    if spec.kind == "autoscan":
+        from imap.scanbot.autoscan import AutoscanPolicy
+
+        return AutoscanPolicy(env, seed)
     if spec.kind == "checkpoint":
         return CheckpointPolicy(env, seed, spec.path, spec.deterministic)
-    raise ValueError(f"unknown policy kind {spec.kind!r}; expected random, frontier or checkpoint")
+    raise ValueError(f"unknown policy kind {spec.kind!r}; expected random, frontier, autoscan or checkpoint")

@@ -246,9 +246,9 @@ def voxels(s: EvalSettings) -> dict:
     jobs = _jobs(s, extra)
     results = run_jobs(jobs, s.workers, s.progress, desc="voxels")
     per = _by_policy(s, jobs, results)
-    curve_rows, object_rows, summary, curves, arrays, by_cat = [], [], {}, {}, {}, {}
+    curve_rows, object_rows, scene_rows, summary, curves, arrays, by_cat = [], [], [], {}, {}, {}, {}
     for label, items in per.items():
-        vox, comp = [], []
+        vox, comp, sc, oq = [], [], [], []
         cat_vox: dict[str, list[float]] = {}
         for j, r in items:
             for e in range(j.episodes):
@@ -258,6 +258,10 @@ def voxels(s: EvalSettings) -> dict:
                 vox.append(r["observed_voxels"][e][:, sel].sum(axis=1))
                 comp.append(_completeness_filled(r["completeness"][e][:, sel]).mean(axis=1))
                 final = r["final"][e]
+                m = r["scene_metrics"][e]
+                sc.append(m["SC"])
+                oq.append(m["OQ"])
+                scene_rows.append((label, j.scene, e, m["SC"], m["OQ"]))
                 names = {d["id"]: d for d in r["ids"][e]}
                 for oid in sel:
                     d, f = names[int(oid)], final.get(int(oid), {})
@@ -279,6 +283,8 @@ def voxels(s: EvalSettings) -> dict:
             **_policy_info(p),
             "observed_voxels_final": _stats(vox[:, -1]),
             "completeness_final": _stats(comp[:, -1]),
+            "SC": _stats(sc),
+            "OQ": _stats(oq),
             "objects_observed_fraction": float(np.mean([r[5] > 0 for r in rows])),
             "objects_interacted_fraction": float(np.mean([r[8] for r in rows])),
             "recordings": [rec for _, r in items for rec in r.get("recordings", [])],
@@ -288,6 +294,7 @@ def voxels(s: EvalSettings) -> dict:
     _write_csv(s.out_dir / "voxels_objects.csv", ["policy", "scene", "episode", "object", "category",
                                                   "observed_voxels", "completeness", "accuracy", "interacted"],
                object_rows)
+    _write_csv(s.out_dir / "voxels_scene.csv", ["policy", "scene", "episode", "SC", "OQ"], scene_rows)
     np.savez_compressed(s.out_dir / "arrays.npz", **arrays)
     what = ", ".join(s.categories) if s.categories else "all movable objects"
     plot_curves(curves, s.out_dir / "voxels.png",

@@ -68,7 +68,8 @@ def run_job(job: Job, progress=None) -> dict:
     evaluated), ``recordings`` (paths), ``points`` ({id: (N, 3)} observed voxel centres of episode 0),
     ``gt`` ({id: (V, F) ground-truth mesh} of episode 0), both in the object's frame, ``final`` (per episode
     {id: completeness, accuracy, observed voxels at the end}, any kind of id, furniture included);
-    ``interacted`` (E, max_ids) bool: ids the agent took (or opened) during the episode.
+    ``interacted`` (E, max_ids) bool: ids the agent took (or opened) during the episode;
+    ``scene_metrics`` (per episode: SC, OQ, see :mod:`imap.eval.scene_metrics`; mapping only).
     ``progress(n)`` is called with the number of steps done since the last call.
     """
     from imap.envs import KitchenEnv
@@ -119,7 +120,10 @@ def run_job(job: Job, progress=None) -> dict:
         for i, w in enumerate(base.worlds):
             out["interacted"][i, : len(w.interacted)] = w.interacted
         if mapping is not None:
+            from imap.eval.scene_metrics import scene_metrics
+
             out.update(_final_geometry(job, base, mapping))
+            out["scene_metrics"] = [scene_metrics(k, m) for k, m in zip(base.kitchens, mapping.mappers)]
             out["recordings"] = [str(p) for p in mapping.close_recordings()]
     finally:
         env.close()

@@ -91,6 +91,8 @@ class PanopticMapping(Transform):
         self._completeness: list[np.ndarray] = []
         self._sinks: list = []
         self._episodes: list[int] = []
+        self._last_observed: list[np.ndarray] = []
+        self._last_total: list[int] = []
 
     # ------------------------------------------------------------------ helpers
     def _base(self):
@@ -106,6 +108,8 @@ class PanopticMapping(Transform):
             self._completeness.append(np.full(self._base().cfg.max_ids, np.nan, dtype=np.float32))
             self._sinks.append(None)
             self._episodes.append(-1)
+            self._last_observed.append(np.zeros(self._base().cfg.max_ids, dtype=np.int64))
+            self._last_total.append(0)
 
     def _start_episode(self, i: int) -> None:
         self._mappers[i].reset()
@@ -121,7 +125,9 @@ class PanopticMapping(Transform):
             self._episodes[i] += 1
             self._sinks[i].begin_episode(f"env{i}_ep{self._episodes[i]:04d}")
 
-    def _map(self, td: TensorDictBase) -> TensorDictBase:
+    def _map(self, td: TensorDictBase, only: list[bool] | None = None) -> TensorDictBase:
+        """Integrate each env's frame (only the envs flagged in ``only``, if given: the others keep
+        their last outputs, with no gain)."""
         base = self._base()
         flat = td.reshape(-1) if td.batch_dims else td.unsqueeze(0)
         n = flat.shape[0]
@@ -138,6 +144,9 @@ class PanopticMapping(Transform):
         totals = np.zeros((n, 1), dtype=np.int64)
         gains = np.zeros((n, 1), dtype=np.float32)
         for i in range(n):
+            if only is not None and not only[i]:
+                observed[i], totals[i, 0] = self._last_observed[i], self._last_total[i]
+                continue
             kitchen = base.kitchens[i]
             objects = {info.id: ObjectState(T_obj[i, info.id], _KIND[info.kind]) for info in kitchen.infos[1:]}
             frame = Frame(np.ascontiguousarray(rgb[i].transpose(1, 2, 0)), depth[i, 0], inst[i, 0], K[i], T_cam[i])
@@ -148,6 +157,7 @@ class PanopticMapping(Transform):
                     observed[i, oid] = r["observed_voxels"]
             totals[i, 0] = result["observed_voxels"]
             gains[i, 0] = result["new_voxels"]
+            self._last_observed[i], self._last_total[i] = observed[i].copy(), int(totals[i, 0])
             self._steps[i] += 1
             if self.completeness_every and self._steps[i] % self.completeness_every == 0:
                 for info in kitchen.infos[1:]:
@@ -186,7 +196,8 @@ class PanopticMapping(Transform):
         for i in range(n):
             if mask is None or mask[i]:
                 self._start_episode(i)
-        return self._map(tensordict_reset)
+        # only the reset envs get a new frame; the others' last frame is already fused
+        return self._map(tensordict_reset, only=mask)
 
     def transform_observation_spec(self, observation_spec: Composite) -> Composite:
         B = tuple(observation_spec.shape)
