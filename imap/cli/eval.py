@@ -102,7 +102,8 @@ def _table(summary: dict) -> str:
             T = summary["steps"]
             cells = [f"OC@{T} {_fmt(s[f'OC@{T}'])}", f"PC@{T} {_fmt(s[f'PC@{T}'])}"]
         elif summary["protocol"] == "voxels":
-            cells = [f"voxels {_fmt(s['observed_voxels_final'])}", f"completeness {_fmt(s['completeness_final'])}"]
+            cells = [f"voxels {_fmt(s['observed_voxels_final'])}", f"completeness {_fmt(s['completeness_final'])}",
+                     f"SC {_fmt(s['SC'])}", f"OQ {_fmt(s['OQ'])}"]
         else:
             cells = [f"hidden voxels {_fmt(s['hidden_observed_voxels_final'])}",
                      f"hidden seen in {s['episodes_with_a_hidden_object_seen']:.0%} of episodes",
