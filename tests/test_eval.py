@@ -208,3 +208,18 @@ def test_a_file_that_is_not_a_checkpoint_is_rejected(tmp_path):
     junk.write_bytes(b"not a checkpoint")
     with pytest.raises(ValueError, match="not a readable PyTorch checkpoint"):
         resolve_policies([str(junk)])
+
+
+def test_coverage_include_joins_earlier_runs_and_refuses_other_episodes(tmp_path):
+    common = ["--scenes", "tiny_kitchen", "--steps", "15", "--no-progress"]
+    eval_main(["coverage", "--policies", "random", "--episodes", "2", "--out", str(tmp_path / "a")] + common)
+    eval_main(["coverage", "--policies", "frontier", "--include", str(tmp_path / "a"), "--episodes", "2",
+               "--out", str(tmp_path / "b")] + common)
+    a = json.loads((tmp_path / "a" / "summary.json").read_text())
+    b = json.loads((tmp_path / "b" / "summary.json").read_text())
+    assert list(b["policies"]) == ["frontier", "random"]
+    assert b["policies"]["random"]["PC@15"] == a["policies"]["random"]["PC@15"]
+    assert len(_rows(tmp_path / "b" / "coverage_curves.csv")) == 2 * 15
+    with pytest.raises(SystemExit, match="different episodes"):
+        eval_main(["coverage", "--policies", "frontier", "--include", str(tmp_path / "a"), "--episodes", "1",
+                   "--out", str(tmp_path / "c")] + common)

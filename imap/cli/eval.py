@@ -14,6 +14,7 @@ Examples:
     imap-eval coverage --policies random frontier interact_nav --episodes 2 --steps 400 --workers 2
     imap-eval voxels --policies interact_nav nav --categories Apple Mug Bowl
     imap-eval occlusion --policies frontier nav runs/interact_nav__0__20261213-192309
+    imap-eval coverage --policies my_run/ --include runs/eval/coverage__0__20261213-201500   # add to earlier results
 """
 
 from __future__ import annotations
@@ -36,8 +37,12 @@ def main(argv=None) -> None:
 
     p = argparse.ArgumentParser(prog="imap-eval", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("protocol", help=f"one of {', '.join(PROTOCOLS)}")
-    p.add_argument("--policies", nargs="+", default=None,
-                   help="policies to compare (default: random, frontier and every shipped checkpoint)")
+    p.add_argument("--policies", nargs="*", default=None,
+                   help="policies to compare (default: the built-ins and every shipped checkpoint; "
+                        "none with --include)")
+    p.add_argument("--include", nargs="+", default=[],
+                   help="coverage: earlier coverage runs (same seed, scenes, budget) whose policies join the "
+                        "tables and plot without being rerun")
     p.add_argument("--seed", type=int, default=0, help="evaluation seed: fixes the episodes and action sampling")
     p.add_argument("--scenes", nargs="+", default=None, help="scenes or splits (default: the protocol's)")
     p.add_argument("--episodes", type=int, default=None, help="episodes per scene (default: the protocol's)")
@@ -76,14 +81,18 @@ def _run(args, DEFAULTS, PROTOCOLS):
     if args.completeness_every is not None and args.completeness_every < 0:
         raise ValueError(f"--completeness-every must be >= 0, got {args.completeness_every}")
     scenes = resolve_scenes(args.scenes or d["scenes"])
-    policies = resolve_policies(args.policies or default_policies(), args.open_close, args.deterministic)
+    if args.include and args.protocol != "coverage":
+        raise ValueError("--include works with the coverage protocol only")
+    names = default_policies() if args.policies is None else args.policies
+    policies = resolve_policies(names, args.open_close, args.deterministic)
     out = Path(args.out) if args.out else Path("runs") / "eval" / (
         f"{args.protocol}__{args.seed}__{time.strftime('%Y%m%d-%H%M%S')}")
     s = EvalSettings(args.protocol, policies, out, seed=args.seed, scenes=scenes,
                      episodes=args.episodes or d["episodes"], steps=args.steps or d["steps"], workers=args.workers,
                      completeness_every=(args.completeness_every if args.completeness_every is not None
                                          else d.get("completeness_every", 0)),
-                     record=not args.no_record, categories=list(args.categories), progress=not args.no_progress)
+                     record=not args.no_record, categories=list(args.categories), progress=not args.no_progress,
+                     include=list(args.include))
     try:
         return run_protocol(s), out
     except RenderDeviceError as err:

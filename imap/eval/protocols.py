@@ -52,6 +52,8 @@ class EvalSettings:
         record: write a Rerun recording of every episode (voxels, occlusion).
         categories: restrict the voxels protocol to these object categories (empty: every movable object).
         progress: show a progress bar.
+        include: coverage only: directories of earlier coverage runs with the same seed, scenes
+            and budget whose policies join this run's tables and plot (without being rerun).
     """
 
     protocol: str
@@ -66,6 +68,7 @@ class EvalSettings:
     record: bool = True
     categories: list[str] = field(default_factory=list)
     progress: bool = True
+    include: list[str] = field(default_factory=list)
 
 
 # --------------------------------------------------------------------------- running jobs
@@ -174,37 +177,65 @@ def _by_policy(s: EvalSettings, jobs: list[Job], results: list[dict]) -> dict[st
 
 
 # --------------------------------------------------------------------------- coverage
+def _load_included(s: EvalSettings, marks: list[int]) -> dict:
+    """Policies of earlier coverage runs (``s.include``) with the same seed, scenes and budget."""
+    out = {}
+    for d in s.include:
+        d = Path(d)
+        try:
+            prev = json.loads((d / "summary.json").read_text())
+            arrays = np.load(d / "arrays.npz")
+            with open(d / "coverage_episodes.csv") as f:
+                rows = list(csv.reader(f))[1:]
+        except FileNotFoundError as err:
+            raise FileNotFoundError(f"--include {d}: not a finished coverage run ({err.filename} is missing)") from None
+        want = {"protocol": "coverage", "seed": s.seed, "scenes": s.scenes, "episodes_per_scene": s.episodes,
+                "steps": s.steps}
+        diff = {k: (prev.get(k), v) for k, v in want.items() if prev.get(k) != v}
+        if diff:
+            raise ValueError(f"--include {d}: different episodes, cannot be compared: "
+                             + "; ".join(f"{k} {a!r} there vs {b!r} here" for k, (a, b) in diff.items()))
+        for label, summ in prev["policies"].items():
+            if label in out or label in (p.label for p in s.policies):
+                continue
+            out[label] = {"oc": arrays[f"{label}/object_coverage"], "pc": arrays[f"{label}/position_coverage"],
+                          "summary": {**summ, "from": str(d)}, "episode_rows": [r for r in rows if r[0] == label]}
+    return out
+
+
 def coverage(s: EvalSettings) -> dict:
-    """OC and PC per step over ``scenes × episodes`` episodes of ``steps`` steps (Figure 4a/4b)."""
+    """OC and PC per step over ``scenes × episodes`` episodes of ``steps`` steps (Figure 4a/4b);
+    policies of earlier runs in ``s.include`` join the tables and the plot."""
     from imap.eval.plots import plot_curves
 
-    jobs = _jobs(s)
-    results = run_jobs(jobs, s.workers, s.progress, desc="coverage")
-    per = _by_policy(s, jobs, results)
     T = s.steps
     marks = sorted({m for m in (100, 200, 400, T) if m <= T})
-    curve_rows, episode_rows, summary, arrays, curves = [], [], {}, {}, {}
-    for label, items in per.items():
+    included = _load_included(s, marks)  # checked before anything runs
+    jobs = _jobs(s)
+    results = run_jobs(jobs, s.workers, s.progress, desc="coverage") if jobs else []
+    pol = {}
+    for label, items in _by_policy(s, jobs, results).items():
         oc = np.concatenate([r["object_coverage"] for _, r in items])
         pc = np.concatenate([r["position_coverage"] for _, r in items])
-        arrays[f"{label}/object_coverage"], arrays[f"{label}/position_coverage"] = oc, pc
-        (ocm, ocs), (pcm, pcs) = _mean_std(oc), _mean_std(pc)
+        rows = [(label, j.scene, e, int(r["episode_seeds"][e]), int(r["interactable"][e]), int(r["reachable"][e]),
+                 *[v for m in marks for v in (r["object_coverage"][e, m - 1], r["position_coverage"][e, m - 1])])
+                for j, r in items for e in range(j.episodes)]
+        p = next(p for p in s.policies if p.label == label)
+        summ = {**_policy_info(p), **{f"OC@{m}": _stats(oc[:, m - 1]) for m in marks},
+                **{f"PC@{m}": _stats(pc[:, m - 1]) for m in marks},
+                "per_scene": {j.scene: {"OC": float(r["object_coverage"][:, -1].mean()),
+                                        "PC": float(r["position_coverage"][:, -1].mean())} for j, r in items}}
+        pol[label] = {"oc": oc, "pc": pc, "summary": summ, "episode_rows": rows}
+    pol.update(included)
+    if not pol:
+        raise ValueError("nothing to evaluate: give --policies (or --include earlier coverage runs)")
+    curve_rows, episode_rows, arrays, curves = [], [], {}, {}
+    for label, d in pol.items():
+        arrays[f"{label}/object_coverage"], arrays[f"{label}/position_coverage"] = d["oc"], d["pc"]
+        (ocm, ocs), (pcm, pcs) = _mean_std(d["oc"]), _mean_std(d["pc"])
         curves[label] = {"OC": (ocm, ocs), "PC": (pcm, pcs)}
         curve_rows += [(label, t + 1, ocm[t], ocs[t], pcm[t], pcs[t]) for t in range(T)]
-        for j, r in items:
-            for e in range(j.episodes):
-                episode_rows.append((label, j.scene, e, int(r["episode_seeds"][e]), int(r["interactable"][e]),
-                                     int(r["reachable"][e]), *[v for m in marks for v in
-                                                               (r["object_coverage"][e, m - 1],
-                                                                r["position_coverage"][e, m - 1])]))
-        p = next(p for p in s.policies if p.label == label)
-        summary[label] = {
-            **_policy_info(p),
-            **{f"OC@{m}": _stats(oc[:, m - 1]) for m in marks},
-            **{f"PC@{m}": _stats(pc[:, m - 1]) for m in marks},
-            "per_scene": {j.scene: {"OC": float(r["object_coverage"][:, -1].mean()),
-                                    "PC": float(r["position_coverage"][:, -1].mean())} for j, r in items},
-        }
+        episode_rows += d["episode_rows"]
     _write_csv(s.out_dir / "coverage_curves.csv", ["policy", "step", "oc_mean", "oc_std", "pc_mean", "pc_std"],
                curve_rows)
     _write_csv(s.out_dir / "coverage_episodes.csv",
@@ -214,12 +245,11 @@ def coverage(s: EvalSettings) -> dict:
     plot_curves(curves, s.out_dir / "coverage.png",
                 title=f"coverage: {len(s.scenes)} scenes x {s.episodes} episodes x {T} steps (mean ± std)",
                 ylabels={"OC": "object coverage", "PC": "position coverage"})
-    reach = np.concatenate([r["reachable"] for r in results[: len(s.scenes)]])
-    inter = np.concatenate([r["interactable"] for r in results[: len(s.scenes)]])
-    out = {"protocol": "coverage", "seed": s.seed, "scenes": s.scenes, "episodes_per_scene": s.episodes,
-           "steps": T, "reachable_cells_mean": float(reach.mean()), "interactable_objects_mean": float(inter.mean()),
-           "policies": summary}
-    return out
+    first = [r for r in episode_rows if r[0] == next(iter(pol))]
+    return {"protocol": "coverage", "seed": s.seed, "scenes": s.scenes, "episodes_per_scene": s.episodes,
+            "steps": T, "reachable_cells_mean": float(np.mean([int(r[5]) for r in first])),
+            "interactable_objects_mean": float(np.mean([int(r[4]) for r in first])),
+            "policies": {label: d["summary"] for label, d in pol.items()}}
 
 
 # --------------------------------------------------------------------------- voxels
