@@ -57,11 +57,18 @@ train:
   max_grad_norm: 0.5
   anneal_lr: false
   eval_every: 30720      # frames between evaluations: the original's SB3 EvalCallback ran every 2,560
-                         # vectorised steps of 12 envs = 30,720 frames
+                         # vectorised steps of 12 envs = 30,720 frames; 0: only at the end of the run
 
   eval_episodes: 8
   eval_scenes: eval
   checkpoint_every: 1    # batches between checkpoints
+
+loss:                    # the PPO loss (imap/rl/trainer.py, imap/rl/vtrace.py, docs/masked_ppo.md)
+  mask_correction: none  # none: GAE, ratio over the policy that sampled (masked or not); vtrace: with
+                         # model.masked_actions, train the unmasked policy π from masked samples with
+                         # V-trace targets and the ratio π_θ / π_old_mask
+  rho_bar: 1.0           # V-trace: truncation of ρ = π / π_mask in the TD terms (which value is learnt)
+  c_bar: 1.0             # V-trace: truncation of c = π / π_mask in the trace (how far it reaches)
 
 rollout:                 # `imap-train` without a trainer: a random-policy rollout that writes images
   steps: 60

@@ -137,7 +137,7 @@ def trained_run(tmp_path_factory):
     cfg = load_config(ROOT / "conf" / "nav.yaml",
                       ["env.scenes=tiny_kitchen", "env.num_envs=2", "env.num_workers=1", "train.steps_per_env=32",
                        "train.minibatch=32", "train.epochs=1", "env.max_steps=40", "train.frames=128",
-                       "train.eval_every=1000000", f"run_dir={tmp}"])
+                       "train.eval_every=0", f"run_dir={tmp}"])
     return train(cfg, progress=False).root
 
 

@@ -98,6 +98,9 @@ class PolicyModules:
         trunk, actor_head: the parts.
         collect_policy: ``policy`` that also writes ``state_value`` from the same trunk pass, for
             collection: advantage estimation then needs no second pass over the observations.
+        target_policy: the unmasked actor (``Categorical`` over ``logits``) on the same trunk and
+            head: ``policy`` itself without ``masked_actions``; with it, the target policy that
+            masked PPO with a V-trace correction trains (see :mod:`imap.rl.vtrace`).
     """
 
     policy: ProbabilisticActor
@@ -106,6 +109,7 @@ class PolicyModules:
     trunk: TensorDictModule
     actor_head: TensorDictModule
     collect_policy: ProbabilisticActor | None = None
+    target_policy: ProbabilisticActor | None = None
 
     def parameters(self):
         """Every trainable parameter once."""
@@ -149,4 +153,9 @@ def make_policy(in_channels: int, image_hw: tuple[int, int], n_actions: int, mod
                                 distribution_class=dist_cls, return_log_prob=True)
     collect = ProbabilisticActor(TensorDictSequential(trunk, actor_head, value_head), in_keys=dist_keys,
                                  out_keys=[keys.ACTION], distribution_class=dist_cls, return_log_prob=True)
-    return PolicyModules(policy, value_head, TensorDictSequential(trunk, value_head), trunk, actor_head, collect)
+    target = policy
+    if cfg["masked_actions"]:
+        target = ProbabilisticActor(TensorDictSequential(trunk, actor_head), in_keys=[LOGITS], out_keys=[keys.ACTION],
+                                    distribution_class=Categorical, return_log_prob=True)
+    return PolicyModules(policy, value_head, TensorDictSequential(trunk, value_head), trunk, actor_head, collect,
+                         target)

@@ -4,6 +4,11 @@ Data flow: env factories (:mod:`imap.rl.envs`) → TorchRL collector (in-process
 ``MultiSyncCollector`` over worker processes otherwise; the policy runs batched in each worker) →
 GAE → ``ClipPPOLoss`` minibatch epochs → checkpoint / metrics / evaluation.
 
+With ``model.masked_actions`` and ``loss.mask_correction: vtrace`` the actions are still sampled
+from the masked policy, but the loss trains the unmasked policy: V-trace targets and advantages
+(:mod:`imap.rl.vtrace`) replace GAE and the PPO ratio is ``π_θ(a|s) / π_old_mask(a|s)``; see
+``docs/masked_ppo.md``.
+
 A run directory holds ``config.yaml`` (resolved), ``metrics.csv``, ``tb/`` (TensorBoard),
 ``checkpoints/latest.pt`` and ``checkpoints/best.pt`` (best by evaluation return), all written
 atomically. ``train(cfg, resume=run_dir)`` continues from ``latest.pt`` with the frame count,
@@ -31,14 +36,16 @@ from torchrl.objectives import ClipPPOLoss
 from tqdm import tqdm
 
 from imap import keys
-from imap.config import to_container
-from imap.models.policy import HIDDEN, VALUE as VALUE_KEY, PolicyModules, make_policy
+from imap.config import ConfigError, to_container
+from imap.models.policy import HIDDEN, LOGITS, VALUE as VALUE_KEY, PolicyModules, make_policy
 from imap.rl.envs import build_env, env_factory, world_options
+from imap.rl.vtrace import feasible_mass, log_importance_ratio, vtrace_targets
 
 METRIC_FIELDS = ["frames", "batch", "time_s", "fps", "collect_fps", "update_fps", "loss_objective", "loss_critic",
                  "loss_entropy", "entropy", "kl_approx", "clip_fraction", "explained_variance", "lr",
                  "episode_return", "object_coverage", "position_coverage", "episodes",
-                 "eval_return", "eval_object_coverage", "eval_position_coverage"]
+                 "eval_return", "eval_object_coverage", "eval_position_coverage", "feasible_mass"]
+MASK_CORRECTIONS = ("none", "vtrace")
 
 
 @dataclass
@@ -97,6 +104,21 @@ def _obs_shape(cfg) -> tuple[int, tuple[int, int], int]:
     return 3 + len(wc.affordances), (wc.camera.height, wc.camera.width), len(wc.actions)
 
 
+def mask_correction(cfg) -> str:
+    """``loss.mask_correction`` of ``cfg``, checked: ``none`` or ``vtrace`` (which needs masking)."""
+    corr = str(OmegaConf.select(cfg, "loss.mask_correction", default="none"))
+    if corr not in MASK_CORRECTIONS:
+        raise ConfigError(f"loss.mask_correction must be one of {', '.join(MASK_CORRECTIONS)}, got {corr!r}")
+    if corr == "vtrace" and not bool(cfg.model.masked_actions):
+        raise ConfigError("loss.mask_correction=vtrace corrects for sampling from the masked policy, so it needs "
+                          "model.masked_actions=true (without masking, behaviour and target policy are the same: "
+                          "use loss.mask_correction=none)")
+    for key in ("rho_bar", "c_bar"):
+        if corr == "vtrace" and not float(cfg.loss[key]) > 0:
+            raise ConfigError(f"loss.{key} must be positive, got {cfg.loss[key]}")
+    return corr
+
+
 def build_modules(cfg) -> PolicyModules:
     c, hw, n = _obs_shape(cfg)
     return make_policy(c, hw, n, to_container(cfg.model), obs_key=None)
@@ -108,9 +130,13 @@ class Trainer:
     def __init__(self, cfg, run: RunPaths):
         self.cfg, self.run = cfg, run
         t = cfg.train
+        self.correction = mask_correction(cfg)
         torch.manual_seed(int(cfg.seed))
         self.modules = build_modules(cfg)
-        self.loss = ClipPPOLoss(self.modules.policy, self.modules.value_head, clip_epsilon=float(t.clip),
+        # with the V-trace correction the loss trains the unmasked policy: its log-probability over
+        # the stored (masked, behaviour) ``action_log_prob`` is the ratio π_θ / π_old_mask
+        actor = self.modules.target_policy if self.correction == "vtrace" else self.modules.policy
+        self.loss = ClipPPOLoss(actor, self.modules.value_head, clip_epsilon=float(t.clip),
                                 entropy_bonus=True, entropy_coeff=float(t.entropy_coef),
                                 critic_coeff=float(t.critic_coef), loss_critic_type="l2", normalize_advantage=True)
         # fused: one kernel for all 1.2M parameters (the per-tensor loop cost ~9 % of an update)
@@ -171,7 +197,8 @@ class Trainer:
     # ------------------------------------------------------------------ update
     @torch.no_grad()
     def advantages(self, batch: TensorDict) -> None:
-        """GAE over ``batch`` (B, T), writing ``advantage``, ``value_target`` and ``state_value``.
+        """GAE over ``batch`` (B, T), writing ``advantage``, ``value_target`` and ``state_value``
+        (V-trace instead with ``loss.mask_correction: vtrace``).
 
         Same result as TorchRL's ``GAE`` module (tested), with fewer value passes: the values of
         the observations come from the collection (``collect_policy`` writes ``state_value`` with
@@ -197,8 +224,17 @@ class Trainer:
         if need.any():
             sub = nxt[need].select(*value.in_keys)
             v_next[need] = value(sub)[VALUE_KEY]
-        adv, target = generalized_advantage_estimate(float(self.cfg.train.gamma), float(self.cfg.train.lmbda), v, v_next,
-                                                     nxt.get(keys.REWARD), done, terminated, time_dim=-2)
+        gamma, lmbda = float(self.cfg.train.gamma), float(self.cfg.train.lmbda)
+        if self.correction == "vtrace":
+            if LOGITS not in batch.keys():
+                raise KeyError(f"loss.mask_correction=vtrace needs the collected {LOGITS!r} (written by collect_policy)")
+            log_rho = log_importance_ratio(batch.get(LOGITS), batch.get(keys.ACTION),
+                                           batch.get(self.loss.tensor_keys.sample_log_prob)).unsqueeze(-1)
+            target, adv = vtrace_targets(v, v_next, nxt.get(keys.REWARD), done, log_rho, gamma, lmbda,
+                                         float(self.cfg.loss.rho_bar), float(self.cfg.loss.c_bar), terminated=terminated)
+        else:
+            adv, target = generalized_advantage_estimate(gamma, lmbda, v, v_next, nxt.get(keys.REWARD), done,
+                                                         terminated, time_dim=-2)
         batch.set("advantage", adv)
         batch.set("value_target", target)
         batch.set(VALUE_KEY, v)
@@ -212,6 +248,9 @@ class Trainer:
         data = batch.reshape(-1)
         n, mb = data.shape[0], int(t.minibatch)
         logs: dict[str, list[float]] = {}
+        if LOGITS in data.keys() and keys.ACTION_MASK in data.keys():
+            # how much of the unmasked policy lies on feasible actions (with masking: ρ before truncation)
+            logs["feasible_mass"] = [float(feasible_mass(data.get(LOGITS), data.get(keys.ACTION_MASK)).mean())]
         gen = torch.Generator().manual_seed(int(self.cfg.seed) * 31 + self.batches)
         for _ in range(int(t.epochs)):
             perm = torch.randperm(n, generator=gen)
@@ -291,6 +330,7 @@ def train(cfg, resume: str | Path | None = None, progress: bool = True) -> RunPa
     With ``resume``, ``cfg`` should be the run's own ``config.yaml`` (with any explicit overrides,
     e.g. a larger ``train.frames``): :func:`resume_config` makes it.
     """
+    mask_correction(cfg)  # a bad loss section fails before a run directory is made
     if resume is not None:
         run = RunPaths(Path(resume))
         if not run.latest.exists():
@@ -318,7 +358,8 @@ def train(cfg, resume: str | Path | None = None, progress: bool = True) -> RunPa
         return run
     collector = trainer.make_collector(remaining)
     bar = tqdm(total=total, initial=trainer.frames, unit="frame", disable=not progress, dynamic_ncols=True)
-    next_eval = (trainer.frames // int(cfg.train.eval_every) + 1) * int(cfg.train.eval_every)
+    every = int(cfg.train.eval_every)  # 0: only the final evaluation
+    next_eval = (trainer.frames // every + 1) * every if every > 0 else float("inf")
     t_start, t_prev = time.perf_counter(), time.perf_counter()
     try:
         for batch in collector:
@@ -340,7 +381,7 @@ def train(cfg, resume: str | Path | None = None, progress: bool = True) -> RunPa
             if trainer.frames >= next_eval or trainer.frames >= total:
                 ev = trainer.evaluate()
                 row.update(ev)
-                next_eval += int(cfg.train.eval_every)
+                next_eval += every if every > 0 else 0
                 if ev["eval_return"] > trainer.best_eval:
                     trainer.best_eval = ev["eval_return"]
                     atomic_save(trainer.state(), run.best)
