@@ -1,0 +1,68 @@
+"""Print the markdown tables of docs/results.md from imap-eval output directories.
+
+Usage: python scripts/results_tables.py runs/eval/coverage runs/eval/voxels runs/eval/occlusion ...
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+
+def _ms(st: dict, pct: bool = True) -> str:
+    if pct:
+        return f"{100 * st['mean']:.1f} ± {100 * st['std']:.1f}"
+    return f"{st['mean']:.0f} ± {st['std']:.0f}"
+
+
+def _frames(p: dict) -> str:
+    ck = p.get("checkpoint")
+    return f"{ck['frames']:,}" if ck else "—"
+
+
+def coverage(s: dict) -> str:
+    T = s["steps"]
+    marks = [m for m in (400, T) if f"OC@{m}" in next(iter(s["policies"].values()))]
+    head = "| policy | frames trained | " + " | ".join(f"OC@{m} % | PC@{m} %" for m in marks) + " |"
+    rows = [head, "|" + "---|" * (2 + 2 * len(marks))]
+    for label, p in s["policies"].items():
+        rows.append(f"| {label} | {_frames(p)} | " + " | ".join(f"{_ms(p[f'OC@{m}'])} | {_ms(p[f'PC@{m}'])}"
+                                                          for m in marks) + " |")
+    return (f"{len(s['scenes'])} scenes × {s['episodes_per_scene']} episodes × {T} steps, seed {s['seed']}; "
+            f"reachable cells {s['reachable_cells_mean']:.0f}, interactable objects {s['interactable_objects_mean']:.1f} "
+            f"per episode (mean ± std over episodes)\n\n" + "\n".join(rows))
+
+
+def voxels(s: dict) -> str:
+    rows = ["| policy | observed object voxels | mean object completeness % | objects observed % | objects taken % | SC % | OQ % |",
+            "|---|---|---|---|---|---|---|"]
+    for label, p in s["policies"].items():
+        rows.append(f"| {label} | {_ms(p['observed_voxels_final'], False)} | {_ms(p['completeness_final'])} | "
+                    f"{100 * p['objects_observed_fraction']:.0f} | {100 * p['objects_interacted_fraction']:.0f} | "
+                    f"{_ms(p['SC'])} | {_ms(p['OQ'])} |")
+    return (f"{len(s['scenes'])} scenes × {s['episodes_per_scene']} episodes × {s['steps']} steps, seed {s['seed']}, "
+            f"{s['objects']}\n\n" + "\n".join(rows))
+
+
+def occlusion(s: dict) -> str:
+    rows = ["| policy | hidden: observed voxels | hidden: completeness % | episodes with a hidden object seen | "
+            "hidden objects seen (of 4) | occluders taken (of 3) | shelf completeness % |", "|---|---|---|---|---|---|---|"]
+    for label, p in s["policies"].items():
+        rows.append(f"| {label} | {_ms(p['hidden_observed_voxels_final'], False)} | {_ms(p['hidden_completeness_final'])} | "
+                    f"{100 * p['episodes_with_a_hidden_object_seen']:.0f} % | {p['hidden_objects_seen_mean']:.2f} | "
+                    f"{p['occluders_taken_mean']:.2f} | {_ms(p['shelf_completeness_final'])} |")
+    return (f"{', '.join(s['scenes'])} × {s['episodes_per_scene']} episodes × {s['steps']} steps, seed {s['seed']}\n\n"
+            + "\n".join(rows))
+
+
+def main(argv) -> None:
+    for d in argv:
+        s = json.loads((Path(d) / "summary.json").read_text())
+        print(f"### {d} ({s['protocol']}, {s['wall_s']} s)\n")
+        print({"coverage": coverage, "voxels": voxels, "occlusion": occlusion}[s["protocol"]](s))
+        print()
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
