@@ -57,10 +57,15 @@ def main(argv=None) -> None:
     p.add_argument("--deterministic", action="store_true", help="checkpoints act by argmax instead of sampling")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = p.parse_args(argv)
+    import signal
+
+    previous = signal.signal(signal.SIGTERM, lambda *_: sys.exit("imap-eval: terminated"))  # unwinds: workers stop
     try:
         summary, out = _run(args, DEFAULTS, PROTOCOLS)
     except (ValueError, FileNotFoundError, KeyError) as err:
         sys.exit(f"imap-eval: {err}")
+    finally:
+        signal.signal(signal.SIGTERM, previous)
     print(_table(summary))
     print(f"wrote {out}/ (summary.json, *.csv, *.png)")
 

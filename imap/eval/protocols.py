@@ -110,8 +110,9 @@ def run_jobs(jobs: list[Job], workers: int = 1, progress: bool = True, desc: str
 
         ctx = mp.get_context("spawn")  # SAPIEN and torch do not survive fork
         counter = ctx.Value("q", 0)
-        with ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=ctx, initializer=_init_worker,
-                                 initargs=(counter,)) as pool:
+        pool = ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=ctx, initializer=_init_worker,
+                                   initargs=(counter,))
+        try:
             futures = [pool.submit(_run_in_worker, j) for j in jobs]
             while not all(f.done() for f in futures):
                 time.sleep(0.5)
@@ -121,6 +122,13 @@ def run_jobs(jobs: list[Job], workers: int = 1, progress: bool = True, desc: str
                         raise f.exception()
             bar.update(counter.value - bar.n)
             return [f.result() for f in futures]
+        except BaseException:  # an error, Ctrl-C or SIGTERM: do not leave workers running
+            for proc in list(getattr(pool, "_processes", {}).values()):
+                proc.terminate()
+            pool.shutdown(wait=False, cancel_futures=True)
+            raise
+        finally:
+            pool.shutdown(wait=True)
     finally:
         bar.close()
 

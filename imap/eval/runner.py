@@ -28,6 +28,8 @@ class Job:
         mapping: run :class:`~imap.transforms.PanopticMapping` (observed voxels per object id).
         completeness_every: steps between completeness evaluations (mapping only; 0: never).
         record_dir: write each episode's map as a Rerun recording there (mapping only).
+        mesh_every: steps between the meshes logged to a recording (marching cubes is the
+            expensive part of recording).
         keep_points: ids to evaluate at the end of each episode (and whose observed points and
             ground-truth meshes to return for episode 0): object/fixture names (``"Apple_1"``,
             ``"bookcase_1"``) or ``("*objects",)`` for every movable object.
@@ -43,6 +45,7 @@ class Job:
     record_dir: str | None = None
     keep_points: tuple[str, ...] = ()
     mapping_options: dict = field(default_factory=dict)
+    mesh_every: int = 50
 
     @property
     def env_seed(self) -> int:
@@ -84,7 +87,7 @@ def run_job(job: Job, progress=None) -> dict:
         if job.record_dir is not None:
             record = Path(job.record_dir)
         mapping = PanopticMapping(dict(job.mapping_options), completeness_every=int(job.completeness_every),
-                                  record_dir=record)
+                                  record_dir=record, mesh_every=int(job.mesh_every))
         transforms.insert(0, mapping)
     env = TransformedEnv(base, Compose(*transforms))
     E, T = int(job.episodes), int(job.steps)
