@@ -204,7 +204,37 @@ class CheckpointPolicy(EvalPolicy):
         return torch.multinomial(probs, 1, generator=self.gen).squeeze(-1)
 
 
-_HEADINGS = ((1, 0), (0, 1), (-1, 0), (0, -1))  # grid steps along yaw 0, 90, 180, 270 degrees
+HEADINGS = ((1, 0), (0, 1), (-1, 0), (0, -1))  # grid steps along yaw 0, 90, 180, 270 degrees
+NAV_CELL = 0.25  # the navigation grid's cell (m)
+
+
+class GridWalkingPolicy(EvalPolicy):
+    """Base of the scripted policies that walk the navigation grid cell by cell along the four
+    headings of :data:`HEADINGS`: checks that the env's moves land on cell centres, and turns.
+
+    Attributes:
+        quarter: rotation steps per 90 degrees; ``n_yaw``: rotation steps per turn.
+        a: action index by name.
+    """
+
+    name = "this policy"
+
+    def __init__(self, env, seed: int):
+        super().__init__(env, seed)
+        cfg = self.base.cfg
+        if abs(90.0 / cfg.rotate_deg - round(90.0 / cfg.rotate_deg)) > 1e-9:
+            raise ValueError(f"{self.name} needs rotate_deg to divide 90 degrees, got {cfg.rotate_deg}")
+        if abs(cfg.move_step - NAV_CELL) > 1e-9:
+            raise ValueError(f"{self.name} moves cell by cell: it needs move_step = {NAV_CELL} (the grid cell), "
+                             f"got {cfg.move_step}")
+        self.quarter = int(round(90.0 / cfg.rotate_deg))
+        self.n_yaw = 4 * self.quarter
+        self.a = {name: i for i, name in enumerate(self.actions)}
+
+    def _turn_towards(self, heading: int, target: int) -> int:
+        """The rotation that reaches yaw step ``target`` from ``heading`` the short way."""
+        diff = (target - heading) % self.n_yaw
+        return self.a["rotate_left"] if diff <= self.n_yaw // 2 else self.a["rotate_right"]
 
 
 class _FrontierState:
@@ -220,23 +250,15 @@ class _FrontierState:
         self.failed_moves = 0
 
 
-class FrontierPolicy(EvalPolicy):
+class FrontierPolicy(GridWalkingPolicy):
     """Scripted frontier exploration with greedy interaction (see the module docstring)."""
 
+    name = "the frontier policy"
     SCAN_PITCH_DEG = 30.0  # looks down at counter height while exploring
 
     def __init__(self, env, seed: int):
         super().__init__(env, seed)
-        cfg = self.base.cfg
-        if abs(90.0 / cfg.rotate_deg - round(90.0 / cfg.rotate_deg)) > 1e-9:
-            raise ValueError(f"the frontier policy needs rotate_deg to divide 90 degrees, got {cfg.rotate_deg}")
-        if abs(cfg.move_step - 0.25) > 1e-9:
-            raise ValueError(f"the frontier policy moves cell by cell: it needs move_step = 0.25 (the grid cell), "
-                             f"got {cfg.move_step}")
-        self.quarter = int(round(90.0 / cfg.rotate_deg))
-        self.n_yaw = 4 * self.quarter
-        self.scan_pitch = int(round(self.SCAN_PITCH_DEG / cfg.look_deg))
-        self.a = {name: i for i, name in enumerate(self.actions)}
+        self.scan_pitch = int(round(self.SCAN_PITCH_DEG / self.base.cfg.look_deg))
         self.rng = np.random.default_rng(int(seed))
         self.state: list[_FrontierState] = []
 
@@ -257,7 +279,7 @@ class FrontierPolicy(EvalPolicy):
         cell = grid.cell_of(a.x, a.y)
         if cell != st.last_cell:  # entered a cell (or a new episode): look at the furniture around it
             st.visited[cell] = True
-            st.looks = [h for h, (di, dj) in enumerate(_HEADINGS)
+            st.looks = [h for h, (di, dj) in enumerate(HEADINGS)
                         if self._blocked(st, cell[0] + di, cell[1] + dj) and not self._looked_near(st, cell, h)]
             st.looked.update((cell, h) for h in st.looks)
             st.last_cell = cell
@@ -285,7 +307,7 @@ class FrontierPolicy(EvalPolicy):
         if len(st.path) < 2:  # everything reachable is visited: wander
             return int(self.rng.choice([self.a["move_ahead"], self.a["rotate_left"], self.a["rotate_right"]]))
         nxt = st.path[1]
-        h = _HEADINGS.index((nxt[0] - cell[0], nxt[1] - cell[1]))
+        h = HEADINGS.index((nxt[0] - cell[0], nxt[1] - cell[1]))
         if heading != h * self.quarter:
             return self._turn_towards(heading, h * self.quarter)
         if not mask[self.a["move_ahead"]]:  # the continuous collision check disagrees with the grid
@@ -299,16 +321,12 @@ class FrontierPolicy(EvalPolicy):
     @staticmethod
     def _looked_near(st: _FrontierState, cell: tuple[int, int], h: int) -> bool:
         """A 4-neighbour already looked the same way (walking along a counter: every other cell)."""
-        return any(((cell[0] + di, cell[1] + dj), h) in st.looked for di, dj in _HEADINGS)
+        return any(((cell[0] + di, cell[1] + dj), h) in st.looked for di, dj in HEADINGS)
 
     @staticmethod
     def _blocked(st: _FrontierState, i: int, j: int) -> bool:
         nx, ny = st.blocked.shape
         return not (0 <= i < nx and 0 <= j < ny) or bool(st.blocked[i, j])
-
-    def _turn_towards(self, heading: int, target: int) -> int:
-        diff = (target - heading) % self.n_yaw
-        return self.a["rotate_left"] if diff <= self.n_yaw // 2 else self.a["rotate_right"]
 
     def _plan(self, st: _FrontierState, start: tuple[int, int]) -> list[tuple[int, int]]:
         """Breadth-first shortest path to the nearest unvisited free cell ([] if none)."""
@@ -322,7 +340,7 @@ class FrontierPolicy(EvalPolicy):
                 while parent[path[-1]] is not None:
                     path.append(parent[path[-1]])
                 return path[::-1]
-            for di, dj in _HEADINGS:
+            for di, dj in HEADINGS:
                 n = (c[0] + di, c[1] + dj)
                 if 0 <= n[0] < nx and 0 <= n[1] < ny and not st.blocked[n] and n not in parent:
                     parent[n] = c

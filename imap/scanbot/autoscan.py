@@ -37,13 +37,11 @@ import numpy as np
 import torch
 
 from imap import keys
-from imap.eval.policies import EvalPolicy
+from imap.eval.policies import HEADINGS, NAV_CELL, GridWalkingPolicy
 from imap.planning.dstar_lite import DStarLite, bfs_distances
 from imap.transforms.quality_map import QualityGrid, QualityMapConfig, quality_score, semantic_lut, view_bin
 
 GLOBAL, NAVIGATE, LOCAL = "global", "navigate", "local"
-_HEADINGS = ((1, 0), (0, 1), (-1, 0), (0, -1))  # grid steps along yaw 0, 90, 180, 270 degrees
-NAV_CELL = 0.25  # the nav grid's cell (m); the quality map's cell must divide it
 
 
 @dataclass
@@ -272,7 +270,7 @@ class _EnvState:
 
 
 # --------------------------------------------------------------------------- the policy
-class AutoscanPolicy(EvalPolicy):
+class AutoscanPolicy(GridWalkingPolicy):
     """ScanBot's hierarchical autoscan agent (global ROI -> D* Lite -> local NBV loop), per env.
 
     Args:
@@ -290,25 +288,20 @@ class AutoscanPolicy(EvalPolicy):
         (1, 40)
     """
 
+    name = "autoscan"
+
     def __init__(self, env, seed: int, config: AutoscanConfig | Mapping[str, Any] | None = None,
                  global_checkpoint: str | None = None, interact: bool = False):
         super().__init__(env, seed)
         self.cfg = config if isinstance(config, AutoscanConfig) else AutoscanConfig.from_mapping(config)
         self.qcfg = self.cfg.map_config()
         wcfg = self.base.cfg
-        if abs(90.0 / wcfg.rotate_deg - round(90.0 / wcfg.rotate_deg)) > 1e-9:
-            raise ValueError(f"autoscan needs rotate_deg to divide 90 degrees, got {wcfg.rotate_deg}")
-        if abs(wcfg.move_step - NAV_CELL) > 1e-9:
-            raise ValueError(f"autoscan moves cell by cell: it needs move_step = {NAV_CELL}, got {wcfg.move_step}")
-        self.quarter = int(round(90.0 / wcfg.rotate_deg))
-        self.n_yaw = 4 * self.quarter
         self.look_deg = float(wcfg.look_deg)
         self.pitch_range = (int(round(wcfg.pitch_min_deg / wcfg.look_deg)), int(round(wcfg.pitch_max_deg / wcfg.look_deg)))
         self.scan_pitch = int(round(self.cfg.scan_pitch_deg / wcfg.look_deg))
         cam = wcfg.camera
         self.eye_height = float(cam.eye_height)
         self.fovx_deg = math.degrees(2 * math.atan(math.tan(math.radians(cam.fovy_deg) / 2) * cam.width / cam.height))
-        self.a = {name: i for i, name in enumerate(self.actions)}
         self.interact = bool(interact) and "take" in self.a
         self.rng = np.random.default_rng(int(seed))
         self.global_net = None
@@ -521,7 +514,7 @@ class AutoscanPolicy(EvalPolicy):
                 if act is not None:
                     return act
             nxt = path[1]
-            h = _HEADINGS.index((nxt[0] - cell[0], nxt[1] - cell[1])) * self.quarter
+            h = HEADINGS.index((nxt[0] - cell[0], nxt[1] - cell[1])) * self.quarter
             if heading != h:
                 return self._turn_towards(heading, h)
             if not mask[self.a["move_ahead"]]:  # the collision check disagrees with the grid: replan
@@ -615,10 +608,6 @@ class AutoscanPolicy(EvalPolicy):
         return [o for _, o in sorted(near)[: self.cfg.k]]
 
     # ------------------------------------------------------------------ primitives
-    def _turn_towards(self, heading: int, target: int) -> int:
-        diff = (target - heading) % self.n_yaw
-        return self.a["rotate_left"] if diff <= self.n_yaw // 2 else self.a["rotate_right"]
-
     def _look_towards(self, pitch: int, target: int, mask) -> int | None:
         name = "look_down" if target > pitch else "look_up"
         return self.a[name] if mask[self.a[name]] else None
