@@ -228,7 +228,7 @@ def coverage(s: EvalSettings) -> dict:
         rows = [(label, j.scene, e, int(r["episode_seeds"][e]), int(r["interactable"][e]), int(r["reachable"][e]),
                  *[v for m in marks for v in (r["object_coverage"][e, m - 1], r["position_coverage"][e, m - 1])])
                 for j, r in items for e in range(j.episodes)]
-        p = next(p for p in s.policies if p.label == label)
+        p = items[0][0].policy  # the spec the jobs ran
         summ = {**_policy_info(p), **{f"OC@{m}": _stats(oc[:, m - 1]) for m in marks},
                 **{f"PC@{m}": _stats(pc[:, m - 1]) for m in marks},
                 "per_scene": {j.scene: {"OC": float(r["object_coverage"][:, -1].mean()),
@@ -316,7 +316,7 @@ def voxels(s: EvalSettings) -> dict:
         curve_rows += [(label, t + 1, vm[t], vs[t], cm[t], cs[t]) for t in range(s.steps)]
         by_cat[label] = {c: float(np.mean(v)) for c, v in cat_vox.items()}
         rows = [r for r in object_rows if r[0] == label]
-        p = next(p for p in s.policies if p.label == label)
+        p = items[0][0].policy  # the spec the jobs ran
         summary[label] = {
             **_policy_info(p),
             "observed_voxels_final": _stats(vox[:, -1]),
@@ -408,7 +408,7 @@ def occlusion(s: EvalSettings) -> dict:
         hv, hc, sv = (curves[label][k] for k in ("hidden_voxels", "hidden_completeness", "shelf_voxels"))
         curve_rows += [(label, t + 1, hv[0][t], hv[1][t], hc[0][t], hc[1][t], sv[0][t], sv[1][t])
                        for t in range(s.steps)]
-        p = next(p for p in s.policies if p.label == label)
+        p = items[0][0].policy  # the spec the jobs ran
         summary[label] = {
             **_policy_info(p),
             "hidden_observed_voxels_final": _stats(arr["hidden_voxels"][:, -1]),
