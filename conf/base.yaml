@@ -17,7 +17,11 @@ env:
     height: 80
     fovy_deg: 90.0
     eye_height: 1.5
-  reach: 1.5
+  reach: 1.5             # interaction distance (m); the original's AI2-THOR visibilityDistance is 1.0
+  enclosed_fraction: 0.0 # objects placed inside closed cabinets/drawers/fridge (null: the scene's 0.25);
+                         # 0 as the original (InitialRandomSpawn forceVisible)
+  affordance_in_reach: false  # affordance channels only within reach (false: whole view, as the original)
+  reward_puts: true      # R_int also pays the first put onto each receptacle (the original's interaction_count)
   move_step: 0.25
   rotate_deg: 30.0
   look_deg: 15.0

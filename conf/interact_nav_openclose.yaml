@@ -6,6 +6,7 @@ defaults:
 name: interact_nav_openclose
 env:
   open_close: true
+  enclosed_fraction: 0.25  # a quarter of the objects start inside closed cabinets, drawers, the fridge
 reward:
   alpha: 1.0
   beta: 0.2

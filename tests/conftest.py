@@ -10,8 +10,9 @@ from imap.sim.world import KitchenWorld, WorldConfig
 
 @pytest.fixture(scope="session")
 def tiny_world() -> KitchenWorld:
-    """A world on the tiny kitchen with open/close enabled (all nine actions)."""
-    return KitchenWorld(WorldConfig(scenes="tiny_kitchen", open_close=True))
+    """A world on the tiny kitchen with open/close enabled (all nine actions), objects placed as the
+    scene says (some inside closed furniture)."""
+    return KitchenWorld(WorldConfig(scenes="tiny_kitchen", open_close=True, enclosed_fraction=None))
 
 
 @pytest.fixture(scope="session")
@@ -21,4 +22,4 @@ def shelf_world() -> KitchenWorld:
 
 @pytest.fixture(scope="session")
 def train_world() -> KitchenWorld:
-    return KitchenWorld(WorldConfig(scenes="kitchen_train_00", open_close=True))
+    return KitchenWorld(WorldConfig(scenes="kitchen_train_00", open_close=True, enclosed_fraction=None))

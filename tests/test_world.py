@@ -137,34 +137,86 @@ def test_take_and_put_succeed_and_fail_where_they_should(tiny_world):
     assert not obs["action_success"]
     # put it on the table: search the poses next to it for one where put can succeed
     table = k.info("table_9")
-    placed = False
-    tx, ty = table.T_world_obj[0, 3], table.T_world_obj[1, 3]
-    for i, j in k.grid.reachable_cells:
-        x, y = k.grid.cell_center(int(i), int(j))
-        if placed or np.hypot(x - tx, y - ty) > 0.9:
-            continue
-        tiny_world.agent.x, tiny_world.agent.y = x, y
-        for yaw in range(12):
-            for pitch in range(1, 5):
-                tiny_world.agent.yaw_steps, tiny_world.agent.pitch_steps = yaw, pitch
-                obs = tiny_world._observe(True, 0.0, 0.0)
-                if obs["action_mask"][A["put"]]:
-                    obs = tiny_world.step(A["put"])
-                    placed = True
-                    break
-            if placed:
-                break
-    assert placed and obs["action_success"] and obs["held_object"] == 0
+    table_surfaces = {s.index for s in k.surfaces if s.owner == table.id}
+
+    def put_on_table():
+        tx, ty = table.T_world_obj[0, 3], table.T_world_obj[1, 3]
+        for i, j in k.grid.reachable_cells:
+            x, y = k.grid.cell_center(int(i), int(j))
+            if np.hypot(x - tx, y - ty) > 0.9:
+                continue
+            tiny_world.agent.x, tiny_world.agent.y = x, y
+            for yaw in range(12):
+                for pitch in range(1, 5):
+                    tiny_world.agent.yaw_steps, tiny_world.agent.pitch_steps = yaw, pitch
+                    obs = tiny_world._observe(True, 0.0, 0.0)
+                    if obs["action_mask"][A["put"]] and tiny_world.targets["put"][0] in table_surfaces:
+                        return tiny_world.step(A["put"])
+        return None
+
+    obs = put_on_table()
+    assert obs is not None and obs["action_success"] and obs["held_object"] == 0
+    # the first put onto a receptacle is a new interaction (the original's R_int), but object
+    # coverage counts takes only
+    assert obs["new_interaction"] == 1.0 and obs["interacted_objects"] == 1
     # it settled on the targeted surface: at rest, on its top, not floating or fallen
     surf = k.surfaces[k.support[apple.index]]
     z = apple.T_world_obj[2, 3]
     assert z > 0.3 and abs(z - surf.T_world_surface[2, 3]) < 0.03
     body = apple.entity.find_component_by_type(__import__("sapien").physx.PhysxRigidDynamicComponent)
     assert np.linalg.norm(body.linear_velocity) < 0.05
-    # taking it again is not a *new* interaction
+    # taking it again is not a *new* interaction, nor is a second put onto the same surface
     assert _aim_at(tiny_world, apple.id)
     obs = tiny_world.step(A["take"])
     assert obs["action_success"] and obs["new_interaction"] == 0.0
+    obs = put_on_table()
+    assert obs is not None and obs["action_success"] and obs["new_interaction"] == 0.0
+    # without reward_puts (imap before 2026-12-15) a put is never a new interaction
+    tiny_world.cfg.reward_puts = False
+    try:
+        tiny_world.put_onto[:] = False
+        assert _aim_at(tiny_world, apple.id) and tiny_world.step(A["take"])["action_success"]
+        obs = put_on_table()
+        assert obs is not None and obs["action_success"] and obs["new_interaction"] == 0.0
+    finally:
+        tiny_world.cfg.reward_puts = True
+
+
+def test_affordance_channels_cover_the_whole_view_or_only_reach(train_world):
+    """The paper's setting marks every pickupable object and open receptacle in view; the
+    reach-limited option only those within ``reach`` (the targets are in reach either way)."""
+    w = train_world
+    k = None
+    for seed in range(20):
+        w.reset(seed)
+        k = w.kitchen
+        obs = w._observe(True, 0.0, 0.0)
+        far = (obs["depth"][0] * w.built.camera.ray_scale > w.cfg.reach) & k.pickupable[obs["instance"][0]]
+        if far.sum() > 5:
+            break
+    else:
+        pytest.fail("no start view shows a pickupable object beyond reach")
+    take = obs["affordance"][0].astype(bool)
+    assert (take == k.pickupable[obs["instance"][0]]).all() and take[far].all()
+    w.cfg.affordance_in_reach = True
+    try:
+        limited = w._observe(True, 0.0, 0.0)["affordance"]
+    finally:
+        w.cfg.affordance_in_reach = False
+    assert not limited[0].astype(bool)[far].any() and limited[0].sum() < take.sum()
+    assert not (limited.astype(bool) & ~obs["affordance"].astype(bool)).any()
+
+
+def test_enclosed_fraction_zero_places_nothing_inside_closed_furniture(train_world):
+    w = train_world
+    w.cfg.enclosed_fraction = 0.0
+    try:
+        for seed in range(3):
+            w.reset(seed)
+            k = w.kitchen
+            assert not any(k.surfaces[s].enclosed_by for s in k.support)
+    finally:
+        w.cfg.enclosed_fraction = None
 
 
 def test_open_and_close_reveal_objects(tiny_world):

@@ -103,7 +103,9 @@ def policy_env_options(config: dict) -> dict:
     """The env options a checkpoint was trained with, minus where and how long it runs."""
     from imap.rl.envs import world_options
 
-    opts = world_options(config["env"])
+    from imap.sim.world import LEGACY_OPTIONS
+
+    opts = {**LEGACY_OPTIONS, **world_options(config["env"])}
     for k in ("scenes", "max_steps"):
         opts.pop(k, None)
     return opts

@@ -341,12 +341,13 @@ class Kitchen:
             self.scene.step()
 
     # ------------------------------------------------------------------ episodes
-    def initialize(self, rng: np.random.Generator) -> None:
+    def initialize(self, rng: np.random.Generator, enclosed_fraction: float | None = None) -> None:
         """Close every door and drawer, and place every object on a receptacle surface.
 
-        Random placement honours each surface's size and clearance; ``spec.enclosed_fraction`` of
-        the objects go inside closed cabinets, drawers and the fridge. Fixed placements (hand-made
-        scenes) are used as given.
+        Random placement honours each surface's size and clearance; ``enclosed_fraction`` of the
+        objects (``None``: the scene's own ``spec.enclosed_fraction``) go inside closed cabinets,
+        drawers and the fridge; the rest go on open surfaces (inside only if no open surface fits).
+        Fixed placements (hand-made scenes) are used as given.
 
         No physics runs here: objects are placed at their exact resting height (their frame's
         origin is the centre of their base) and put to sleep. A PhysX scene keeps internal state
@@ -362,6 +363,7 @@ class Kitchen:
         self.support[:] = -1
         placed: dict[int, list[tuple[float, float, float]]] = {}
         fixed = {p.index: p for p in self.spec.fixed_placements}
+        frac = self.spec.enclosed_fraction if enclosed_fraction is None else float(enclosed_fraction)
         fixture_surfaces = [s for s in self.surfaces if not s.on_object]
         for oi in range(len(self.objects)):
             model = self.spec.objects[oi]
@@ -370,21 +372,21 @@ class Kitchen:
                 si = self._fixture_surfaces[(fp.fixture, fp.surface)]
                 pose = self.surfaces[si].T_world_surface @ translation(fp.u, fp.v, _REST_GAP) @ rot_z(fp.yaw)
             else:
-                si, pose = self._sample_placement(rng, model, fixture_surfaces, placed)
+                si, pose = self._sample_placement(rng, model, fixture_surfaces, placed, frac)
             placed.setdefault(si, []).append((float(pose[0, 3]), float(pose[1, 3]), model.footprint_radius))
             self.support[oi] = si
             self._set_object_pose(int(oi), pose)
         for o in self.objects:
             o.entity.find_component_by_type(sapien.physx.PhysxRigidDynamicComponent).put_to_sleep()
 
-    def _sample_placement(self, rng, model, surfaces, placed):
+    def _sample_placement(self, rng, model, surfaces, placed, enclosed_fraction: float):
         r, h = model.footprint_radius, model.height
         fits = [s for s in surfaces if s.clearance >= h + 0.01 and min(s.half_extent) >= r + 0.005]
         if not fits:
             raise RuntimeError(f"no surface in {self.spec.name} fits a {model.category} (r={r:.3f}, h={h:.3f})")
         enclosed = [s for s in fits if s.enclosed_by]
         open_ = [s for s in fits if not s.enclosed_by]
-        pools = [enclosed, open_] if (enclosed and rng.random() < self.spec.enclosed_fraction) else [open_, enclosed]
+        pools = [enclosed, open_] if (enclosed and rng.random() < enclosed_fraction) else [open_, enclosed]
         for pool in pools:
             if not pool:
                 continue

@@ -26,6 +26,11 @@ INTERACT_ACTIONS = ("take", "put")
 OPEN_CLOSE_ACTIONS = ("open", "close")
 
 
+# What the options above the line meant before they existed: checkpoints trained before them (the
+# shipped policies of 2026-12-13 and earlier) have no such keys in their config and act in this world.
+LEGACY_OPTIONS = {"enclosed_fraction": None, "affordance_in_reach": True, "reward_puts": False}
+
+
 @dataclass
 class WorldConfig:
     """How the kitchens and the agent behave.
@@ -42,7 +47,22 @@ class WorldConfig:
         look_deg: angle of ``look_up``/``look_down``.
         pitch_min_deg / pitch_max_deg: camera pitch range (positive looks down).
         start_pitch_deg: pitch at the start of an episode.
-        reach: interaction distance from the camera (m).
+        reach: interaction distance from the camera (m): ``take``/``put``/``open``/``close`` act
+            only on a target with a centre-cell pixel this close. The original's AI2-THOR
+            ``visibilityDistance`` is 1.0 m (cmakcay/interaction-mapping ``envs/thor.py`` l. 48).
+        enclosed_fraction: share of the objects placed inside closed cabinets, drawers and the
+            fridge at reset; ``None`` uses the scene's own share (0.25 in procedural kitchens). The
+            paper's setting is 0: the original spawns with ``InitialRandomSpawn(forceVisible=True)``
+            (``envs/thor.py`` l. 398-401), never inside a closed receptacle.
+        affordance_in_reach: limit the affordance channels to pixels within ``reach``. The
+            original's ``get_observation`` (``envs/thor.py`` l. 211-240) marks every pickupable
+            object and every open-or-not-openable receptacle in view, whatever its distance (only
+            the action *target* must be in reach): ``False``, the paper's setting.
+        reward_puts: ``new_interaction`` also counts the first successful ``put`` onto each
+            receptacle surface, as the original's ``interaction_count`` reward, keyed by
+            ``(action, objectId)`` for take *and* put (``envs/thor.py`` l. 135-143). Object
+            coverage (``interacted_objects``) still counts takes (and opens) only, as the
+            original's evaluation (``envs/thor_evaluate.py`` l. 129-133).
         agent_radius: the agent's disc for collision with furniture (m).
         take_threshold / put_threshold / open_threshold: target thresholds (fractions).
         settle_steps: physics steps after ``put``/``open``/``close`` so objects come to rest.
@@ -62,6 +82,9 @@ class WorldConfig:
     pitch_max_deg: float = 60.0
     start_pitch_deg: float = 0.0
     reach: float = 1.5
+    enclosed_fraction: float | None = 0.0
+    affordance_in_reach: bool = False
+    reward_puts: bool = True
     agent_radius: float = 0.2
     take_threshold: float = 0.3
     put_threshold: float = 0.1
@@ -94,6 +117,8 @@ class WorldConfig:
             (abs(self.start_pitch_deg / self.look_deg - round(self.start_pitch_deg / self.look_deg)) < 1e-6,
              f"start_pitch_deg ({self.start_pitch_deg}) must be a multiple of look_deg ({self.look_deg})"),
             (0 < self.reach <= 10, f"reach must be in (0, 10] m, got {self.reach}"),
+            (self.enclosed_fraction is None or 0.0 <= self.enclosed_fraction <= 1.0,
+             f"enclosed_fraction must be null (the scene's own) or in [0, 1], got {self.enclosed_fraction}"),
             (0 < self.agent_radius < 1, f"agent_radius must be in (0, 1) m, got {self.agent_radius}"),
             (all(0 < t < 1 for t in (self.take_threshold, self.put_threshold, self.open_threshold)),
              "take/put/open thresholds must be fractions in (0, 1)"),
@@ -176,7 +201,7 @@ class KitchenWorld:
         name = self.scene_names[int(rng.integers(len(self.scene_names)))]
         self.built = self._get(name)
         k = self.kitchen
-        k.initialize(rng)
+        k.initialize(rng, self.cfg.enclosed_fraction)
         cells = k.grid.reachable_cells
         i, j = cells[int(rng.integers(len(cells)))]
         x, y = k.grid.cell_center(int(i), int(j))
@@ -188,6 +213,7 @@ class KitchenWorld:
         self.visited = np.zeros(k.grid.num_reachable, dtype=bool)
         self.visited[k.grid.cell_index[k.grid.cell_of(x, y)]] = True
         self.interacted = np.zeros(k.num_ids, dtype=bool)
+        self.put_onto = np.zeros(len(k.surfaces), dtype=bool)  # surfaces already put onto (reward_puts)
         self.steps = 0
         self._surface_open = k.surface_open()
         self._open_parts = k.open_parts()
@@ -221,7 +247,7 @@ class KitchenWorld:
         elif name == "take":
             success, new_interaction = self._take()
         elif name == "put":
-            success = self._put()
+            success, new_interaction = self._put()
         else:  # open / close
             success, new_interaction = self._open_close(name == "open")
         self.steps += 1
@@ -279,10 +305,10 @@ class KitchenWorld:
         for g, T_held_obj in self._held_group:
             self.kitchen.objects[g].entity.set_pose(sapien.Pose(T_world_held @ T_held_obj))
 
-    def _put(self) -> bool:
+    def _put(self) -> tuple[bool, float]:
         plan = self._targets["put"]
         if not self.held or plan is None:
-            return False
+            return False, 0.0
         si, T_world_obj = plan
         k = self.kitchen
         oi = int(k.object_index[self.held])
@@ -298,7 +324,9 @@ class KitchenWorld:
         self.held, self._held_group = 0, []
         k.moving_ids = []
         k.settle(self.cfg.settle_steps)
-        return True
+        first = self.cfg.reward_puts and not self.put_onto[si]
+        self.put_onto[si] = True
+        return True, float(first)
 
     def _open_close(self, opening: bool) -> tuple[bool, float]:
         oid = self._targets["open" if opening else "close"]
@@ -406,15 +434,15 @@ class KitchenWorld:
         in_reach = depth * b.camera.ray_scale <= cfg.reach
         reach_ids = np.where(in_reach, instance, 0)
         not_held = instance != self.held if self.held else np.ones_like(in_reach)
+        shown = in_reach if cfg.affordance_in_reach else True  # pixels the affordance channels may mark
         H, W = cfg.camera.height, cfg.camera.width
         aff = np.zeros((len(cfg.affordances), H, W), dtype=np.uint8)
         targets = {"take": 0, "put": None, "open": 0, "close": 0}
         if cfg.interaction:
-            take_ok = k.pickupable[instance] & in_reach & not_held
-            aff[0] = take_ok
+            aff[0] = k.pickupable[instance] & shown & not_held
             surf = k.shape_to_surface[shape_ids]
             surf_open = np.concatenate([[False], self._surface_open])[surf + 1]
-            aff[1] = surf_open & in_reach & not_held
+            aff[1] = surf_open & shown & not_held
             if not self.held:
                 allowed = k.pickupable.copy()
                 targets["take"] = self._pick(instance, allowed, reach_ids, cfg.take_threshold)
@@ -423,7 +451,7 @@ class KitchenWorld:
         if cfg.open_close:
             c = 2 if cfg.interaction else 0
             op = self._open_parts[instance]
-            openable = k.openable[instance] & in_reach
+            openable = k.openable[instance] & shown
             aff[c] = openable & ~op
             aff[c + 1] = openable & op
             targets["open"] = self._pick(instance, k.openable & ~self._open_parts, reach_ids, cfg.open_threshold)
