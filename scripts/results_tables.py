@@ -31,7 +31,25 @@ def coverage(s: dict) -> str:
                                                           for m in marks) + " |")
     return (f"{len(s['scenes'])} scenes × {s['episodes_per_scene']} episodes × {T} steps, seed {s['seed']}; "
             f"reachable cells {s['reachable_cells_mean']:.0f}, interactable objects {s['interactable_objects_mean']:.1f} "
-            f"per episode (mean ± std over episodes)\n\n" + "\n".join(rows))
+            f"per episode (mean ± std over episodes)\n\n" + "\n".join(rows) + actions(s))
+
+
+def actions(s: dict) -> str:
+    """What each policy did with its actions (imap.eval.actions), where the summary has it."""
+    pct = lambda v: "—" if v != v else f"{100 * v:.1f}"  # noqa: E731 (nan -> dash)
+    rows = ["| policy | move_ahead % | look_down % | take feasible % | P(take \\| feasible) % | "
+            "P(take \\| not feasible) % | put feasible % | P(put \\| feasible) % |", "|---|---|---|---|---|---|---|---|"]
+    for label, p in s["policies"].items():
+        a = p.get("actions")
+        if not a:
+            continue
+        t, u = a.get("take", {}), a.get("put", {})
+        g = lambda d, k: pct(d.get(k, float("nan")))  # noqa: E731
+        rows.append(f"| {label} | {pct(a['chosen']['move_ahead'])} | {pct(a['chosen']['look_down'])} | "
+                    f"{g(t, 'feasible')} | {g(t, 'chosen_if_feasible')} | {g(t, 'chosen_if_infeasible')} | "
+                    f"{g(u, 'feasible')} | {g(u, 'chosen_if_feasible')} |")
+    return "\n\nActions (share of all steps; feasible = the action mask says it would succeed):\n\n" + "\n".join(rows) \
+        if len(rows) > 2 else ""
 
 
 def voxels(s: dict) -> str:

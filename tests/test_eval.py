@@ -68,6 +68,20 @@ def test_frontier_explores_and_interacts_better_than_random():
     pol = {p: run_job(Job(resolve_policy(p), "kitchen_eval_00", 2, 150, seed=0)) for p in ("random", "frontier")}
     for k in ("position_coverage", "object_coverage"):
         assert pol["frontier"][k][:, -1].mean() > pol["random"][k][:, -1].mean() + 0.05, k
+    # the recorded actions agree with the mask they were chosen under: an interaction succeeds
+    # exactly when the mask said it would
+    from imap.eval.actions import action_statistics
+
+    for r in pol.values():
+        names = r["action_names"]
+        for n in ("take", "put"):
+            i = names.index(n)
+            chosen = r["actions"] == i
+            np.testing.assert_array_equal(r["action_success"][chosen], r["action_mask"][..., i][chosen])
+    st = {p: action_statistics([r]) for p, r in pol.items()}
+    assert st["frontier"]["take"]["chosen_if_infeasible"] == 0.0  # it takes only when it can
+    assert st["frontier"]["take"]["chosen_if_feasible"] > st["random"]["take"]["chosen_if_feasible"]
+    assert abs(sum(st["random"]["chosen"].values()) - 1.0) < 1e-9 and st["random"]["frames"] == 2 * 150
 
 
 def test_frontier_only_takes_what_it_can():

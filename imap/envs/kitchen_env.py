@@ -66,6 +66,8 @@ def _check_types(cfg: WorldConfig) -> None:
     for f in dataclasses.fields(WorldConfig):
         v = getattr(cfg, f.name)
         default = getattr(WorldConfig(), f.name)
+        if v is None and "None" in str(f.type):  # an optional field (e.g. enclosed_fraction: null)
+            continue
         if isinstance(default, bool) and not isinstance(v, bool):
             raise ValueError(f"env option {f.name} must be true/false, got {v!r}")
         if isinstance(default, int) and not isinstance(default, bool) and (isinstance(v, bool) or not isinstance(v, int)):

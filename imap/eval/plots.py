@@ -11,9 +11,82 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 
+# One colour per policy in every imap figure (evaluation plots, learning curves): a policy keeps its
+# colour whichever others share the plot. Labels such as "interact_nav#2" or "interact_nav (seed 1)"
+# take their base name's colour; unknown labels take the remaining tab10 colours in order.
+POLICY_COLORS = {
+    "interact_nav": "tab:red", "nav": "tab:blue", "interact": "tab:green", "random": "tab:gray",
+    "frontier": "tab:orange", "autoscan": "tab:purple", "interact_nav_openclose": "tab:brown",
+    "interact_nav_voxel": "tab:pink", "interact_nav_masked": "tab:olive", "interact_nav_masked_vtrace": "tab:cyan",
+}
+
+
+def policy_color(label: str):
+    """The fixed colour of ``label`` (see :data:`POLICY_COLORS`), or ``None`` if it has none."""
+    base = str(label).split("#")[0].split(" (")[0]
+    return POLICY_COLORS.get(base)
+
+
 def _colors(labels) -> dict:
     cmap = plt.get_cmap("tab10")
-    return {lab: cmap(i % 10) for i, lab in enumerate(labels)}
+    used = set(POLICY_COLORS.values())
+    spare = [c for c in (f"tab:{n}" for n in ("blue", "orange", "green", "red", "purple", "brown", "pink",
+                                                "gray", "olive", "cyan")) if c not in used] or [cmap(i) for i in range(10)]
+    out, k = {}, 0
+    for lab in labels:
+        c = policy_color(lab)
+        if c is None:
+            c, k = spare[k % len(spare)], k + 1
+        out[lab] = c
+    return out
+
+
+# The paper's final coverage (interaction + navigation, navigation only, interaction only), after
+# 1024-step evaluation episodes: reference lines in the learning curves.
+PAPER_COVERAGE = {"interact_nav": {"object_coverage": 0.45, "position_coverage": 0.55},
+                  "nav": {"object_coverage": 0.0, "position_coverage": 0.75},
+                  "interact": {"object_coverage": 0.30, "position_coverage": 0.10}}
+
+
+def plot_learning_curves(runs: dict, path: Path, title: str, reference: dict | None = None) -> Path:
+    """Training and evaluation OC, PC and return against frames, one line per run.
+
+    Args:
+        runs: ``{label: rows}`` with the rows of a run's ``metrics.csv`` (dicts of strings).
+        reference: ``{metric: value}`` drawn as a dotted line (e.g. the paper's final numbers).
+    """
+    panels = [("object_coverage", "OC"), ("position_coverage", "PC"), ("episode_return", "return")]
+    fig, axes = plt.subplots(1, 3, figsize=(15.0, 4.0))
+    colors = _colors(runs)
+    styles = ["-", "--", ":", "-."]
+    for k, (label, rows) in enumerate(runs.items()):
+        ls = styles[k % len(styles)] if len({colors[lab] for lab in runs}) < len(runs) else "-"
+        for ax, (m, name) in zip(axes, panels):
+            tr = [(float(r["frames"]), float(r[m])) for r in rows if r.get(m) not in (None, "", "nan")]
+            ev = [(float(r["frames"]), float(r["eval_" + m.replace("episode_", "")]))
+                  for r in rows if r.get("eval_" + m.replace("episode_", "")) not in (None, "", "nan")]
+            if tr:
+                x, y = np.array(tr).T
+                ax.plot(x, y, color=colors[label], ls=ls, lw=1.0, alpha=0.45)
+                w = max(1, len(y) // 15)  # a running mean over ~1/15 of the run
+                ax.plot(x[w - 1:], np.convolve(y, np.ones(w) / w, mode="valid"), color=colors[label], ls=ls, lw=1.8,
+                        label=f"{label} train")
+            if ev:
+                x, y = np.array(ev).T
+                ax.plot(x, y, color=colors[label], ls=ls, marker="o", ms=4, lw=1.0, label=f"{label} eval")
+            ax.set_title(name, fontsize=9)
+    for ax, (m, name) in zip(axes, panels):
+        if reference and m in reference:
+            ax.axhline(reference[m], color="k", ls=":", lw=1.2, label=f"paper {reference[m]:.0%} (1024-step eval)")
+        ax.set_xlabel("frames")
+        ax.set_ylabel(name)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
 
 
 def plot_curves(curves: dict, path: Path, title: str, ylabels: dict) -> Path:

@@ -214,6 +214,7 @@ def _load_included(s: EvalSettings, marks: list[int]) -> dict:
 def coverage(s: EvalSettings) -> dict:
     """OC and PC per step over ``scenes × episodes`` episodes of ``steps`` steps (Figure 4a/4b);
     policies of earlier runs in ``s.include`` join the tables and the plot."""
+    from imap.eval.actions import action_statistics
     from imap.eval.plots import plot_curves
 
     T = s.steps
@@ -232,7 +233,8 @@ def coverage(s: EvalSettings) -> dict:
         summ = {**_policy_info(p), **{f"OC@{m}": _stats(oc[:, m - 1]) for m in marks},
                 **{f"PC@{m}": _stats(pc[:, m - 1]) for m in marks},
                 "per_scene": {j.scene: {"OC": float(r["object_coverage"][:, -1].mean()),
-                                        "PC": float(r["position_coverage"][:, -1].mean())} for j, r in items}}
+                                        "PC": float(r["position_coverage"][:, -1].mean())} for j, r in items},
+                "actions": action_statistics([r for _, r in items])}
         pol[label] = {"oc": oc, "pc": pc, "summary": summ, "episode_rows": rows}
     pol.update(included)
     if not pol:

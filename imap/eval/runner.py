@@ -65,7 +65,9 @@ def _ids_table(kitchen) -> list[dict]:
 def run_job(job: Job, progress=None) -> dict:
     """Run ``job``; returns numpy arrays indexed ``[episode, step]`` (step 0 = after the first action).
 
-    Keys: ``object_coverage``, ``position_coverage`` (E, T) float32; ``interactable``, ``reachable``
+    Keys: ``object_coverage``, ``position_coverage`` (E, T) float32; ``actions`` (E, T) int16, the
+    ``action_mask`` (E, T, A) bool it was chosen under and ``action_success`` (E, T) bool, with
+    ``action_names``; ``interactable``, ``reachable``
     (E,) int; ``episode_seeds`` (E,); ``ids`` (a list per episode of id tables); with mapping:
     ``observed_voxels`` (E, T, max_ids) int32, ``completeness`` (E, T, max_ids) float16 (NaN until
     evaluated), ``recordings`` (paths), ``points`` ({id: (N, 3)} observed voxel centres of episode 0),
@@ -91,7 +93,10 @@ def run_job(job: Job, progress=None) -> dict:
         transforms.insert(0, mapping)
     env = TransformedEnv(base, Compose(*transforms))
     E, T = int(job.episodes), int(job.steps)
-    out = {"object_coverage": np.zeros((E, T), np.float32), "position_coverage": np.zeros((E, T), np.float32)}
+    n_act = len(base.actions)
+    out = {"object_coverage": np.zeros((E, T), np.float32), "position_coverage": np.zeros((E, T), np.float32),
+           "actions": np.zeros((E, T), np.int16), "action_mask": np.zeros((E, T, n_act), bool),
+           "action_success": np.zeros((E, T), bool), "action_names": list(base.actions)}
     if mapping is not None:
         max_ids = base.cfg.max_ids
         out["observed_voxels"] = np.zeros((E, T, max_ids), np.int32)
@@ -107,8 +112,12 @@ def run_job(job: Job, progress=None) -> dict:
             out["reachable"] = np.array([k.grid.num_reachable for k in base.kitchens], np.int64)
             pending = 0
             for t in range(T):
-                td.set(keys.ACTION, policy.act(td))
+                out["action_mask"][:, t] = td.get(keys.ACTION_MASK).reshape(E, n_act).numpy()
+                action = policy.act(td)
+                out["actions"][:, t] = action.reshape(E).numpy()
+                td.set(keys.ACTION, action)
                 td = env.step(td).get("next")
+                out["action_success"][:, t] = td.get(keys.ACTION_SUCCESS).reshape(E).numpy()
                 out["object_coverage"][:, t] = td.get(keys.OBJECT_COVERAGE).reshape(E).numpy()
                 out["position_coverage"][:, t] = td.get(keys.POSITION_COVERAGE).reshape(E).numpy()
                 if mapping is not None:
