@@ -74,6 +74,13 @@ loss:                    # the PPO loss (imap/rl/trainer.py, imap/rl/vtrace.py, 
   rho_bar: 1.0           # V-trace: truncation of ρ = π / π_mask in the TD terms (which value is learnt)
   c_bar: 1.0             # V-trace: truncation of c = π / π_mask in the trace (how far it reaches)
 
+collector:               # where the env workers run (docs/scaling.md); the learner stays in this process
+  backend: local         # local: env.num_workers processes here; ray: env.num_workers Ray actors (TorchRL's
+                         # RayCollector), anywhere on a Ray cluster (`+collector=ray` selects conf/collector/ray.yaml)
+  address: null          # ray: the cluster to join (auto: the one `ray start` made here; or host:port);
+                         # null: start a private local one on 127.0.0.1 for this run
+  cpus_per_worker: 1.0   # ray: CPUs each env worker reserves (it steps env.num_envs / env.num_workers envs)
+
 rollout:                 # `imap-train` without a trainer: a random-policy rollout that writes images
   steps: 60
   image_every: 10

@@ -1,8 +1,6 @@
 # Interaction only: R_tot = 1.0 * R_int.
 defaults:
   - base
+  - reward: interact
   - _self_
 name: interact
-reward:
-  alpha: 1.0
-  beta: 0.0

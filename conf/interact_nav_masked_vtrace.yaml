@@ -4,11 +4,7 @@
 # See docs/masked_ppo.md.
 defaults:
   - interact_nav
+  - model: masked
+  - loss: vtrace
   - _self_
 name: interact_nav_masked_vtrace
-model:
-  masked_actions: true
-loss:
-  mask_correction: vtrace
-  rho_bar: 1.0
-  c_bar: 1.0

@@ -2,11 +2,8 @@
 # paper's ROS bridge made too slow to use: R_tot = 1.0 R_int + 0.2 R_nav + 0.001 R_voxel.
 defaults:
   - base
+  - reward: voxel
   - _self_
 name: interact_nav_voxel
-reward:
-  alpha: 1.0
-  beta: 0.2
-  voxel_gain: 0.001
 mapping:
   enabled: true

@@ -3,12 +3,26 @@
 #   1. system packages: Mesa lavapipe >= 24.3 (SAPIEN's CPU Vulkan renderer) and libusb (Open3D)
 #   2. a virtual environment in .venv with torch==2.13.0 (CPU) installed first, then imap, pinned
 # A second call checks each step and skips it, so it returns in a few seconds.
+#
+# Usage: bash scripts/bootstrap.sh [--dist]
+#   --dist (or IMAP_EXTRAS=dist): also install the optional `dist` extra — Ray and Hydra's submitit
+#   launcher, for distributed collection / evaluation and cluster sweeps (docs/scaling.md). Every node
+#   of a Ray cluster needs it. IMAP_EXTRAS takes a comma-separated list of extras; IMAP_VENV moves the venv.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 ROOT=$(pwd)
 VENV=${IMAP_VENV:-$ROOT/.venv}
 PY=${PYTHON:-python3}
+EXTRAS=${IMAP_EXTRAS:-}
 log() { printf '[bootstrap] %s\n' "$*" >&2; }
+for arg in "$@"; do
+  case "$arg" in
+    --dist) EXTRAS="${EXTRAS:+$EXTRAS,}dist" ;;
+    -h|--help) sed -n '2,10p' "$0"; exit 0 ;;
+    *) log "unknown argument $arg (allowed: --dist)"; exit 2 ;;
+  esac
+done
+EXTRAS="dev${EXTRAS:+,$EXTRAS}"
 
 SUDO=""
 if [ "$(id -u)" != 0 ]; then SUDO="sudo"; fi
@@ -64,12 +78,12 @@ if ! "$VPY" -c "import torch, sys; sys.exit(0 if torch.__version__.startswith('2
   log "installing torch==2.13.0 (CPU)"
   "$VPY" -m pip install -q torch==2.13.0
 fi
-# Reinstall the package only when its dependency list changed (pyproject.toml hash).
+# Reinstall the package only when its dependency list or the extras asked for changed.
 stamp="$VENV/.imap-installed"
-want=$(sha256sum pyproject.toml | cut -d' ' -f1)
+want="$(sha256sum pyproject.toml | cut -d' ' -f1) [$EXTRAS]"
 if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ] || ! "$VPY" -c "import imap" 2>/dev/null; then
-  log "installing imap and its pinned dependencies"
-  "$VPY" -m pip install -q -e ".[dev]"
+  log "installing imap[$EXTRAS] and its pinned dependencies"
+  "$VPY" -m pip install -q -e ".[$EXTRAS]"
   echo "$want" > "$stamp"
 fi
 log "ready: $VENV"

@@ -15,6 +15,13 @@ Examples:
     imap-eval voxels --policies interact_nav nav --categories Apple Mug Bowl
     imap-eval occlusion --policies frontier nav runs/interact_nav__0__20261213-192309
     imap-eval coverage --policies my_run/ --include runs/eval/coverage__0__20261213-201500   # add to earlier results
+    imap-eval voxels --policies interact_nav nav --ray               # jobs as Ray tasks (a local cluster)
+    imap-eval voxels --policies frontier --ray auto --no-record      # ... on the cluster of `ray start`
+
+Shards: runs of the same protocol, seed and budget made apart (other policies, or other --scenes of
+the same policies, e.g. on other machines) merge with --include; without --policies only the
+included runs are merged:
+    imap-eval occlusion --include runs/eval/occ_a runs/eval/occ_b --out runs/eval/occ
 """
 
 from __future__ import annotations
@@ -41,13 +48,18 @@ def main(argv=None) -> None:
                    help="policies to compare (default: the built-ins and every shipped checkpoint; "
                         "none with --include)")
     p.add_argument("--include", nargs="+", default=[],
-                   help="coverage: earlier coverage runs (same seed, scenes, budget) whose policies join the "
-                        "tables and plot without being rerun")
+                   help="earlier runs of this protocol (same seed and budget: shards by policy or by scene) whose "
+                        "jobs join the tables and plots without being rerun")
     p.add_argument("--seed", type=int, default=0, help="evaluation seed: fixes the episodes and action sampling")
     p.add_argument("--scenes", nargs="+", default=None, help="scenes or splits (default: the protocol's)")
     p.add_argument("--episodes", type=int, default=None, help="episodes per scene (default: the protocol's)")
     p.add_argument("--steps", type=int, default=None, help="steps per episode (default: the protocol's)")
-    p.add_argument("--workers", type=int, default=1, help="processes to run (policy, scene) jobs in")
+    p.add_argument("--workers", type=int, default=1,
+                   help="processes to run (policy, scene) jobs in (with --ray and no address: the local cluster's CPUs)")
+    p.add_argument("--ray", nargs="?", const="local", default=None, metavar="ADDRESS",
+                   help="run the jobs as Ray tasks: on a private local cluster (no ADDRESS), or on the cluster at "
+                        "ADDRESS (auto: the one `ray start` made on this machine; host:port); needs the dist extra. "
+                        "Every node needs imap, lavapipe and the checkpoints at the same paths (docs/scaling.md)")
     p.add_argument("--out", default=None, help="output directory (default: runs/eval/<protocol>__<seed>__<time>)")
     p.add_argument("--categories", nargs="+", default=[], help="voxels: only these object categories")
     p.add_argument("--completeness-every", type=int, default=None,
@@ -86,9 +98,14 @@ def _run(args, DEFAULTS, PROTOCOLS):
     if args.completeness_every is not None and args.completeness_every < 0:
         raise ValueError(f"--completeness-every must be >= 0, got {args.completeness_every}")
     scenes = resolve_scenes(args.scenes or d["scenes"])
-    if args.include and args.protocol != "coverage":
-        raise ValueError("--include works with the coverage protocol only")
-    names = default_policies() if args.policies is None else args.policies
+    if args.ray is not None:
+        from imap.distributed import require_ray
+
+        require_ray("imap-eval --ray")
+    if args.policies is None:
+        names = [] if args.include else default_policies()
+    else:
+        names = args.policies
     policies = resolve_policies(names, args.open_close, args.deterministic)
     out = Path(args.out) if args.out else Path("runs") / "eval" / (
         f"{args.protocol}__{args.seed}__{time.strftime('%Y%m%d-%H%M%S')}")
@@ -97,7 +114,7 @@ def _run(args, DEFAULTS, PROTOCOLS):
                      completeness_every=(args.completeness_every if args.completeness_every is not None
                                          else d.get("completeness_every", 0)),
                      record=not args.no_record, categories=list(args.categories), progress=not args.no_progress,
-                     include=list(args.include))
+                     include=list(args.include), ray=args.ray)
     try:
         return run_protocol(s), out
     except RenderDeviceError as err:

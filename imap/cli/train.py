@@ -1,47 +1,127 @@
 """``imap-train CONFIG [key=value ...]``: train the interactive exploration policy with PPO.
 
+Overrides use Hydra's grammar: ``key=value``, ``group=option`` (``reward=nav``, ``loss=vtrace``),
+``+group=option`` for a group the config does not list (``+collector=ray``), ``++key=value``,
+``~key`` (back to conf/base.yaml's default), ``key=[a,b]`` for a list. ``-m``/``--multirun`` runs a
+sweep through Hydra's launcher — the basic one, the runs one after another, unless
+``hydra/launcher=submitit_slurm`` (the ``dist`` extra) sends them to Slurm — over every
+combination of the comma-separated values, for each CONFIG given; every run gets its own run
+directory, and Hydra's sweep record goes to ``<run_dir>/multirun/<name>__<time>/``
+(``<job>/run_dir.txt`` names each job's run directory).
+
 Examples:
     imap-train conf/interact_nav.yaml
     imap-train conf/nav.yaml train.frames=200000 env.num_envs=4
     imap-train conf/interact_nav.yaml resume=runs/interact_nav__0__20261213-120000
     imap-train conf/interact_nav.yaml --rollout      # a short random rollout that writes images
+    imap-train conf/interact_nav.yaml reward=interact +collector=ray
+    imap-train -m conf/nav.yaml conf/interact.yaml seed=0,1,2 train.frames=200000   # 6 runs
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
+import time
 from pathlib import Path
 
 from imap.config import ConfigError, load_config
 from imap.sim.render import RenderDeviceError
 
+_FAILS = (ValueError, FileNotFoundError, ConfigError, RenderDeviceError)
 
-def main(argv=None) -> None:
-    p = argparse.ArgumentParser(prog="imap-train", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("config", help="a YAML config, e.g. conf/interact_nav.yaml")
-    p.add_argument("overrides", nargs="*", help="dotted overrides, e.g. train.frames=200000 env.num_envs=4")
-    p.add_argument("--rollout", action="store_true", help="only run a short random-policy rollout that writes images")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    args = p.parse_intermixed_args(argv)  # flags may stand between the config and its overrides
-    try:
-        cfg = load_config(args.config, args.overrides)
-    except ConfigError as err:
-        sys.exit(f"imap-train: {err}")
-    if args.rollout:
-        from imap.cli.rollout import rollout
+
+def _is_config(item: str) -> bool:
+    return item.endswith(".yaml") and "=" not in item and not item.startswith(("~", "+"))
+
+
+def run_one(config: str | Path, overrides: list[str], rollout: bool = False, progress: bool = True) -> Path:
+    """One run of ``config`` with ``overrides`` (a training, or a rollout); returns its directory."""
+    cfg = load_config(config, overrides)
+    if rollout:
+        from imap.cli.rollout import rollout as random_rollout
 
         out = Path(cfg.run_dir) / f"{cfg.name}__rollout"
         out.mkdir(parents=True, exist_ok=True)
-        print(f"wrote {rollout(cfg, out)}")
-        return
+        print(f"wrote {random_rollout(cfg, out)}")
+        return out
     from imap.rl.trainer import resume_config, train
 
+    if cfg.resume:  # the run's saved config wins; explicit overrides (e.g. train.frames) still apply
+        cfg = resume_config(cfg.resume, overrides, schema=Path(config).parent / "base.yaml")
+    return train(cfg, resume=cfg.resume, progress=progress).root
+
+
+def _check_sweep(configs: list[str], overrides: list[str]) -> dict[str, list[list[str]]]:
+    """Every job of the sweep, composed and checked before the first one starts: a bad value in the
+    last combination must not fail hours into a sweep."""
+    from imap.conf_compose import ComposeError, sweep_jobs
+    from imap.rl.trainer import collector_backend, mask_correction
+
+    jobs = {}
+    for config in configs:
+        try:
+            jobs[config] = sweep_jobs(config, overrides)
+        except ComposeError as err:
+            raise ConfigError(str(err)) from None
+        for job in jobs[config]:
+            cfg = load_config(config, job)
+            mask_correction(cfg)
+            collector_backend(cfg)
+            if cfg.resume and not (Path(cfg.resume) / "config.yaml").exists():
+                raise FileNotFoundError(f"cannot resume: no run at {cfg.resume} (job {' '.join(job)})")
+    return jobs
+
+
+def multirun(configs: list[str], overrides: list[str], rollout: bool = False, progress: bool = True) -> list[Path]:
+    """A Hydra multirun of ``overrides`` over each of ``configs``; returns the sweep directories."""
+    from imap.conf_compose import multirun as hydra_multirun
+
+    jobs = _check_sweep(configs, overrides)
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    sweeps = []
+    for config in configs:
+        first = load_config(config, jobs[config][0])
+        print(f"{config}: {len(jobs[config])} runs", flush=True)
+
+        def task(job_overrides: list[str], config=config) -> str:
+            from hydra.core.hydra_config import HydraConfig
+
+            try:
+                root = run_one(config, job_overrides, rollout=rollout, progress=progress)
+            except _FAILS as err:  # SystemExit passes through Hydra: the sweep stops with this one line
+                sys.exit(f"imap-train: {err}")
+            (Path(HydraConfig.get().runtime.output_dir) / "run_dir.txt").write_text(f"{Path(root).resolve()}\n")
+            return str(root)
+
+        sweep_dir = Path(first.run_dir) / "multirun" / f"{first.name}__{stamp}"
+        sweeps.append(hydra_multirun(config, overrides, task, sweep_dir=sweep_dir, prog="imap-train"))
+    return sweeps
+
+
+def main(argv=None) -> None:
+    p = argparse.ArgumentParser(prog="imap-train", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("items", nargs="+", metavar="CONFIG [override ...]",
+                   help="a YAML config (several with -m), e.g. conf/interact_nav.yaml, then Hydra overrides, "
+                        "e.g. train.frames=200000 env.num_envs=4")
+    p.add_argument("-m", "--multirun", action="store_true",
+                   help="a sweep: one run per combination of comma-separated values (seed=0,1,2), per CONFIG")
+    p.add_argument("--rollout", action="store_true", help="only run a short random-policy rollout that writes images")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    args = p.parse_intermixed_args(argv)  # flags may stand between the config and its overrides
+    configs = [i for i in args.items if _is_config(i)]
+    overrides = [i for i in args.items if not _is_config(i)]
+    if not configs:
+        p.error("give a YAML config first, e.g. conf/interact_nav.yaml")
     try:
-        if cfg.resume:  # the run's saved config wins; explicit overrides (e.g. train.frames) still apply
-            cfg = resume_config(cfg.resume, args.overrides, schema=Path(args.config).parent / "base.yaml")
-        train(cfg, resume=cfg.resume, progress=not args.no_progress)
-    except (ValueError, FileNotFoundError, ConfigError, RenderDeviceError) as err:
+        if args.multirun:
+            for sweep in multirun(configs, overrides, rollout=args.rollout, progress=not args.no_progress):
+                print(f"sweep directory: {sweep}")
+            return
+        if len(configs) > 1:
+            raise ConfigError(f"several configs ({', '.join(configs)}) make a sweep: add -m/--multirun")
+        run_one(configs[0], overrides, rollout=args.rollout, progress=not args.no_progress)
+    except _FAILS as err:
         sys.exit(f"imap-train: {err}")
 
 

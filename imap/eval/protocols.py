@@ -8,15 +8,21 @@ them (in this process or in worker processes), and writes into its output direct
 * ``summary.json``: the headline numbers per policy.
 * ``*.png``: the plots; ``arrays.npz``: the raw per-step arrays.
 * ``recordings/<policy>/<scene>/*.rrd`` (voxels, occlusion): every episode's map for ``imap-replay``.
+* ``jobs.pkl.gz``: every job and its raw result, so that runs of the same protocol and episodes —
+  shards by policy or by scene, from other machines — merge into one (``include``).
+
+Jobs run in this process, in worker processes (``workers``) or as Ray tasks on a cluster (``ray``).
 """
 
 from __future__ import annotations
 
 import csv
+import gzip
 import json
 import os
+import pickle
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -52,8 +58,12 @@ class EvalSettings:
         record: write a Rerun recording of every episode (voxels, occlusion).
         categories: restrict the voxels protocol to these object categories (empty: every movable object).
         progress: show a progress bar.
-        include: coverage only: directories of earlier coverage runs with the same seed, scenes
-            and budget whose policies join this run's tables and plot (without being rerun).
+        include: directories of earlier runs of the same protocol, seed and budget (shards: other
+            policies, or other scenes of the same policies) whose jobs join this run's tables and
+            plots without being rerun; their ``jobs.pkl.gz`` holds the raw results. Coverage runs
+            made before that file existed join with their policies' arrays and tables.
+        ray: run the jobs as Ray tasks: ``local`` (a private cluster of ``workers`` CPUs on
+            127.0.0.1), ``auto`` or ``host:port`` (an existing cluster); ``None``: no Ray.
     """
 
     protocol: str
@@ -69,6 +79,7 @@ class EvalSettings:
     categories: list[str] = field(default_factory=list)
     progress: bool = True
     include: list[str] = field(default_factory=list)
+    ray: str | None = None
 
 
 # --------------------------------------------------------------------------- running jobs
@@ -92,13 +103,48 @@ def _run_in_worker(job: Job) -> dict:
     return run_job(job, progress=_report)
 
 
-def run_jobs(jobs: list[Job], workers: int = 1, progress: bool = True, desc: str = "eval") -> list[dict]:
-    """Run ``jobs`` (in order of the returned list), with a progress bar over env steps."""
+def _run_as_ray_task(job: Job) -> dict:
+    import torch
+
+    torch.set_num_threads(1)  # as in the worker processes: one core per job
+    return run_job(job)
+
+
+def _run_on_ray(jobs: list[Job], workers: int, address: str, bar) -> list[dict]:
+    """Each job a Ray task of one CPU, wherever the cluster has one; results in the order of ``jobs``."""
+    from imap.distributed import LOCAL, check_cpus, explain, ray_session
+
+    with ray_session(None if address == LOCAL else address, num_cpus=workers, what="imap-eval --ray") as ray:
+        check_cpus(ray, 1, "imap-eval --ray")
+        task = ray.remote(num_cpus=1, max_retries=0)(_run_as_ray_task)
+        pending = {task.remote(j): i for i, j in enumerate(jobs)}
+        results: list = [None] * len(jobs)
+        try:
+            while pending:
+                done, _ = ray.wait(list(pending), num_returns=1, timeout=1.0)
+                for ref in done:
+                    i = pending.pop(ref)
+                    results[i] = ray.get(ref)
+                    bar.set_postfix_str(f"{jobs[i].policy.label} @ {jobs[i].scene}")
+                    bar.update(jobs[i].total_steps)
+        except ray.exceptions.RayError as err:
+            for ref in pending:
+                ray.cancel(ref, force=True)
+            raise explain(err, "a Ray evaluation worker") from None
+        return results
+
+
+def run_jobs(jobs: list[Job], workers: int = 1, progress: bool = True, desc: str = "eval",
+             ray: str | None = None) -> list[dict]:
+    """Run ``jobs`` (in order of the returned list), with a progress bar over env steps: in this
+    process, in ``workers`` processes, or with ``ray`` (an address, or ``local``) as Ray tasks."""
     from tqdm.auto import tqdm
 
     total = sum(j.total_steps for j in jobs)
     bar = tqdm(total=total, desc=desc, unit="step", disable=not progress, dynamic_ncols=True)
     try:
+        if ray is not None and jobs:
+            return _run_on_ray(jobs, workers, ray, bar)
         if workers <= 1 or len(jobs) == 1:
             results = []
             for j in jobs:
@@ -178,17 +224,87 @@ def _jobs(s: EvalSettings, extra=None) -> list[Job]:
 
 
 def _by_policy(s: EvalSettings, jobs: list[Job], results: list[dict]) -> dict[str, list[tuple[Job, dict]]]:
-    out: dict[str, list] = {p.label: [] for p in s.policies}
+    """``{policy label: [(job, result), ...]}``, policies in the order of their first job."""
+    out: dict[str, list] = {}
     for j, r in zip(jobs, results):
-        out[j.policy.label].append((j, r))
+        out.setdefault(j.policy.label, []).append((j, r))
     return out
 
 
+# --------------------------------------------------------------------------- shards
+SHARD_FILE = "jobs.pkl.gz"
+
+
+def _shard_settings(s: EvalSettings) -> dict:
+    """What makes two runs' jobs the same episodes (and their results comparable)."""
+    d = {"protocol": s.protocol, "seed": s.seed, "episodes": s.episodes, "steps": s.steps}
+    if s.protocol in ("voxels", "occlusion"):
+        d["completeness_every"] = s.completeness_every
+    if s.protocol == "voxels":
+        d["categories"] = sorted(c.lower() for c in s.categories)
+    return d
+
+
+def _save_shard(s: EvalSettings, jobs: list[Job], results: list[dict]) -> None:
+    with gzip.open(s.out_dir / SHARD_FILE, "wb", compresslevel=1) as f:  # the arrays are mostly zeros
+        pickle.dump({"version": 1, "settings": _shard_settings(s), "jobs": jobs, "results": results}, f,
+                    protocol=pickle.HIGHEST_PROTOCOL)
+
+
+def _load_shard(d: Path, s: EvalSettings) -> dict:
+    path = Path(d) / SHARD_FILE
+    if not path.is_file():
+        raise FileNotFoundError(f"--include {d}: not a finished {s.protocol} run ({path.name} is missing)")
+    with gzip.open(path, "rb") as f:
+        shard = pickle.load(f)  # our own output, like a checkpoint
+    want, have = _shard_settings(s), shard["settings"]
+    diff = {k: (have.get(k), v) for k, v in want.items() if have.get(k) != v}
+    if diff:
+        raise ValueError(f"--include {d}: different episodes, cannot be compared: "
+                         + "; ".join(f"{k} {a!r} there vs {b!r} here" for k, (a, b) in diff.items()))
+    return shard
+
+
+def _with_shards(s: EvalSettings, jobs: list[Job], desc: str, dirs: list[str] | None = None
+                 ) -> tuple[EvalSettings, list[Job], list[dict]]:
+    """Run ``jobs``, add the jobs of the runs in ``dirs`` (default ``s.include``) that this run does
+    not have (by policy and scene), save them all as this run's shard. Returns the settings with
+    the merged scenes, the jobs and their results. Every policy must end up with the same scenes."""
+    shards = [_load_shard(d, s) for d in (s.include if dirs is None else dirs)]  # checked before running
+    results = run_jobs(jobs, s.workers, s.progress, desc=desc, ray=s.ray) if jobs else []
+    jobs, results = list(jobs), list(results)
+    seen = {(j.policy.label, j.scene) for j in jobs}
+    for shard in shards:
+        for j, r in zip(shard["jobs"], shard["results"]):
+            if (j.policy.label, j.scene) not in seen:
+                seen.add((j.policy.label, j.scene))
+                jobs.append(j)
+                results.append(r)
+    scenes_of: dict[str, list[str]] = {}
+    for j in jobs:
+        scenes_of.setdefault(j.policy.label, []).append(j.scene)
+    present = list(dict.fromkeys(j.scene for j in jobs))
+    scenes = [sc for sc in s.scenes if sc in present] + [sc for sc in present if sc not in s.scenes]
+    for label, sc in scenes_of.items():
+        if set(sc) != set(scenes):
+            raise ValueError(f"policy {label!r} has scenes {sorted(sc)} but the merged runs have {scenes}: "
+                             f"every policy needs the same scenes (include the missing shards)")
+    order = {sc: k for k, sc in enumerate(scenes)}
+    pairs = sorted(zip(jobs, results), key=lambda jr: [*scenes_of].index(jr[0].policy.label) * len(order)
+                   + order[jr[0].scene])  # policy by policy, scenes in order: as one run would have them
+    jobs, results = [j for j, _ in pairs], [r for _, r in pairs]
+    s = replace(s, scenes=scenes)
+    if jobs:
+        _save_shard(s, jobs, results)
+    return s, jobs, results
+
+
 # --------------------------------------------------------------------------- coverage
-def _load_included(s: EvalSettings, marks: list[int]) -> dict:
-    """Policies of earlier coverage runs (``s.include``) with the same seed, scenes and budget."""
+def _load_included(s: EvalSettings, marks: list[int], dirs: list[str]) -> dict:
+    """Policies of earlier coverage runs without a ``jobs.pkl.gz`` (made before shards) with the
+    same seed, scenes and budget: their arrays and tables, not their jobs."""
     out = {}
-    for d in s.include:
+    for d in dirs:
         d = Path(d)
         try:
             prev = json.loads((d / "summary.json").read_text())
@@ -219,9 +335,9 @@ def coverage(s: EvalSettings) -> dict:
 
     T = s.steps
     marks = sorted({m for m in (100, 200, 400, T) if m <= T})
-    included = _load_included(s, marks)  # checked before anything runs
-    jobs = _jobs(s)
-    results = run_jobs(jobs, s.workers, s.progress, desc="coverage") if jobs else []
+    legacy = [d for d in s.include if not (Path(d) / SHARD_FILE).is_file()]
+    included = _load_included(s, marks, legacy)  # checked before anything runs
+    s, jobs, results = _with_shards(s, _jobs(s), "coverage", [d for d in s.include if d not in legacy])
     pol = {}
     for label, items in _by_policy(s, jobs, results).items():
         oc = np.concatenate([r["object_coverage"] for _, r in items])
@@ -236,7 +352,8 @@ def coverage(s: EvalSettings) -> dict:
                                         "PC": float(r["position_coverage"][:, -1].mean())} for j, r in items},
                 "actions": action_statistics([r for _, r in items])}
         pol[label] = {"oc": oc, "pc": pc, "summary": summ, "episode_rows": rows}
-    pol.update(included)
+    for label, d in included.items():  # this run's and its shards' policies come first
+        pol.setdefault(label, d)
     if not pol:
         raise ValueError("nothing to evaluate: give --policies (or --include earlier coverage runs)")
     curve_rows, episode_rows, arrays, curves = [], [], {}, {}
@@ -283,8 +400,9 @@ def voxels(s: EvalSettings) -> dict:
         return {"mapping": True, "completeness_every": s.completeness_every, "record_dir": rec,
                 "keep_points": ("*objects",)}
 
-    jobs = _jobs(s, extra)
-    results = run_jobs(jobs, s.workers, s.progress, desc="voxels")
+    s, jobs, results = _with_shards(s, _jobs(s, extra), "voxels")
+    if not jobs:
+        raise ValueError("nothing to evaluate: give --policies (or --include earlier voxels runs)")
     per = _by_policy(s, jobs, results)
     curve_rows, object_rows, scene_rows, summary, curves, arrays, by_cat = [], [], [], {}, {}, {}, {}
     for label, items in per.items():
@@ -375,8 +493,10 @@ def occlusion(s: EvalSettings) -> dict:
                 "record_dir": str(s.out_dir / "recordings" / p.label / scene) if s.record else None,
                 "keep_points": tuple(n for g in ("hidden", "occluders", "shelf") for n in groups[scene][g])}
 
-    jobs = _jobs(s, extra)
-    results = run_jobs(jobs, s.workers, s.progress, desc="occlusion")
+    s, jobs, results = _with_shards(s, _jobs(s, extra), "occlusion")
+    if not jobs:
+        raise ValueError("nothing to evaluate: give --policies (or --include earlier occlusion runs)")
+    groups = occlusion_groups(s.scenes)  # the merged scenes
     per = _by_policy(s, jobs, results)
     curve_rows, episode_rows, summary, curves, arrays = [], [], {}, {}, {}
     for label, items in per.items():

@@ -1,8 +1,10 @@
 """PPO training of the interactive exploration policy (TorchRL ``ClipPPOLoss`` + ``GAE``).
 
 Data flow: env factories (:mod:`imap.rl.envs`) → TorchRL collector (in-process for one worker,
-``MultiSyncCollector`` over worker processes otherwise; the policy runs batched in each worker) →
-GAE → ``ClipPPOLoss`` minibatch epochs → checkpoint / metrics / evaluation.
+``MultiSyncCollector`` over worker processes otherwise; with ``collector.backend: ray`` TorchRL's
+``RayCollector`` over Ray actors on a cluster, :mod:`imap.distributed`; the policy runs batched in
+each worker) → GAE → ``ClipPPOLoss`` minibatch epochs → checkpoint / metrics / evaluation, all in
+this (the learner's) process.
 
 With ``model.masked_actions`` and ``loss.mask_correction: vtrace`` the actions are still sampled
 from the masked policy, but the loss trains the unmasked policy: V-trace targets and advantages
@@ -46,6 +48,7 @@ METRIC_FIELDS = ["frames", "batch", "time_s", "fps", "collect_fps", "update_fps"
                  "episode_return", "object_coverage", "position_coverage", "episodes",
                  "eval_return", "eval_object_coverage", "eval_position_coverage", "feasible_mass"]
 MASK_CORRECTIONS = ("none", "vtrace")
+COLLECTOR_BACKENDS = ("local", "ray")
 
 
 @dataclass
@@ -119,6 +122,20 @@ def mask_correction(cfg) -> str:
     return corr
 
 
+def collector_backend(cfg) -> str:
+    """``collector.backend`` of ``cfg``, checked: ``local``, or ``ray`` (which needs the dist extra)."""
+    backend = str(OmegaConf.select(cfg, "collector.backend", default="local"))
+    if backend not in COLLECTOR_BACKENDS:
+        raise ConfigError(f"collector.backend must be one of {', '.join(COLLECTOR_BACKENDS)}, got {backend!r}")
+    if backend == "ray":
+        from imap.distributed import require_ray
+
+        require_ray("collector.backend=ray")
+        if not float(cfg.collector.cpus_per_worker) > 0:
+            raise ConfigError(f"collector.cpus_per_worker must be positive, got {cfg.collector.cpus_per_worker}")
+    return backend
+
+
 def build_modules(cfg) -> PolicyModules:
     c, hw, n = _obs_shape(cfg)
     return make_policy(c, hw, n, to_container(cfg.model), obs_key=None)
@@ -178,12 +195,18 @@ class Trainer:
 
         names = resolve_scenes(env_cfg["scenes"])
         shares = [names[w::n_workers] if len(names) >= n_envs else names for w in range(n_workers)]
-        if n_workers == 1:
-            return Collector(env_factory(env_cfg, reward_cfg, per, base_seed, masked, map_cfg, True, scenes=shares[0]),
-                             self.modules.collect_policy,
-                             frames_per_batch=frames_per_batch, total_frames=total_frames)
         factories = [env_factory(env_cfg, reward_cfg, per, base_seed + 7919 * i, masked, map_cfg, True,
                                  scenes=shares[i]) for i in range(n_workers)]
+        if collector_backend(cfg) == "ray":
+            # the same factories and policy as below, in Ray actors on any node; the learner stays here
+            from imap.distributed import ImapRayCollector
+
+            return ImapRayCollector(factories, self.modules.collect_policy, frames_per_batch=frames_per_batch,
+                                    total_frames=total_frames, address=cfg.collector.address,
+                                    cpus=float(cfg.collector.cpus_per_worker))
+        if n_workers == 1:
+            return Collector(factories[0], self.modules.collect_policy,
+                             frames_per_batch=frames_per_batch, total_frames=total_frames)
         threads = torch.get_num_threads()
         # atomic: workers copy the weights on update_policy_weights_(), never read them mid-step
         collector = MultiSyncCollector(factories, self.modules.collect_policy, frames_per_batch=frames_per_batch,
@@ -330,7 +353,8 @@ def train(cfg, resume: str | Path | None = None, progress: bool = True) -> RunPa
     With ``resume``, ``cfg`` should be the run's own ``config.yaml`` (with any explicit overrides,
     e.g. a larger ``train.frames``): :func:`resume_config` makes it.
     """
-    mask_correction(cfg)  # a bad loss section fails before a run directory is made
+    mask_correction(cfg)  # a bad loss or collector section fails before a run directory is made
+    collector_backend(cfg)
     if resume is not None:
         run = RunPaths(Path(resume))
         if not run.latest.exists():

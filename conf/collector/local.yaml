@@ -1,0 +1,3 @@
+# Env workers as processes of this machine (the default of base.yaml).
+backend: local
+address: null

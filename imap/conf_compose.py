@@ -1,0 +1,188 @@
+"""Config composition and multirun sweeps with Hydra (``hydra-core``), for :mod:`imap.config`.
+
+A config file is a Hydra primary config: its ``defaults`` list names other configs of its directory
+(``base``, ``interact_nav``) and options of config groups (``reward: nav``, ``model: masked``,
+``loss: vtrace``: the sub-directories of ``conf/``); command-line overrides use Hydra's grammar
+(``key=value``, ``+key=value``, ``++key=value``, ``~key``, ``group=option``, ``key=[a,b]``). Hydra
+composes; the strict schema and the type checks stay in :func:`imap.config.load_config`, because a
+YAML schema alone accepts ``train.frames=abc``.
+
+:func:`multirun` runs a sweep (``seed=0,1,2 train.lr=1e-3,1e-4``) as a Hydra multirun: the basic
+launcher runs the jobs one after another in this process; ``hydra/launcher=submitit_slurm`` (the
+``dist`` extra) sends them to Slurm. Every Hydra error is turned into one line (:class:`ComposeError`).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import sys
+import time
+from pathlib import Path
+from typing import Callable, Iterator, Sequence
+
+from omegaconf import DictConfig
+
+VERSION_BASE = "1.3"  # Hydra 1.3 defaults: no chdir into the job directory
+
+
+class ComposeError(ValueError):
+    """Hydra could not compose a config; ``key`` is the unknown config key when that was the cause."""
+
+    def __init__(self, message: str, key: str | None = None):
+        super().__init__(message)
+        self.key = key
+
+
+def _one_line(text: str) -> str:
+    """Hydra's multi-line messages as one line (without the link to its grammar docs)."""
+    lines = [ln.strip() for ln in str(text).splitlines()]
+    lines = [ln for ln in lines if ln and not ln.startswith("See https://hydra.cc")]
+    return "; ".join(lines)
+
+
+def _explain(err: Exception, where: str) -> ComposeError:
+    from hydra.errors import MissingConfigException, OverrideParseException
+    from omegaconf.errors import ConfigAttributeError, ConfigKeyError
+
+    cause = err.__cause__
+    if isinstance(cause, (ConfigAttributeError, ConfigKeyError)) and getattr(cause, "full_key", None):
+        return ComposeError(f"unknown config key {cause.full_key!r}", key=str(cause.full_key))
+    if isinstance(err, MissingConfigException) and err.missing_cfg_file:
+        what = err.missing_cfg_file
+        group = what.rsplit("/", 1)[0] if "/" in what else None
+        opts = f"; options of {group!r}: {', '.join(err.options)}" if group and err.options else ""
+        return ComposeError(f"no config {what!r} (in {where}){opts}")
+    msg = _one_line(err)
+    if isinstance(err, OverrideParseException):
+        return ComposeError(f"cannot parse the override in {where}: {msg} (overrides look like key=value, "
+                            f"+key=value, ++key=value, ~key or group=option)")
+    if msg.startswith("Ambiguous value for argument"):
+        arg = msg.split("'", 2)[1] if msg.count("'") >= 2 else msg
+        return ComposeError(f"{arg!r} is a sweep: for a list write key=[a,b], for a string with a comma "
+                            f"key='a,b', or run a sweep with -m/--multirun")
+    return ComposeError(f"{msg} (in {where})")
+
+
+@contextlib.contextmanager
+def _hydra_at(config_dir: Path) -> Iterator[None]:
+    """Hydra initialised on ``config_dir``; works inside a running Hydra job too (a sweep job that
+    loads another config, e.g. a run's saved ``config.yaml`` on resume), restoring that job's state."""
+    from hydra import initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+
+    gh = GlobalHydra.instance()
+    outer = gh.hydra
+    gh.clear()
+    try:
+        with initialize_config_dir(config_dir=str(config_dir.resolve()), version_base=VERSION_BASE):
+            yield
+    finally:
+        GlobalHydra.instance().hydra = outer
+
+
+def _check_path(path: Path) -> None:
+    if not path.is_file():
+        raise ComposeError(f"config file not found: {path}")
+    if path.suffix != ".yaml":
+        raise ComposeError(f"config files end in .yaml (Hydra finds configs by name), got {path}")
+
+
+def parse_overrides(overrides: Sequence[str]):
+    """Hydra ``Override`` objects of ``overrides`` (a :class:`ComposeError` for a malformed one)."""
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+    from hydra.errors import HydraException
+
+    try:
+        return OverridesParser.create().parse_overrides(list(overrides))
+    except HydraException as err:
+        raise _explain(err, "the command line") from None
+
+
+def compose(path: str | Path, overrides: Sequence[str] = ()) -> DictConfig:
+    """``path`` composed by Hydra with its defaults list and ``overrides``: unresolved, in struct
+    mode, without the ``hydra`` node.
+
+    Raises:
+        ComposeError: a missing file, a malformed override, an unknown group option, an unknown key
+            without ``+`` (``key`` set), a sweep outside a multirun, ... — one line each.
+    """
+    from hydra import compose as hydra_compose
+    from hydra.errors import HydraException
+
+    path = Path(path)
+    _check_path(path)
+    try:
+        with _hydra_at(path.parent):
+            return hydra_compose(config_name=path.stem, overrides=list(overrides))
+    except HydraException as err:
+        raise _explain(err, f"{path} or the command line") from None
+    except Exception as err:  # YAML syntax errors and the like, raised while loading a file
+        raise ComposeError(f"cannot compose {path}: {_one_line(err)}") from None
+
+
+def sweep_jobs(path: str | Path, overrides: Sequence[str]) -> list[list[str]]:
+    """The jobs of a sweep: one override list per combination (Hydra's basic sweeper expansion:
+    ``seed=0,1 train.lr=1e-3,1e-4`` gives four), ``hydra.*`` overrides left out."""
+    from hydra.core.global_hydra import GlobalHydra
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+    from hydra.errors import HydraException
+    # the basic sweeper's own expansion, so that the checked jobs are exactly the launched ones
+    from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
+
+    path = Path(path)
+    _check_path(path)
+    try:
+        with _hydra_at(path.parent):  # the config loader resolves glob(...) sweeps over group options
+            parser = OverridesParser.create(config_loader=GlobalHydra.instance().config_loader())
+            parsed = [o for o in parser.parse_overrides(list(overrides)) if not o.is_hydra_override()]
+            batches = BasicSweeper.split_arguments(parsed, None)
+    except HydraException as err:
+        raise _explain(err, "the command line") from None
+    return [list(job) for job in batches[0]]
+
+
+@contextlib.contextmanager
+def _argv(argv: list[str]) -> Iterator[None]:
+    saved = sys.argv
+    sys.argv = argv
+    try:
+        yield
+    finally:
+        sys.argv = saved
+
+
+def multirun(path: str | Path, overrides: Sequence[str], task: Callable[[list[str]], object],
+             sweep_dir: str | Path | None = None, prog: str = "imap") -> Path:
+    """Run the sweep ``overrides`` over ``path`` as a Hydra multirun; ``task(job_overrides)`` runs
+    one job (it gets the job's overrides, ``hydra.*`` left out, and composes them itself).
+
+    Hydra's sweep directory (``multirun.yaml``, one ``<job number>/.hydra/`` per job) goes to
+    ``sweep_dir`` unless an override sets ``hydra.sweep.dir``; the launcher is Hydra's basic one
+    unless ``hydra/launcher=...`` says otherwise. Returns the sweep directory.
+    """
+    import hydra
+    from hydra.core.hydra_config import HydraConfig
+
+    path = Path(path).resolve()
+    _check_path(path)
+    overrides = list(overrides)
+    if sweep_dir is None:
+        sweep_dir = Path("multirun") / f"{path.stem}__{time.strftime('%Y%m%d-%H%M%S')}"
+    if not any(o.lstrip("+").startswith("hydra.sweep.dir=") for o in overrides):
+        overrides.append(f"hydra.sweep.dir={_quote(str(Path(sweep_dir).resolve()))}")
+
+    def job(_cfg: DictConfig):  # Hydra's composition of this job: ``task`` composes again, with the schema
+        return task(list(HydraConfig.get().overrides.task))
+
+    job.__module__ = getattr(task, "__module__", __name__)
+    app = hydra.main(config_path=None, config_name=None, version_base=VERSION_BASE)(job)
+    argv = [prog, "--config-path", str(path.parent), "--config-name", path.stem, "--multirun", *overrides]
+    with _argv(argv):
+        app()
+    found = [o.split("=", 1)[1] for o in overrides if o.lstrip("+").startswith("hydra.sweep.dir=")]
+    return Path(found[-1].strip("'\""))
+
+
+def _quote(value: str) -> str:
+    """``value`` as a quoted Hydra string (paths may hold characters of the override grammar)."""
+    return "'" + value.replace("\\", "\\\\").replace("'", "\\'") + "'"

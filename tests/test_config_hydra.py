@@ -1,0 +1,147 @@
+"""Configs under Hydra: every file in conf/ composes to the values the loader gave before Hydra,
+Hydra's override grammar works or fails in one line, and ``imap-train -m`` sweeps into run dirs."""
+
+from __future__ import annotations
+
+import csv
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from imap.conf_compose import sweep_jobs
+from imap.config import ConfigError, load_config, to_container
+
+ROOT = Path(__file__).resolve().parents[1]
+CONF = ROOT / "conf"
+# recorded from the defaults-list loader before Hydra (commit "Record every conf/ config's resolved
+# values ..."): the resolved config of every file, and of a few override sets
+BEFORE = json.loads((Path(__file__).parent / "data" / "configs_before_hydra.json").read_text())
+TINY = ["env.scenes=tiny_kitchen", "env.num_envs=2", "env.num_workers=1", "train.steps_per_env=32",
+        "train.minibatch=32", "train.epochs=1", "env.max_steps=40", "train.eval_episodes=1"]
+
+
+def _canonical(cfg) -> str:
+    """JSON with types (1 vs 1.0), without the sections added since the recording."""
+    d = to_container(cfg)
+    d.pop("collector", None)
+    return json.dumps(d, sort_keys=True)
+
+
+def _load(name: str, overrides=()):
+    path = CONF / f"{name}.yaml"
+    return load_config(path, list(overrides), schema=path if name == "scanbot_global" else None)
+
+
+@pytest.mark.parametrize("name", sorted(BEFORE["configs"]))
+def test_every_config_composes_to_the_values_recorded_before_hydra(name):
+    assert _canonical(_load(name)) == json.dumps(BEFORE["configs"][name], sort_keys=True)
+
+
+def test_every_config_in_conf_was_recorded():
+    assert {p.stem for p in CONF.glob("*.yaml")} == set(BEFORE["configs"])
+
+
+@pytest.mark.parametrize("case", sorted(BEFORE["overrides"]))
+def test_overrides_give_the_values_recorded_before_hydra(case):
+    name, overrides = case.split("|")
+    assert _canonical(_load(name, overrides.split())) == json.dumps(BEFORE["overrides"][case], sort_keys=True)
+
+
+def test_collector_section_defaults_to_local():
+    cfg = _load("interact_nav")
+    assert cfg.collector.backend == "local" and cfg.collector.address is None
+
+
+def test_groups_and_the_override_forms():
+    nav, inter_nav, inter = _load("nav"), _load("interact_nav"), _load("interact")
+    # group=option: the reward preset of another config
+    assert _load("interact_nav", ["reward=nav"]).reward == nav.reward
+    assert _load("interact_nav", ["reward=interact"]).reward == inter.reward
+    # the masked configs are interact_nav with the model and loss presets
+    vt = _load("interact_nav", ["+model=masked", "+loss=vtrace", "name=interact_nav_masked_vtrace"])
+    assert to_container(vt) == to_container(_load("interact_nav_masked_vtrace"))
+    assert _load("interact_nav_masked", ["loss=vtrace"]).loss == vt.loss
+    # +group: a group the config does not list
+    ray = _load("nav", ["+collector=ray", "collector.address=auto"])
+    assert ray.collector.backend == "ray" and ray.collector.address == "auto"
+    # ~key: back to base.yaml's default; ++key: set (or add) a key
+    assert inter.reward.beta == 0.0 and _load("interact", ["~reward.beta"]).reward.beta == 0.2
+    assert _load("interact", ["~reward"]).reward == _load("base").reward
+    assert _load("nav", ["++train.frames=5"]).train.frames == 5
+    # lists and quoted strings
+    assert list(_load("nav", ["env.scenes=[tiny_kitchen,kitchen_train_00]"]).env.scenes) == [
+        "tiny_kitchen", "kitchen_train_00"]
+    assert _load("nav", ["name='a,b'"]).name == "a,b"
+    assert inter_nav.reward.alpha == 1.0
+
+
+@pytest.mark.parametrize("override, match", [
+    ("+new=1", r"unknown config key 'new' in the command line\. Valid keys: name, seed"),
+    ("+train.framez=3", r"unknown config key 'train.framez'.*train\.frames"),
+    ("train.framez=3", r"unknown config key 'train.framez' in the command line.*train\.frames"),
+    ("+train.frames=5", r"An item is already at 'train.frames'.*\+\+train\.frames=5"),
+    ("env.scenes=a,b", r"'env.scenes=a,b' is a sweep: for a list write key=\[a,b\].*-m/--multirun"),
+    ("train.lr=1e-3,1e-4", r"is a sweep"),
+    ("reward=bogus", r"no config 'reward/bogus'.*options of 'reward': interact, interact_nav, nav, voxel"),
+    ("collector=ray", r"collector.*\+collector=ray"),
+    ("~nothing_here", r"nothing_here"),
+    ("train.frames=abc", r"config key train.frames must be an integer, got 'abc'"),
+    ("reward.alpha=yes", r"reward.alpha must be a number"),
+    ("a=b=c", r"cannot parse the override"),
+    ("nonsense", r"key=value"),
+])
+def test_bad_overrides_fail_in_one_line(override, match):
+    with pytest.raises(ConfigError, match=match) as err:
+        _load("interact_nav", [override])
+    assert "\n" not in str(err.value)
+
+
+def test_an_unknown_key_in_a_file_names_the_file(tmp_path):
+    (tmp_path / "base.yaml").write_text((CONF / "base.yaml").read_text())
+    (tmp_path / "mine.yaml").write_text("defaults:\n  - base\n  - _self_\ntrain:\n  framez: 3\n")
+    with pytest.raises(ConfigError, match=r"unknown config key 'train.framez' in .*mine\.yaml"):
+        load_config(tmp_path / "mine.yaml")
+
+
+def test_sweeps_expand_like_hydras_basic_sweeper():
+    jobs = sweep_jobs(CONF / "nav.yaml", ["seed=0,1", "train.lr=1e-3,1e-4", "env.num_envs=4"])
+    assert len(jobs) == 4 and ["seed=0", "train.lr=0.001", "env.num_envs=4"] in jobs
+    rewards = sweep_jobs(CONF / "interact_nav.yaml", ["reward=glob(*)", "hydra.job.chdir=false"])
+    assert [j[0] for j in rewards] == [f"reward={r}" for r in ("interact", "interact_nav", "nav", "voxel")]
+    assert jobs[0][0] == "seed=0" and sweep_jobs(CONF / "nav.yaml", ["seed=range(3)"])[2] == ["seed=2"]
+
+
+def _train(*args, cwd=ROOT):
+    return subprocess.run([sys.executable, "-m", "imap.cli.train", *map(str, args)], cwd=cwd, capture_output=True,
+                          text=True, timeout=600)
+
+
+def test_a_bad_value_anywhere_in_a_sweep_fails_before_the_first_run(tmp_path):
+    out = _train("-m", CONF / "nav.yaml", "seed=0,1", "train.frames=64,abc", f"run_dir={tmp_path}")
+    assert out.returncode != 0 and "Traceback" not in out.stderr
+    assert out.stderr.strip().splitlines()[-1] == "imap-train: config key train.frames must be an integer, got 'abc'"
+    assert not any(tmp_path.iterdir())
+    out = _train(CONF / "nav.yaml", CONF / "interact.yaml", f"run_dir={tmp_path}")
+    assert out.returncode != 0 and "add -m/--multirun" in out.stderr
+
+
+@pytest.mark.slow
+def test_multirun_sweep_trains_one_run_per_seed(tmp_path):
+    out = _train(CONF / "nav.yaml", "-m", "seed=0,1", "train.frames=64", "train.eval_every=0", *TINY,
+                 f"run_dir={tmp_path}", "--no-progress")
+    assert out.returncode == 0, out.stderr[-3000:]
+    runs = sorted(tmp_path.glob("nav__*"))
+    assert [r.name.split("__")[1] for r in runs] == ["0", "1"]
+    for r in runs:
+        with open(r / "metrics.csv") as f:
+            rows = list(csv.DictReader(f))
+        assert [int(row["frames"]) for row in rows] == [64] and (r / "checkpoints" / "latest.pt").exists()
+        assert load_config(r / "config.yaml", schema=CONF / "base.yaml").seed == int(r.name.split("__")[1])
+    (sweep,) = (tmp_path / "multirun").iterdir()
+    assert (sweep / "multirun.yaml").exists()
+    named = sorted(Path((sweep / str(k) / "run_dir.txt").read_text().strip()) for k in (0, 1))
+    assert named == [r.resolve() for r in runs]
+    assert "sweep directory:" in out.stdout
