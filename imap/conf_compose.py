@@ -37,7 +37,7 @@ def _one_line(text: str) -> str:
     """Hydra's multi-line messages as one line (without the link to its grammar docs)."""
     lines = [ln.strip() for ln in str(text).splitlines()]
     lines = [ln for ln in lines if ln and not ln.startswith("See https://hydra.cc")]
-    return "; ".join(lines)
+    return " ".join(ln if ln.endswith((".", ":", ";")) or ln is lines[-1] else ln + ";" for ln in lines)
 
 
 def _explain(err: Exception, where: str) -> ComposeError:
@@ -170,6 +170,8 @@ def multirun(path: str | Path, overrides: Sequence[str], task: Callable[[list[st
         sweep_dir = Path("multirun") / f"{path.stem}__{time.strftime('%Y%m%d-%H%M%S')}"
     if not any(o.lstrip("+").startswith("hydra.sweep.dir=") for o in overrides):
         overrides.append(f"hydra.sweep.dir={_quote(str(Path(sweep_dir).resolve()))}")
+    if not any(o.lstrip("+").startswith("hydra.job.name=") for o in overrides):
+        overrides.append(f"hydra.job.name={_quote(prog)}")  # names each job's log file, <job>/<prog>.log
 
     def job(_cfg: DictConfig):  # Hydra's composition of this job: ``task`` composes again, with the schema
         return task(list(HydraConfig.get().overrides.task))

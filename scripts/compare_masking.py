@@ -1,9 +1,11 @@
 """Learning curves of unmasked PPO, masked PPO and masked PPO with the V-trace correction.
 
 Trains ``conf/interact_nav.yaml``, ``conf/interact_nav_masked.yaml`` and
-``conf/interact_nav_masked_vtrace.yaml`` one after the other with the same seed and frame budget
-(each ``imap-train`` in its own process), then plots episode return, object coverage (OC) and
-position coverage (PC) against frames from each run's ``metrics.csv`` and writes a JSON summary.
+``conf/interact_nav_masked_vtrace.yaml`` with the same seed and frame budget as one Hydra sweep
+(``imap-train -m CONFIG ... train.frames=N seed=S``: the basic launcher runs them one after another;
+``hydra/launcher=submitit_slurm`` among the overrides sends them to Slurm), then plots episode
+return, object coverage (OC) and position coverage (PC) against frames from each run's
+``metrics.csv`` and writes a JSON summary.
 
 Usage:
     python scripts/compare_masking.py --frames 12288 env.scenes=tiny_kitchen env.num_envs=4 \\
@@ -11,7 +13,7 @@ Usage:
     python scripts/compare_masking.py --plot-only     # re-plot the newest run of each config
 
 Writes ``<out>/compare_masking.png`` and ``<out>/summary.json``; the runs go to ``<out>/<name>__<seed>__<time>``
-(default ``<out>``: ``runs/compare_masking``).
+and the sweep's record to ``<out>/multirun/`` (default ``<out>``: ``runs/compare_masking``).
 """
 
 from __future__ import annotations
@@ -34,20 +36,22 @@ CURVES = (("episode_return", "episode return"), ("object_coverage", "object cove
           ("position_coverage", "position coverage (PC)"), ("feasible_mass", "π mass on feasible actions"))
 
 
-def run_one(config: str, frames: int, seed: int, out: Path, overrides: list[str]) -> tuple[Path, float]:
-    """Train one config with ``imap-train``; returns its run directory and wall time in seconds."""
-    cmd = [sys.executable, "-m", "imap.cli.train", str(ROOT / "conf" / f"{config}.yaml"), f"train.frames={frames}",
-           f"seed={seed}", f"run_dir={out}", *overrides, "--no-progress"]
+def run_sweep(configs: list[str], frames: int, seed: int, out: Path, overrides: list[str]) -> tuple[dict, float]:
+    """Train ``configs`` as one ``imap-train -m`` sweep; returns ``{config: run directory}`` and the
+    sweep's wall time in seconds."""
+    cmd = [sys.executable, "-m", "imap.cli.train", "-m", *[str(ROOT / "conf" / f"{c}.yaml") for c in configs],
+           f"train.frames={frames}", f"seed={seed}", f"run_dir={out}", *overrides, "--no-progress"]
     print("$", " ".join(cmd), flush=True)
     t0 = time.perf_counter()
     proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
     wall = time.perf_counter() - t0
     if proc.returncode != 0:
-        sys.exit(f"{config} failed ({proc.returncode}):\n{proc.stderr[-3000:]}")
-    found = re.search(r"^run directory: (.+)$", proc.stdout, re.M)
-    run = Path(found.group(1)) if found else newest_run(out, config)
-    print(f"  {run} in {wall:.0f} s", flush=True)
-    return run, wall
+        sys.exit(f"the sweep failed ({proc.returncode}):\n{proc.stderr[-3000:]}")
+    sweeps = re.findall(r"^sweep directory: (.+)$", proc.stdout, re.M)  # one per config, in order
+    runs = {c: Path((Path(d) / "0" / "run_dir.txt").read_text().strip()) for c, d in zip(configs, sweeps)}
+    for c, run in runs.items():
+        print(f"  {c}: {run}", flush=True)
+    return runs, wall
 
 
 def newest_run(out: Path, config: str) -> Path:
@@ -71,7 +75,8 @@ def summarise(config: str, run: Path, rows: list[dict[str, float]], wall: float 
     ended = [r for r in rows if r.get("episodes", 0) > 0]
     late = ended[len(ended) * 3 // 4:] if ended else []
     evals = [r for r in rows if not math.isnan(r.get("eval_return", math.nan))]
-    s = {"config": config, "label": LABELS.get(config, config), "run_dir": str(run), "wall_s": wall,
+    s = {"config": config, "label": LABELS.get(config, config), "run_dir": str(run),
+         "wall_s": wall if wall is not None else (rows[-1]["time_s"] if rows else None),
          "frames": int(rows[-1]["frames"]) if rows else 0, "batches": len(rows),
          "episodes": int(sum(r.get("episodes", 0) for r in rows)),
          "mean_fps": sum(r["fps"] for r in rows) / len(rows) if rows else math.nan}
@@ -121,18 +126,19 @@ def main(argv=None) -> None:
         p.error("--frames is required unless --plot-only")
     args.out.mkdir(parents=True, exist_ok=True)
     runs, summary = {}, []
-    for config in args.configs:
-        if args.plot_only:
-            run, wall = newest_run(args.out, config), None
-        else:
-            run, wall = run_one(config, args.frames, args.seed, args.out, list(args.overrides))
+    if args.plot_only:
+        dirs, sweep_wall = {config: newest_run(args.out, config) for config in args.configs}, None
+    else:
+        dirs, sweep_wall = run_sweep(list(args.configs), args.frames, args.seed, args.out, list(args.overrides))
+    for config, run in dirs.items():
         runs[config] = read_metrics(run)
-        summary.append(summarise(config, run, runs[config], wall))
+        summary.append(summarise(config, run, runs[config], None))  # wall: the run's training time
     title = (f"seed {args.seed}, {summary[0]['frames']} frames each"
              + (f"; {' '.join(args.overrides)}" if args.overrides else ""))
     png = args.out / "compare_masking.png"
     plot(runs, png, title)
-    meta = {"seed": args.seed, "frames": args.frames, "overrides": list(args.overrides), "runs": summary}
+    meta = {"seed": args.seed, "frames": args.frames, "overrides": list(args.overrides), "sweep_wall_s": sweep_wall,
+            "runs": summary}
     (args.out / "summary.json").write_text(json.dumps(meta, indent=2, allow_nan=True) + "\n")
     for s in summary:
         print(f"{s['label']:>22}: return {s['final_episode_return']:.3f}  OC {s['final_object_coverage']:.3f}  "

@@ -237,3 +237,42 @@ def test_coverage_include_joins_earlier_runs_and_refuses_other_episodes(tmp_path
     with pytest.raises(SystemExit, match="different episodes"):
         eval_main(["coverage", "--policies", "frontier", "--include", str(tmp_path / "a"), "--episodes", "1",
                    "--out", str(tmp_path / "c")] + common)
+
+
+def test_occlusion_shards_by_policy_merge_into_one_run(tmp_path):
+    common = ["--episodes", "1", "--steps", "12", "--no-record", "--no-progress"]
+    eval_main(["occlusion", "--policies", "random", "--out", str(tmp_path / "a")] + common)
+    eval_main(["occlusion", "--policies", "frontier", "--out", str(tmp_path / "b")] + common)
+    eval_main(["occlusion", "--include", str(tmp_path / "a"), str(tmp_path / "b"), "--out", str(tmp_path / "ab")]
+              + common)  # no --policies: only the shards
+    merged = json.loads((tmp_path / "ab" / "summary.json").read_text())
+    assert list(merged["policies"]) == ["random", "frontier"]
+    for shard, label in (("a", "random"), ("b", "frontier")):
+        alone = json.loads((tmp_path / shard / "summary.json").read_text())
+        assert merged["policies"][label] == alone["policies"][label]
+        arrays, part = np.load(tmp_path / "ab" / "arrays.npz"), np.load(tmp_path / shard / "arrays.npz")
+        for k in part.files:
+            np.testing.assert_array_equal(arrays[k], part[k])
+    assert len(_rows(tmp_path / "ab" / "occlusion_episodes.csv")) == 2
+    with pytest.raises(SystemExit, match="different episodes"):
+        eval_main(["occlusion", "--include", str(tmp_path / "a"), "--out", str(tmp_path / "c"),
+                   "--episodes", "1", "--steps", "11", "--no-record", "--no-progress"])
+
+
+def test_coverage_shards_by_scene_merge_and_must_pair_up(tmp_path):
+    common = ["--policies", "random", "--episodes", "2", "--steps", "10", "--no-progress"]
+    eval_main(["coverage", "--scenes", "tiny_kitchen", "--out", str(tmp_path / "a")] + common)
+    eval_main(["coverage", "--scenes", "occlusion_shelf", "--out", str(tmp_path / "b")] + common)
+    eval_main(["coverage", "--policies", "--include", str(tmp_path / "a"), str(tmp_path / "b"), "--episodes", "2",
+               "--steps", "10", "--no-progress", "--out", str(tmp_path / "ab")])
+    merged = json.loads((tmp_path / "ab" / "summary.json").read_text())
+    assert merged["scenes"] == ["tiny_kitchen", "occlusion_shelf"]
+    assert set(merged["policies"]["random"]["per_scene"]) == {"tiny_kitchen", "occlusion_shelf"}
+    a, b, ab = (np.load(tmp_path / d / "arrays.npz") for d in ("a", "b", "ab"))
+    np.testing.assert_array_equal(ab["random/object_coverage"],
+                                  np.concatenate([a["random/object_coverage"], b["random/object_coverage"]]))
+    # a policy on fewer scenes than the others would make an unpaired comparison
+    with pytest.raises(SystemExit, match="every policy needs the same scenes"):
+        eval_main(["coverage", "--policies", "frontier", "--scenes", "tiny_kitchen", "occlusion_shelf",
+                   "--include", str(tmp_path / "a"), "--episodes", "2", "--steps", "10", "--no-progress",
+                   "--out", str(tmp_path / "c")])

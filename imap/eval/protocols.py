@@ -269,31 +269,32 @@ def _with_shards(s: EvalSettings, jobs: list[Job], desc: str, dirs: list[str] | 
                  ) -> tuple[EvalSettings, list[Job], list[dict]]:
     """Run ``jobs``, add the jobs of the runs in ``dirs`` (default ``s.include``) that this run does
     not have (by policy and scene), save them all as this run's shard. Returns the settings with
-    the merged scenes, the jobs and their results. Every policy must end up with the same scenes."""
-    shards = [_load_shard(d, s) for d in (s.include if dirs is None else dirs)]  # checked before running
-    results = run_jobs(jobs, s.workers, s.progress, desc=desc, ray=s.ray) if jobs else []
-    jobs, results = list(jobs), list(results)
+    the merged scenes, the jobs and their results. Every policy must end up with the same scenes
+    (checked, with the settings of every shard, before anything runs)."""
+    shards = [_load_shard(d, s) for d in (s.include if dirs is None else dirs)]
     seen = {(j.policy.label, j.scene) for j in jobs}
+    extra = []
     for shard in shards:
         for j, r in zip(shard["jobs"], shard["results"]):
             if (j.policy.label, j.scene) not in seen:
                 seen.add((j.policy.label, j.scene))
-                jobs.append(j)
-                results.append(r)
+                extra.append((j, r))
+    everything = list(jobs) + [j for j, _ in extra]
     scenes_of: dict[str, list[str]] = {}
-    for j in jobs:
+    for j in everything:
         scenes_of.setdefault(j.policy.label, []).append(j.scene)
-    present = list(dict.fromkeys(j.scene for j in jobs))
+    present = list(dict.fromkeys(j.scene for j in everything))
     scenes = [sc for sc in s.scenes if sc in present] + [sc for sc in present if sc not in s.scenes]
     for label, sc in scenes_of.items():
         if set(sc) != set(scenes):
             raise ValueError(f"policy {label!r} has scenes {sorted(sc)} but the merged runs have {scenes}: "
                              f"every policy needs the same scenes (include the missing shards)")
-    order = {sc: k for k, sc in enumerate(scenes)}
-    pairs = sorted(zip(jobs, results), key=lambda jr: [*scenes_of].index(jr[0].policy.label) * len(order)
-                   + order[jr[0].scene])  # policy by policy, scenes in order: as one run would have them
-    jobs, results = [j for j, _ in pairs], [r for _, r in pairs]
+    results = run_jobs(jobs, s.workers, s.progress, desc=desc, ray=s.ray) if jobs else []
+    pairs = list(zip(jobs, results)) + extra
+    labels, order = list(scenes_of), {sc: k for k, sc in enumerate(scenes)}
+    pairs.sort(key=lambda jr: (labels.index(jr[0].policy.label), order[jr[0].scene]))  # as one run orders them
     s = replace(s, scenes=scenes)
+    jobs, results = [j for j, _ in pairs], [r for _, r in pairs]
     if jobs:
         _save_shard(s, jobs, results)
     return s, jobs, results

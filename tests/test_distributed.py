@@ -1,0 +1,95 @@
+"""Ray (the dist extra): training with the env workers as Ray actors, evaluation as Ray tasks, and a
+node without a Vulkan device, on a private local cluster bound to 127.0.0.1 with 2 CPUs."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+ray = pytest.importorskip("ray")
+
+from imap.cli.eval import main as eval_main  # noqa: E402
+from imap.config import load_config  # noqa: E402
+from imap.distributed import ImapRayCollector, ray_session  # noqa: E402
+from imap.rl.trainer import METRIC_FIELDS, Trainer, RunPaths, resume_config, train  # noqa: E402
+
+pytestmark = pytest.mark.slow
+ROOT = Path(__file__).resolve().parents[1]
+CONF = ROOT / "conf"
+TINY = ["env.scenes=tiny_kitchen", "env.num_envs=2", "env.num_workers=2", "train.steps_per_env=32",
+        "train.minibatch=32", "train.epochs=1", "env.max_steps=40", "train.eval_episodes=1"]
+
+
+@pytest.fixture(scope="module")
+def cluster():
+    """One private local cluster for the tests of this module (Ray's own footprint: 2 CPUs, no
+    dashboard, a small object store), shut down after them."""
+    with ray_session(None, num_cpus=2) as r:
+        nodes = r.nodes()
+        assert [n["NodeManagerAddress"] for n in nodes] == ["127.0.0.1"]  # loopback only
+        yield r
+    assert not ray.is_initialized()
+
+
+def test_ray_training_checkpoints_resumes_and_logs_like_local(tmp_path, cluster):
+    cfg = load_config(CONF / "interact_nav.yaml", TINY + ["+collector=ray", "train.frames=128",
+                                                         "train.eval_every=0", f"run_dir={tmp_path}"])
+    trainer = Trainer(cfg, RunPaths(tmp_path / "probe"))
+    collector = trainer.make_collector(64)
+    try:
+        assert isinstance(collector, ImapRayCollector) and collector.stats()["workers_alive"] == 2
+        batch = next(iter(collector))
+        assert batch.numel() == 64 and batch.shape[-1] == 32  # (workers, envs per worker, steps)
+    finally:
+        collector.shutdown()
+    assert ray.is_initialized()  # the cluster of the fixture is left running
+
+    run = train(cfg, progress=False)
+    ckpt = torch.load(run.latest, weights_only=False)
+    assert ckpt["frames"] == 128 and ckpt["config"]["collector"]["backend"] == "ray"
+    cfg2 = resume_config(run.root, ["train.frames=192"], schema=CONF / "base.yaml")
+    assert cfg2.collector.backend == "ray"
+    train(cfg2, resume=run.root, progress=False)
+    assert torch.load(run.latest, weights_only=False)["frames"] == 192
+    with open(run.metrics) as f:
+        reader = csv.DictReader(f)
+        rows = list(reader)
+        assert reader.fieldnames == METRIC_FIELDS  # the columns of a local run
+    assert [int(r["frames"]) for r in rows] == [64, 128, 192]
+    for r in rows:
+        for k in ("collect_fps", "loss_objective", "loss_critic", "kl_approx", "entropy"):
+            assert np.isfinite(float(r[k])), (k, r[k])
+    assert rows[-1]["eval_return"] != ""  # evaluated at the end, in this (the learner's) process
+
+
+def test_ray_evaluation_gives_the_in_process_arrays(tmp_path, cluster):
+    common = ["coverage", "--policies", "random", "frontier", "--scenes", "tiny_kitchen", "--episodes", "2",
+              "--steps", "20", "--no-progress"]
+    eval_main(common + ["--out", str(tmp_path / "here")])
+    eval_main(common + ["--ray", "--workers", "2", "--out", str(tmp_path / "ray")])
+    here, there = np.load(tmp_path / "here" / "arrays.npz"), np.load(tmp_path / "ray" / "arrays.npz")
+    assert sorted(here.files) == sorted(there.files) and len(here.files) == 4
+    for k in here.files:
+        np.testing.assert_array_equal(here[k], there[k])
+    a, b = (json.loads((tmp_path / d / "summary.json").read_text()) for d in ("here", "ray"))
+    assert a["policies"] == b["policies"]
+
+
+def test_a_node_without_vulkan_fails_with_the_lavapipe_message(tmp_path):
+    """The env workers of a private cluster inherit this environment: no Vulkan driver for them."""
+    env = {**os.environ, "VK_ICD_FILENAMES": "/nonexistent.json", "VK_DRIVER_FILES": "/nonexistent.json"}
+    out = subprocess.run([sys.executable, "-m", "imap.cli.train", str(CONF / "nav.yaml"), *TINY, "+collector=ray",
+                          "train.frames=64", f"run_dir={tmp_path}", "--no-progress"],
+                         cwd=ROOT, capture_output=True, text=True, env=env, timeout=300)  # not a hang
+    assert out.returncode != 0
+    last = out.stderr.strip().splitlines()[-1]
+    assert last.startswith("imap-train: a Ray env worker on node 127.0.0.1: SAPIEN found no Vulkan"), last
+    assert "lavapipe" in last and "24.3" in last and "bootstrap.sh" in last
