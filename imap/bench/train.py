@@ -8,8 +8,10 @@ of minibatch 128) measures, after one warm-up batch, in one run:
 * ``update_fps``: frames per second of GAE + the PPO epochs on the collected batches;
 * ``train_fps``: frames over the time of collection + update (what a training run gets).
 
-``--ray`` measures the same config a second time with ``collector.backend=ray`` (the env workers
-as Ray actors on a private local cluster, or on ``collector.address``), side by side in one run.
+``--ray`` also measures the same config with ``collector.backend=ray`` (the env workers as Ray
+actors on a private local cluster, or on ``collector.address``), side by side in one run: both
+collectors are built up front and take turns batch by batch, so that the machine's load (a shared
+machine) hits both alike.
 
 Last line: ``{"bench": "train", "train_fps": ..., "collect_fps": ..., "update_fps": ...,
 "minutes_per_1M_frames": ...}``; with ``--ray`` also ``"ray": {the same for Ray}`` and
@@ -31,32 +33,43 @@ from imap.config import load_config
 from imap.rl.trainer import RunPaths, Trainer
 
 
-def measure(cfg, batches: int) -> dict:
-    """Collection and update rates of ``cfg``'s collector over ``batches`` batches after a warm-up one."""
+def measure(cfgs: dict, batches: int) -> dict[str, dict]:
+    """Collection and update rates of each config's collector over ``batches`` batches after a
+    warm-up one. With several configs the collectors are built together and take turns batch by
+    batch (in alternating order), so that a change in the machine's load hits them alike."""
     with tempfile.TemporaryDirectory() as tmp:
-        trainer = Trainer(cfg, RunPaths(Path(tmp)))
-        per_batch = int(cfg.env.num_envs) * int(cfg.train.steps_per_env)
-        collector = trainer.make_collector(per_batch * (batches + 1))
-        t_collect, t_update, frames = 0.0, 0.0, 0
+        runs = {}
         try:
-            it = iter(collector)
+            for name, cfg in cfgs.items():
+                trainer = Trainer(cfg, RunPaths(Path(tmp) / name))
+                per_batch = int(cfg.env.num_envs) * int(cfg.train.steps_per_env)
+                collector = trainer.make_collector(per_batch * (batches + 1))
+                runs[name] = {"trainer": trainer, "collector": collector, "it": iter(collector),
+                              "collect": 0.0, "update": 0.0, "frames": 0}
+            names = list(runs)
             for b in range(batches + 1):
-                t0 = time.perf_counter()
-                batch = next(it)
-                t1 = time.perf_counter()
-                trainer.update(batch)
-                collector.update_policy_weights_()
-                t2 = time.perf_counter()
-                if b == 0:
-                    continue  # warm-up: worker start, shader compilation, first allocation
-                t_collect += t1 - t0
-                t_update += t2 - t1
-                frames += batch.numel()
+                for name in names if b % 2 == 0 else names[::-1]:
+                    r = runs[name]
+                    t0 = time.perf_counter()
+                    batch = next(r["it"])
+                    t1 = time.perf_counter()
+                    r["trainer"].update(batch)
+                    r["collector"].update_policy_weights_()
+                    t2 = time.perf_counter()
+                    if b == 0:
+                        continue  # warm-up: worker start, shader compilation, first allocation
+                    r["collect"] += t1 - t0
+                    r["update"] += t2 - t1
+                    r["frames"] += batch.numel()
         finally:
-            collector.shutdown()
-    out = {"train_fps": round(frames / (t_collect + t_update), 1), "collect_fps": round(frames / t_collect, 1),
-           "update_fps": round(frames / t_update, 1)}
-    out["minutes_per_1M_frames"] = round(1e6 / out["train_fps"] / 60, 1)
+            for r in runs.values():
+                r["collector"].shutdown()
+    out = {}
+    for name, r in runs.items():
+        o = {"train_fps": round(r["frames"] / (r["collect"] + r["update"]), 1),
+             "collect_fps": round(r["frames"] / r["collect"], 1), "update_fps": round(r["frames"] / r["update"], 1)}
+        o["minutes_per_1M_frames"] = round(1e6 / o["train_fps"] / 60, 1)
+        out[name] = o
     return out
 
 
@@ -77,14 +90,16 @@ def main(argv=None) -> dict:
     print(f"{cfg.name}: {cfg.env.num_envs} envs over {cfg.env.num_workers} workers, {per_batch} frames/batch, "
           f"{args.batches} measured batches, torch threads {torch.get_num_threads()}, "
           f"{cfg.train.epochs} epochs of minibatch {cfg.train.minibatch}")
-    local_cfg = cfg.copy()
-    OmegaConf.update(local_cfg, "collector.backend", "local")
-    out = {"bench": "train", **measure(local_cfg, args.batches)}
+    cfgs = {"local": cfg.copy()}
+    OmegaConf.update(cfgs["local"], "collector.backend", "local")
+    if args.ray:
+        cfgs["ray"] = cfg.copy()
+        OmegaConf.update(cfgs["ray"], "collector.backend", "ray")
+    rates = measure(cfgs, args.batches)
+    out = {"bench": "train", **rates["local"]}
     _print(f"local ({cfg.env.num_workers} worker processes)", cfg, out)
     if args.ray:
-        ray_cfg = cfg.copy()
-        OmegaConf.update(ray_cfg, "collector.backend", "ray")
-        out["ray"] = measure(ray_cfg, args.batches)
+        out["ray"] = rates["ray"]
         _print(f"ray   ({cfg.env.num_workers} Ray actors)     ", cfg, out["ray"])
         out["ray_over_local_collect_fps"] = round(out["ray"]["collect_fps"] / out["collect_fps"], 3)
         print(f"  Ray collection / local collection: {out['ray_over_local_collect_fps']:.2f}")
