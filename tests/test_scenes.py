@@ -25,6 +25,13 @@ def test_splits_are_big_enough_and_named():
     assert len(TRAIN_SCENES) >= 30 and len(EVAL_SCENES) >= 5
     assert resolve_scenes("train") == list(TRAIN_SCENES)
     assert resolve_scenes(["eval", "occlusion_shelf"]) == [*EVAL_SCENES, "occlusion_shelf"]
+    # the held-out test split: other names, other layouts than the train and eval kitchens
+    from imap.sim.scenes import TEST_SCENES
+
+    assert resolve_scenes("test") == list(TEST_SCENES) and len(TEST_SCENES) >= 5
+    assert not set(TEST_SCENES) & (set(TRAIN_SCENES) | set(EVAL_SCENES))
+    seen = {json.dumps(_signature(get_scene(n))["objects"]) for n in (*EVAL_SCENES, *TRAIN_SCENES[:5])}
+    assert all(json.dumps(_signature(get_scene(n))["objects"]) not in seen for n in TEST_SCENES)
 
 
 def test_unknown_scene_error_names_the_valid_ones():

@@ -23,7 +23,10 @@ from imap.sim.spec import ObjectModel, box, rot_z, translation
 
 TRAIN_SCENES = tuple(f"kitchen_train_{i:02d}" for i in range(30))
 EVAL_SCENES = tuple(f"kitchen_eval_{i:02d}" for i in range(5))
-SPLITS = {"train": TRAIN_SCENES, "eval": EVAL_SCENES}
+# Kitchens no training or model selection ever sees (trainings use "train", their evaluations and
+# the protocols' defaults "eval"): for reporting how a policy generalises to new layouts.
+TEST_SCENES = tuple(f"kitchen_test_{i:02d}" for i in range(5))
+SPLITS = {"train": TRAIN_SCENES, "eval": EVAL_SCENES, "test": TEST_SCENES}
 
 
 def _cereal_box(width: float, depth: float, height: float, color) -> ObjectModel:
@@ -108,7 +111,7 @@ _SPECIAL = {"occlusion_shelf": occlusion_shelf, "tiny_kitchen": tiny_kitchen}
 
 def scene_names() -> list[str]:
     """Every scene name that :func:`get_scene` accepts."""
-    return [*TRAIN_SCENES, *EVAL_SCENES, *_SPECIAL]
+    return [*TRAIN_SCENES, *EVAL_SCENES, *TEST_SCENES, *_SPECIAL]
 
 
 def resolve_scenes(scenes: str | list[str] | tuple[str, ...]) -> list[str]:
@@ -133,7 +136,7 @@ def resolve_scenes(scenes: str | list[str] | tuple[str, ...]) -> list[str]:
             raise ValueError(
                 f"unknown scene {item!r}.{hint} Valid: the splits 'train' ({len(TRAIN_SCENES)} scenes "
                 f"kitchen_train_00..{len(TRAIN_SCENES) - 1:02d}), 'eval' (kitchen_eval_00..{len(EVAL_SCENES) - 1:02d}), "
-                f"and {', '.join(_SPECIAL)}.")
+                f"'test' (kitchen_test_00..{len(TEST_SCENES) - 1:02d}), and {', '.join(_SPECIAL)}.")
     return out
 
 
