@@ -7,6 +7,15 @@ Usage::
     imap-replay --latest [--runs-dir runs]        # the newest .rrd under runs/
     imap-replay --check FILE                      # load it, print entity paths and row counts, no viewer
     imap-replay --web FILE                        # force the web viewer (http://127.0.0.1:9090)
+    imap-replay --checkpoint interact_nav --scene kitchen_eval_00 --steps 200 --bag OUT
+        [--bag-format ros1,ros2,flat] [--rate HZ] [--ros2-storage mcap|sqlite3] [--bag-points]
+        [--bag-compress] [--overwrite]
+                                                  # record a new episode and export it for ROS (docs/ros.md)
+
+With ``--bag OUT`` the new episode is also written to the directory ``OUT`` as a ROS 1 bag, a ROS 2
+bag and panoptic_mapping's flat dataset (:mod:`imap.io.ros`), next to its ``.rrd``; the paths and
+sizes are printed and no viewer is opened. A bad ``OUT``, or an existing one without
+``--overwrite``, is refused before the episode runs; an interrupted run leaves no ``OUT``.
 
 The viewer is the ``rerun`` binary shipped in the rerun-sdk wheel (``rerun_cli/rerun``, overridable
 with ``RERUN_CLI_PATH``), run as a subprocess. Without ``DISPLAY``/``WAYLAND_DISPLAY`` (Linux) it runs
@@ -18,10 +27,13 @@ machine forward both ports, e.g. ``ssh -L 9090:localhost:9090 -L 9876:localhost:
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import shutil
+import signal
 import subprocess
 import sys
+import threading
 from pathlib import Path
 from urllib.parse import quote
 
@@ -175,6 +187,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="episode seed of the recorded episode")
     p.add_argument("--steps", type=int, default=None, help="episode length (default: the checkpoint's max_steps)")
     p.add_argument("--out", default=None, help="where the new recording goes (default runs/replays/<scene>)")
+    b = p.add_argument_group("ROS export (with --checkpoint; see docs/ros.md)")
+    b.add_argument("--bag", metavar="OUT", default=None,
+                   help="also export the recorded episode to the directory OUT: ROS 1 bag, ROS 2 bag, "
+                        "panoptic_mapping flat dataset, labels.csv (no viewer is opened)")
+    b.add_argument("--bag-format", default="ros1,ros2,flat",
+                   help="comma-separated formats out of ros1, ros2, flat (default: all three)")
+    b.add_argument("--rate", type=float, default=10.0, help="frames per second of the timestamps (default 10)")
+    b.add_argument("--ros2-storage", default="mcap", help="ROS 2 bag storage: mcap (default) or sqlite3")
+    b.add_argument("--bag-points", action="store_true",
+                   help="also write <camera>/depth/points (sensor_msgs/PointCloud2, for voxblox)")
+    b.add_argument("--bag-compress", action="store_true",
+                   help="compress the bags (ROS 1: LZ4 chunks; ROS 2: zstd MCAP chunks / zstd messages with sqlite3)")
+    b.add_argument("--overwrite", action="store_true", help="replace an earlier export at OUT")
     p.add_argument("--check", "--print-only", dest="check", action="store_true",
                    help="only load the file and print its entity paths and row counts (no viewer)")
     g = p.add_mutually_exclusive_group()
@@ -188,22 +213,82 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _shipped(checkpoint: str) -> str:
+    """A shipped policy's name (``interact_nav``) -> its file; anything else is returned as given."""
+    from imap.eval.policies import shipped_checkpoints
+
+    return str(shipped_checkpoints().get(checkpoint, checkpoint))
+
+
+def _bag_recorder(args: argparse.Namespace):
+    """The :class:`~imap.transforms.rosbag.RosbagRecorder` of ``--bag`` and its options (ValueError if bad)."""
+    from imap.io.ros import RosExportConfig
+    from imap.transforms.rosbag import RosbagRecorder
+
+    formats = tuple(f.strip() for f in args.bag_format.split(",") if f.strip())
+    try:
+        cfg = RosExportConfig(formats=formats, rate_hz=args.rate, ros2_storage=args.ros2_storage,
+                              pointcloud=args.bag_points, compress=args.bag_compress)
+    except ValueError as err:  # name the command-line options, not the config fields
+        msg = str(err)
+        for field, flag in (("formats", "--bag-format"), ("rate_hz", "--rate"), ("ros2_storage", "--ros2-storage")):
+            msg = msg.replace(field, flag)
+        raise ValueError(msg) from None
+    return RosbagRecorder(args.bag, cfg, overwrite=args.overwrite, single_episode=True)
+
+
+@contextlib.contextmanager
+def _sigterm_as_exit():
+    """Turn SIGTERM into ``SystemExit`` while recording, so that ``finally`` blocks remove partial output."""
+    def handler(signum, frame):
+        raise SystemExit(128 + signum)
+
+    if threading.current_thread() is not threading.main_thread():  # signals can only be set there
+        yield
+        return
+    old = signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, old)
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if sum(map(bool, (args.latest, args.file, args.checkpoint))) != 1:
         raise SystemExit("imap-replay: give exactly one of a .rrd file, --latest or --checkpoint (see imap-replay --help)")
+    if args.bag is not None and not args.checkpoint:
+        raise SystemExit("imap-replay: --bag exports a newly recorded episode: give --checkpoint CKPT (or random) too")
     if args.checkpoint:
         from imap.rl.record import record_episode
         from imap.sim.scenes import resolve_scenes
 
+        recorder = None
         try:
             resolve_scenes(args.scene)
+            if args.bag is not None:
+                recorder = _bag_recorder(args)  # checks OUT and the options before the episode runs
             out = Path(args.out or Path(args.runs_dir) / "replays" / args.scene)
-            ckpt = None if args.checkpoint == "random" else args.checkpoint
-            args.file = str(record_episode(ckpt, args.scene, out, seed=args.seed, steps=args.steps))
+            ckpt = None if args.checkpoint == "random" else _shipped(args.checkpoint)
+            with _sigterm_as_exit():
+                args.file = str(record_episode(ckpt, args.scene, out, seed=args.seed, steps=args.steps,
+                                               transforms=[recorder] if recorder is not None else ()))
+                bags = recorder.dump() if recorder is not None else []
         except (FileNotFoundError, ValueError) as err:
             raise SystemExit(f"imap-replay: {err}") from None
+        finally:
+            if recorder is not None:
+                recorder.close()  # drops an unfinished export (interrupt, error)
         print(f"imap-replay: recorded {args.file}", flush=True)
+        if recorder is not None:
+            from imap.io.ros import dir_size_mb
+
+            for bag in bags:
+                print(f"imap-replay: exported {bag}", flush=True)
+                for name in sorted(p.name for p in bag.iterdir()):
+                    print(f"  {name:<24s} {dir_size_mb(bag / name):8.2f} MB")
+            print(f"  open the map with: imap-replay {args.file}")
+            return 0
     try:
         path = find_latest(args.runs_dir) if args.latest else Path(args.file)
         if not path.is_file():

@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Sequence
 
 import torch
-from torchrl.envs import TransformedEnv
+from torchrl.envs import Transform, TransformedEnv
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from imap.envs import KitchenEnv
@@ -13,9 +14,12 @@ from imap.transforms import PanopticMapping, make_transforms
 
 
 def record_episode(checkpoint: str | Path | None, scene: str, out_dir: str | Path, seed: int = 0,
-                   steps: int | None = None, mesh_every: int = 10) -> Path:
+                   steps: int | None = None, mesh_every: int = 10, transforms: Sequence[Transform] = ()) -> Path:
     """Run one episode on ``scene`` with the checkpoint's policy (``None``: uniformly random
-    actions), mapping every frame, and write ``<out_dir>/env0_ep0000.rrd``; returns its path."""
+    actions), mapping every frame, and write ``<out_dir>/env0_ep0000.rrd``; returns its path.
+
+    ``transforms`` are appended after the standard chain (e.g. a
+    :class:`~imap.transforms.rosbag.RosbagRecorder` that exports the same episode)."""
     from omegaconf import OmegaConf
 
     from imap.rl.envs import world_options
@@ -45,6 +49,8 @@ def record_episode(checkpoint: str | Path | None, scene: str, out_dir: str | Pat
     mapping = PanopticMapping(map_cfg, record_dir=out_dir, mesh_every=mesh_every)
     base = KitchenEnv(env_cfg, num_envs=1, seed=seed)
     env = TransformedEnv(base, make_transforms(reward, observation=False, mapping=mapping))
+    for t in transforms:
+        env.append_transform(t)
     try:
         with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
             env.rollout(base.cfg.max_steps, modules.policy if modules is not None else None, break_when_any_done=True)
