@@ -47,7 +47,7 @@ def init_config(address: str | None, num_cpus: float | None = None) -> dict:
     common = {"log_to_driver": True, "logging_level": "warning", "namespace": "imap"}
     if address:
         return {"address": str(address), **common}
-    # the object store holds the batches in flight (~100 MB for 12 envs x 256 steps at 80x80)
+    # the object store holds the batches in flight (~66 KB a frame: ~200 MB for 12 envs x 256 steps)
     return {"address": LOCAL, "num_cpus": max(1, math.ceil(num_cpus or 1)), "include_dashboard": False,
             "object_store_memory": 512 * 1024**2, **common}
 
