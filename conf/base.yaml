@@ -1,7 +1,7 @@
 # Shared defaults of every imap config: the schema. A key that is not here is an error.
 name: base
 seed: 0
-device: cpu
+device: cpu              # the only one: collection and learning run on the CPU (no GPU learner)
 run_dir: runs            # runs go to ${run_dir}/<name>__<seed>__<timestamp>/
 resume: null             # a run directory to resume from
 
@@ -55,7 +55,7 @@ train:
   lmbda: 0.95
   clip: 0.2
   max_grad_norm: 0.5
-  anneal_lr: false
+  anneal_lr: false       # true: lr decays linearly from train.lr to 0 over train.frames
   eval_every: 30720      # frames between evaluations: the original's SB3 EvalCallback ran every 2,560
                          # vectorised steps of 12 envs = 30,720 frames; 0: only at the end of the run
 

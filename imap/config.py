@@ -5,12 +5,19 @@ A config file may start with a ``defaults`` list naming other files of the same 
 then the command-line overrides (``train.frames=200000 env.num_envs=4``). The merged config is in
 struct mode against the schema of ``conf/base.yaml``: an unknown key fails at once with the list of
 valid keys, and a value of the wrong type fails with the expected type.
+
+:func:`validate` is a separate, schema-level step (ranges and consistency: positive integers,
+probabilities in [0, 1], finite numbers, ``train.minibatch`` within a batch, ``env.num_envs``
+divisible by ``env.num_workers``, a plain ``name``, a known ``device``). It reads only the final
+config, never how it was composed, so it stays the same whichever loader builds the config.
 """
 
 from __future__ import annotations
 
+import math
+import re
 from pathlib import Path
-from typing import Sequence
+from typing import Any, Sequence
 
 from omegaconf import DictConfig, ListConfig, OmegaConf
 from omegaconf.errors import ConfigKeyError, OmegaConfBaseException
@@ -31,6 +38,8 @@ def _load_tree(path: Path, seen: tuple[Path, ...] = ()) -> DictConfig:
         raise ConfigError(f"cannot parse {path}: {err}") from None
     if not isinstance(own, DictConfig):
         raise ConfigError(f"{path} must hold a mapping at the top level")
+    if len(own) == 0:  # an empty file would silently train the schema's defaults under the name 'base'
+        raise ConfigError(f"{path} is empty: a config needs at least 'defaults: [base]' and a 'name'")
     defaults = own.pop("defaults", None) if "defaults" in own else None
     if defaults is None:
         return own
@@ -62,7 +71,8 @@ def _valid_keys(cfg: DictConfig, prefix: str = "") -> list[str]:
     return out
 
 
-def load_config(path: str | Path, overrides: Sequence[str] = (), schema: str | Path | None = None) -> DictConfig:
+def load_config(path: str | Path, overrides: Sequence[str] = (), schema: str | Path | None = None,
+                check: bool = True) -> DictConfig:
     """Load ``path`` with its defaults, apply ``key=value`` overrides, resolve interpolations.
 
     Args:
@@ -70,9 +80,13 @@ def load_config(path: str | Path, overrides: Sequence[str] = (), schema: str | P
         overrides: dotted ``key=value`` strings (OmegaConf dotlist syntax).
         schema: the file whose keys are the valid ones (default: ``base.yaml`` beside ``path``,
             if it exists).
+        check: run :func:`validate` (ranges and consistency) on the result. ``imap-train`` turns
+            it off only for the command line of a resume, whose values are checked once merged
+            with the run's own config.
 
     Raises:
-        ConfigError: for a missing file, an unknown key or a wrong type.
+        ConfigError: for a missing file, an unknown key, a wrong type or (with ``check``) a value
+            out of range.
     """
     path = Path(path)
     cfg = _load_tree(path)
@@ -86,12 +100,18 @@ def load_config(path: str | Path, overrides: Sequence[str] = (), schema: str | P
     bad = [o for o in overrides if "=" not in o]
     if bad:
         raise ConfigError(f"overrides must look like key=value, got {bad}")
+    empty = [o for o in overrides if not o.split("=", 1)[1].strip()]
+    if empty:  # ``resume=$RUN`` with RUN unset must not quietly mean "no resume"
+        raise ConfigError(f"override {empty[0]!r} has no value (an unset shell variable?); give a value, "
+                          f"or {empty[0].split('=', 1)[0]}=null to set it to null")
     try:
         merged = OmegaConf.merge(merged, OmegaConf.from_dotlist(list(overrides)))
         OmegaConf.resolve(merged)
     except OmegaConfBaseException as err:
         raise ConfigError(_explain(err, base, "the command line")) from None
     _check_types(merged, base)
+    if check:
+        validate(merged)
     return merged
 
 
@@ -109,8 +129,11 @@ def _check_types(cfg: DictConfig, base: DictConfig, prefix: str = "") -> None:
                 raise ConfigError(f"config key {name} must be a mapping, got {v!r}")
             _check_types(v, b, name + ".")
             continue
-        if b is None or v is None:
+        if b is None:
             continue
+        if v is None:
+            expected = list if isinstance(b, ListConfig) else type(b)
+            raise ConfigError(f"config key {name} must be {_TYPE_NAMES.get(expected, expected.__name__)}, got null")
         if isinstance(b, ListConfig):
             b = []
         if isinstance(v, ListConfig):
@@ -122,6 +145,95 @@ def _check_types(cfg: DictConfig, base: DictConfig, prefix: str = "") -> None:
               isinstance(v, (str, list)) if expected is str else isinstance(v, expected))
         if not ok:
             raise ConfigError(f"config key {name} must be {_TYPE_NAMES.get(expected, expected.__name__)}, got {v!r}")
+
+
+# --------------------------------------------------------------------------- validation
+# Rules by dotted key; a key the config does not have is skipped, so one table serves every schema
+# (conf/base.yaml and the self-contained conf/scanbot_global.yaml).
+_POSITIVE_INT = ("env.num_envs", "env.num_workers", "env.max_steps", "model.hidden", "model.head_hidden",
+                 "train.frames", "train.steps_per_env", "train.epochs", "train.minibatch", "train.eval_episodes",
+                 "train.checkpoint_every", "rollout.steps", "rollout.image_every", "env.blocks", "env.macro_steps",
+                 "env.max_low_steps", "ppo.updates", "ppo.rollout", "ppo.epochs", "ppo.minibatch", "model.width")
+_NON_NEGATIVE_INT = ("seed", "train.eval_every", "mapping.completeness_every")
+_UNIT_INTERVAL = ("train.gamma", "train.lmbda", "ppo.gamma", "ppo.lmbda")  # discount and GAE lambda
+_POSITIVE = ("train.lr", "train.clip", "train.max_grad_norm", "loss.rho_bar", "loss.c_bar", "ppo.lr", "ppo.clip")
+_NON_NEGATIVE = ("train.entropy_coef", "train.critic_coef", "ppo.entropy_coeff", "ppo.critic_coeff")
+DEVICES = ("cpu",)
+"""Devices the trainer runs on: collection renders with SAPIEN on the CPU and the learner runs there
+too (no GPU learner is implemented, so ``device: cuda`` is refused rather than ignored)."""
+_PLAIN_NAME = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.+-]*$")
+
+
+def _get(cfg, key: str) -> tuple[bool, Any]:
+    node = cfg
+    for part in key.split("."):
+        if not hasattr(node, "keys") or part not in node.keys():
+            return False, None
+        node = node[part]
+    return True, node
+
+
+def validate(cfg) -> None:
+    """Range and consistency checks of a loaded config (a ``DictConfig`` or plain dict).
+
+    Independent of how the config was composed: it reads only the final values. Keys the config
+    does not have are skipped.
+
+    Raises:
+        ConfigError: one line naming the key, what it is and what is allowed.
+    """
+    _check_finite(cfg)
+
+    def each(keys, ok, allowed):
+        for key in keys:
+            present, v = _get(cfg, key)
+            if present and v is not None and not ok(v):
+                raise ConfigError(f"config key {key} must be {allowed}, got {v!r}")
+
+    def is_int(v) -> bool:
+        return isinstance(v, int) and not isinstance(v, bool)
+
+    def is_num(v) -> bool:
+        return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+    each(_POSITIVE_INT, lambda v: is_int(v) and v >= 1, "a positive integer (>= 1)")
+    each(_NON_NEGATIVE_INT, lambda v: is_int(v) and v >= 0, "an integer >= 0")
+    each(_UNIT_INTERVAL, lambda v: is_num(v) and 0.0 <= v <= 1.0, "in [0, 1]")
+    each(_POSITIVE, lambda v: is_num(v) and v > 0, "a positive number (> 0)")
+    each(_NON_NEGATIVE, lambda v: is_num(v) and v >= 0, "a number >= 0")
+    each(("device",), lambda v: v in DEVICES,
+         f"one of {', '.join(DEVICES)} (the trainer collects and learns on the CPU; no GPU learner is implemented)")
+    each(("name",), lambda v: bool(_PLAIN_NAME.match(str(v))) and str(v) not in (".", ".."),
+         "a plain name (letters, digits, '_', '-', '.', '+'; no '/' or '..'): it names the run directory")
+    each(("run_dir", "out"), lambda v: str(v).strip() != "", "a directory (not empty)")
+    each(("resume",), lambda v: str(v).strip() != "",
+         "a run directory or null: 'resume=' with no value (an unset shell variable?) would start a new run; "
+         "leave resume out for a new run")
+    conv = [_get(cfg, f"model.{k}") for k in ("channels", "kernels", "strides")]
+    if all(p for p, _ in conv):
+        lists = [list(v) for _, v in conv]
+        if (len({len(x) for x in lists}) != 1 or not lists[0]
+                or not all(isinstance(i, int) and not isinstance(i, bool) and i >= 1 for x in lists for i in x)):
+            raise ConfigError("config keys model.channels, model.kernels and model.strides must be non-empty lists of "
+                              f"positive integers of the same length, got {lists[0]}, {lists[1]}, {lists[2]}")
+    (has_e, envs), (has_w, workers) = _get(cfg, "env.num_envs"), _get(cfg, "env.num_workers")
+    if has_e and has_w and envs % workers:
+        raise ConfigError(f"config key env.num_envs ({envs}) must be a multiple of env.num_workers ({workers}): "
+                          "each worker process steps the same number of envs")
+    (has_s, steps), (has_m, mb) = _get(cfg, "train.steps_per_env"), _get(cfg, "train.minibatch")
+    if has_e and has_s and has_m and mb > envs * steps:
+        raise ConfigError(f"config key train.minibatch ({mb}) must be at most the frames of one batch, env.num_envs x "
+                          f"train.steps_per_env = {envs} x {steps} = {envs * steps}: a larger minibatch never fills, "
+                          "so no update would run")
+
+
+def _check_finite(cfg, prefix: str = "") -> None:
+    for key in cfg.keys():
+        v = cfg[key]
+        if hasattr(v, "keys"):
+            _check_finite(v, f"{prefix}{key}.")
+        elif isinstance(v, float) and not math.isfinite(v):
+            raise ConfigError(f"config key {prefix}{key} must be a finite number, got {v!r}")
 
 
 def _explain(err: OmegaConfBaseException, base: DictConfig, where) -> str:

@@ -15,13 +15,17 @@ Examples:
     imap-eval voxels --policies interact_nav nav --categories Apple Mug Bowl
     imap-eval occlusion --policies frontier nav runs/interact_nav__0__20261213-192309
     imap-eval coverage --policies my_run/ --include runs/eval/coverage__0__20261213-201500   # add to earlier results
+
+Every argument is checked before anything runs. ``--out`` must be new or empty; ``--overwrite``
+replaces an earlier imap-eval output there (a directory with its settings.json), never other files.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
+import shutil
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -48,7 +52,10 @@ def main(argv=None) -> None:
     p.add_argument("--episodes", type=int, default=None, help="episodes per scene (default: the protocol's)")
     p.add_argument("--steps", type=int, default=None, help="steps per episode (default: the protocol's)")
     p.add_argument("--workers", type=int, default=1, help="processes to run (policy, scene) jobs in")
-    p.add_argument("--out", default=None, help="output directory (default: runs/eval/<protocol>__<seed>__<time>)")
+    p.add_argument("--out", default=None, help="output directory, new or empty (default: "
+                                                "runs/eval/<protocol>__<seed>__<time>)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace an earlier imap-eval output in --out (refused for a directory imap-eval did not write)")
     p.add_argument("--categories", nargs="+", default=[], help="voxels: only these object categories")
     p.add_argument("--completeness-every", type=int, default=None,
                    help="voxels/occlusion: steps between completeness evaluations")
@@ -62,7 +69,7 @@ def main(argv=None) -> None:
     previous = signal.signal(signal.SIGTERM, lambda *_: sys.exit("imap-eval: terminated"))  # unwinds: workers stop
     try:
         summary, out = _run(args, DEFAULTS, PROTOCOLS)
-    except (ValueError, FileNotFoundError, KeyError) as err:
+    except (ValueError, FileNotFoundError, KeyError, OSError) as err:
         sys.exit(f"imap-eval: {err}")
     finally:
         signal.signal(signal.SIGTERM, previous)
@@ -88,10 +95,14 @@ def _run(args, DEFAULTS, PROTOCOLS):
     scenes = resolve_scenes(args.scenes or d["scenes"])
     if args.include and args.protocol != "coverage":
         raise ValueError("--include works with the coverage protocol only")
+    _check_categories(args.categories, args.protocol, scenes)
     names = default_policies() if args.policies is None else args.policies
     policies = resolve_policies(names, args.open_close, args.deterministic)
-    out = Path(args.out) if args.out else Path("runs") / "eval" / (
-        f"{args.protocol}__{args.seed}__{time.strftime('%Y%m%d-%H%M%S')}")
+    if args.protocol == "occlusion":
+        from imap.eval.protocols import occlusion_groups
+
+        occlusion_groups(scenes)
+    out = _prepare_out(args)
     s = EvalSettings(args.protocol, policies, out, seed=args.seed, scenes=scenes,
                      episodes=args.episodes or d["episodes"], steps=args.steps or d["steps"], workers=args.workers,
                      completeness_every=(args.completeness_every if args.completeness_every is not None
@@ -102,6 +113,53 @@ def _run(args, DEFAULTS, PROTOCOLS):
         return run_protocol(s), out
     except RenderDeviceError as err:
         raise ValueError(str(err)) from None
+
+
+def _check_categories(categories: list[str], protocol: str, scenes: list[str]) -> None:
+    """``--categories`` names object categories of the chosen scenes (voxels only)."""
+    if not categories:
+        return
+    if protocol != "voxels":
+        raise ValueError(f"--categories works with the voxels protocol only (got protocol {protocol!r})")
+    from imap.sim.scenes import get_scene
+
+    present = sorted({str(o.category) for s in scenes for o in get_scene(s).objects})
+    lower = {c.lower() for c in present}
+    unknown = [c for c in categories if c.lower() not in lower]
+    if unknown:
+        raise ValueError(f"unknown --categories {', '.join(unknown)}: the objects in {', '.join(scenes)} are of "
+                         f"categories {', '.join(present)}")
+
+
+def _prepare_out(args) -> Path:
+    """The output directory, checked writable: new or empty, or (``--overwrite``) an earlier output."""
+    if args.out is None:
+        stamp = f"{args.protocol}__{args.seed}__{time.strftime('%Y%m%d-%H%M%S')}"
+        out, k = Path("runs") / "eval" / stamp, 1
+        while out.exists():
+            k += 1
+            out = Path("runs") / "eval" / f"{stamp}-{k}"
+    else:
+        out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {out} is a file, not a directory: give a new or empty directory")
+    if out.is_dir() and any(out.iterdir()):
+        if not args.overwrite:
+            raise ValueError(f"--out {out} is not empty: give a new or empty directory, or --overwrite to replace "
+                             "an earlier imap-eval output there")
+        if not (out / "settings.json").is_file():
+            raise ValueError(f"--out {out} is not empty and holds no imap-eval output (no settings.json): "
+                             "--overwrite replaces only earlier imap-eval outputs; give a new or empty directory")
+        if any(Path(i).resolve() == out.resolve() for i in args.include):
+            raise ValueError(f"--out {out} is also an --include: --overwrite would delete the results it reads")
+        shutil.rmtree(out)  # stale recordings of the earlier run must not mix with the new ones
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=out):
+            pass
+    except OSError as err:
+        raise ValueError(f"cannot write to --out {out}: {err.strerror or err}; give a writable directory") from None
+    return out
 
 
 def _fmt(st: dict) -> str:

@@ -10,10 +10,11 @@ Examples:
 from __future__ import annotations
 
 import argparse
+import shlex
 import sys
 from pathlib import Path
 
-from imap.config import ConfigError, load_config
+from imap.config import ConfigError, load_config, validate
 from imap.sim.render import RenderDeviceError
 
 
@@ -25,23 +26,43 @@ def main(argv=None) -> None:
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = p.parse_intermixed_args(argv)  # flags may stand between the config and its overrides
     try:
-        cfg = load_config(args.config, args.overrides)
+        _main(args)
+    except KeyboardInterrupt:  # outside a run (imports, config): nothing to keep
+        sys.exit("imap-train: interrupted")
+
+
+def _main(args) -> None:
+    try:
+        # a resume's command line is checked once merged with the run's own config (below)
+        cfg = load_config(args.config, args.overrides, check=False)
+        resuming = cfg.resume is not None and str(cfg.resume).strip() != ""
+        if not resuming:
+            validate(cfg)
     except ConfigError as err:
         sys.exit(f"imap-train: {err}")
-    if args.rollout:
-        from imap.cli.rollout import rollout
-
-        out = Path(cfg.run_dir) / f"{cfg.name}__rollout"
-        out.mkdir(parents=True, exist_ok=True)
-        print(f"wrote {rollout(cfg, out)}")
-        return
-    from imap.rl.trainer import resume_config, train
+    from imap.rl.checkpoint import CheckpointError
+    from imap.rl.trainer import RunDirError, TrainingInterrupted, resume_config, train
 
     try:
-        if cfg.resume:  # the run's saved config wins; explicit overrides (e.g. train.frames) still apply
+        if args.rollout:
+            from imap.cli.rollout import rollout
+
+            out = Path(cfg.run_dir) / f"{cfg.name}__rollout"
+            out.mkdir(parents=True, exist_ok=True)
+            print(f"wrote {rollout(cfg, out)}")
+            return
+        if resuming:  # the run's saved config wins; explicit overrides (e.g. train.frames) still apply
             cfg = resume_config(cfg.resume, args.overrides, schema=Path(args.config).parent / "base.yaml")
         train(cfg, resume=cfg.resume, progress=not args.no_progress)
-    except (ValueError, FileNotFoundError, ConfigError, RenderDeviceError) as err:
+    except TrainingInterrupted as stop:
+        if stop.removed or stop.checkpoint_frames is None:
+            msg = f"interrupted at {stop.frames} frames, before the first checkpoint: nothing to resume (removed {stop.run})"
+        else:
+            msg = (f"interrupted at {stop.frames} frames; the checkpoint at {stop.checkpoint_frames} frames is intact. "
+                   f"Resume with: imap-train {shlex.quote(args.config)} resume={shlex.quote(str(stop.run))}")
+        print(f"imap-train: {msg}", file=sys.stderr, flush=True)
+        sys.exit(128 + stop.signum)
+    except (ValueError, FileNotFoundError, ConfigError, CheckpointError, RenderDeviceError, RunDirError, OSError) as err:
         sys.exit(f"imap-train: {err}")
 
 

@@ -170,6 +170,7 @@ class KitchenEnv(EnvBase):
         return int(torch.randint(0, 2**31 - 1, (1,), generator=self._rng).item())
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
+        self._check_open()
         mask = None
         if tensordict is not None and "_reset" in tensordict.keys():
             mask = tensordict.get("_reset").reshape(-1).tolist()
@@ -178,8 +179,21 @@ class KitchenEnv(EnvBase):
                 self._last[i] = world.reset(self._draw_seed())
         return self._pack(self._last, with_reward=False)
 
+    def _check_open(self) -> None:
+        if getattr(self, "_closed", False):  # not EnvBase.is_closed: that one is True until first use
+            raise RuntimeError("this KitchenEnv is closed (close() was called): make a new one")
+
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
-        action = tensordict.get(keys.ACTION)
+        self._check_open()
+        # no auto-reset: a finished episode must be reset (TorchRL's rollout and collectors do, by index)
+        ended = [i for i, o in enumerate(self._last) if o is not None and o["truncated"]]
+        if ended:
+            raise RuntimeError(f"the episode of env {ended} ended (max_steps={self.cfg.max_steps}): reset it before "
+                               "stepping again (env.reset(), or a '_reset' mask for those envs)")
+        action = tensordict.get(keys.ACTION, None)
+        if action is None:
+            raise KeyError(f"the tensordict has no {keys.ACTION!r} entry: set one index per env into "
+                           f"{list(self.actions)}")
         if action.dtype.is_floating_point or action.dtype == torch.bool:
             raise TypeError(f"action must be an integer tensor (indices into {list(self.actions)}), got {action.dtype}")
         if tuple(action.shape) != tuple(self.batch_size):
@@ -237,6 +251,7 @@ class KitchenEnv(EnvBase):
                 b.kitchen.close()
             w._cache.clear()
         self.worlds = []
+        self._closed = True
         super().close(raise_if_closed=raise_if_closed)
 
 

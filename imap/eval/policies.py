@@ -37,9 +37,9 @@ import numpy as np
 import torch
 
 from imap import keys
+from imap.rl.checkpoint import CHECKPOINT_DIR, checkpoint_file, load_checkpoint, load_policy, shipped_checkpoints  # noqa: F401 (re-exported)
 
 BUILTINS = ("random", "frontier", "autoscan")
-CHECKPOINT_DIR = Path(__file__).resolve().parent.parent / "checkpoints"
 
 
 # --------------------------------------------------------------------------- specs
@@ -65,38 +65,14 @@ class PolicySpec:
     meta: dict = field(default_factory=dict)
 
 
-def shipped_checkpoints() -> dict[str, Path]:
-    """The policies shipped with imap: ``{name: path}`` of ``imap/checkpoints/*.pt``."""
-    return {p.stem: p for p in sorted(CHECKPOINT_DIR.glob("*.pt"))}
-
-
 def _checkpoint_file(spec: str) -> Path:
-    shipped = shipped_checkpoints()
-    if spec in shipped:
-        return shipped[spec]
-    p = Path(spec)
-    if p.is_dir():
-        for cand in (p / "checkpoints" / "best.pt", p / "checkpoints" / "latest.pt", p / "best.pt", p / "latest.pt"):
-            if cand.is_file():
-                return cand
-        raise FileNotFoundError(f"run directory {p} has no checkpoints/best.pt or checkpoints/latest.pt")
-    if p.is_file():
-        return p
-    raise FileNotFoundError(
-        f"unknown policy {spec!r}: not a built-in ({', '.join(BUILTINS)}), not a shipped checkpoint "
-        f"({', '.join(shipped) or 'none in ' + str(CHECKPOINT_DIR)}), and no such file or run directory")
-
-
-def load_checkpoint(path: str | Path) -> dict:
-    """Load a training checkpoint or an exported policy; checks it has ``modules`` and ``config``."""
-    path = Path(path)
     try:
-        ckpt = torch.load(path, weights_only=False, map_location="cpu")
-    except Exception as err:  # a truncated or foreign file
-        raise ValueError(f"{path} is not a readable PyTorch checkpoint ({type(err).__name__}: {err})") from None
-    if not isinstance(ckpt, dict) or "modules" not in ckpt or "config" not in ckpt:
-        raise ValueError(f"{path} is not an imap policy checkpoint (it needs 'modules' and 'config' entries)")
-    return ckpt
+        return checkpoint_file(spec)
+    except FileNotFoundError as err:
+        if Path(spec).exists():  # a run directory without checkpoints
+            raise
+        raise FileNotFoundError(f"unknown policy {spec!r}: not a built-in ({', '.join(BUILTINS)}), "
+                                f"{str(err).split(': ', 1)[1]}") from None
 
 
 def policy_env_options(config: dict) -> dict:
@@ -119,7 +95,7 @@ def resolve_policy(spec: str, open_close: bool = False, deterministic: bool = Fa
     if spec in BUILTINS:
         return PolicySpec(spec, spec, env={"interaction": True, "open_close": bool(open_close)})
     path = _checkpoint_file(spec)
-    ckpt = load_checkpoint(path)
+    ckpt = load_checkpoint(path, policy=True)
     cfg = ckpt["config"]
     label = spec if spec in shipped_checkpoints() else str(cfg.get("name", path.stem))
     meta = {"config": cfg.get("name"), "frames": int(ckpt.get("frames", 0)), "file": str(path),
@@ -174,14 +150,7 @@ class CheckpointPolicy(EvalPolicy):
 
     def __init__(self, env, seed: int, path: str | Path, deterministic: bool = False):
         super().__init__(env, seed)
-        from omegaconf import OmegaConf
-
-        from imap.rl.trainer import build_modules
-
-        ckpt = load_checkpoint(path)
-        cfg = OmegaConf.create(ckpt["config"])
-        self.modules = build_modules(cfg)
-        self.modules.load_state_dict(ckpt["modules"])
+        self.modules, cfg = load_policy(path)
         n_out = self.modules.actor_head.module[-1].out_features
         if n_out != len(self.actions):
             raise ValueError(f"{path}: the policy has {n_out} actions but the env has {len(self.actions)} "

@@ -15,7 +15,7 @@ import sys
 import time
 from pathlib import Path
 
-import torch
+from imap.rl.checkpoint import load_checkpoint, save_checkpoint
 
 FORMAT = "imap-policy/1"
 
@@ -47,18 +47,14 @@ def export_policy(source: str | Path, out: str | Path, which: str = "latest") ->
     ``source`` is a training checkpoint or a run directory (then its ``checkpoints/<which>.pt``).
     """
     src = _source(Path(source), which)
-    ckpt = torch.load(src, weights_only=False, map_location="cpu")
-    if not isinstance(ckpt, dict) or "modules" not in ckpt or "config" not in ckpt:
-        raise ValueError(f"{src} is not an imap training checkpoint (no 'modules'/'config')")
+    ckpt = load_checkpoint(src, policy=True)
     frames = int(ckpt.get("frames", 0))
     run_dir = src.parent.parent
     meta = {"source": str(src), "run": run_dir.name, "frames": frames, "batches": int(ckpt.get("batches", 0)),
             "best_eval": ckpt.get("best_eval"), "train_wall_s": _wall_seconds(run_dir, frames),
             "exported": time.strftime("%Y-%m-%d %H:%M:%S")}
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    torch.save({"format": FORMAT, "modules": ckpt["modules"], "config": ckpt["config"], "frames": frames,
-                "meta": meta}, out)
+    save_checkpoint({"format": FORMAT, "modules": ckpt["modules"], "config": ckpt["config"], "frames": frames,
+                     "meta": meta}, out)
     return meta
 
 

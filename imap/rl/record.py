@@ -14,24 +14,16 @@ from imap.transforms import PanopticMapping, make_transforms
 
 def record_episode(checkpoint: str | Path | None, scene: str, out_dir: str | Path, seed: int = 0,
                    steps: int | None = None, mesh_every: int = 10) -> Path:
-    """Run one episode on ``scene`` with the checkpoint's policy (``None``: uniformly random
-    actions), mapping every frame, and write ``<out_dir>/env0_ep0000.rrd``; returns its path."""
+    """Run one episode on ``scene`` with the checkpoint's policy (a file, a run directory or a shipped
+    name, see :func:`imap.rl.checkpoint.load_policy`; ``None``: uniformly random actions), mapping every frame, and write ``<out_dir>/env0_ep0000.rrd``; returns its path."""
     from omegaconf import OmegaConf
 
+    from imap.rl.checkpoint import load_policy
     from imap.rl.envs import world_options
-    from imap.rl.trainer import build_modules
 
     modules, cfg = None, None
     if checkpoint is not None:
-        path = Path(checkpoint)
-        if not path.is_file():
-            raise FileNotFoundError(f"no such checkpoint: {path.resolve()}")
-        ckpt = torch.load(path, weights_only=False, map_location="cpu")
-        if "modules" not in ckpt or "config" not in ckpt:
-            raise ValueError(f"{path} is not an imap training checkpoint (no 'modules'/'config')")
-        cfg = OmegaConf.create(ckpt["config"])
-        modules = build_modules(cfg)
-        modules.load_state_dict(ckpt["modules"])
+        modules, cfg = load_policy(checkpoint)
         env_cfg = world_options(cfg.env)
         reward = OmegaConf.to_container(cfg.reward)
         map_cfg = {k: v for k, v in OmegaConf.to_container(cfg.mapping).items()

@@ -9,19 +9,35 @@ from the masked policy, but the loss trains the unmasked policy: V-trace targets
 (:mod:`imap.rl.vtrace`) replace GAE and the PPO ratio is ``π_θ(a|s) / π_old_mask(a|s)``; see
 ``docs/masked_ppo.md``.
 
-A run directory holds ``config.yaml`` (resolved), ``metrics.csv``, ``tb/`` (TensorBoard),
-``checkpoints/latest.pt`` and ``checkpoints/best.pt`` (best by evaluation return), all written
-atomically. ``train(cfg, resume=run_dir)`` continues from ``latest.pt`` with the frame count,
-optimiser and RNG state restored; metric rows written after that checkpoint are dropped, so a
-crash or ``kill -9`` loses at most one batch and duplicates nothing.
+A run directory holds ``config.yaml`` (the config in effect, rewritten when a resume changes it),
+``resumes.jsonl`` (one line per resume: when, from which checkpoint, what changed), ``metrics.csv``,
+``tb/`` (TensorBoard), ``checkpoints/latest.pt`` with the one before it, ``latest.prev.pt``, and
+``checkpoints/best.pt`` (best by evaluation return), all written atomically (:mod:`imap.rl.checkpoint`),
+and ``train.lock``: while a run trains, a second ``imap-train`` on the same directory is refused.
+
+``train(cfg, resume=run_dir)`` continues from ``latest.pt`` (or, when that file is corrupt,
+``latest.prev.pt``, with a one-line warning) with the frame count, optimiser, RNG states (torch,
+numpy, Python) and wall time restored. Each checkpoint carries the metrics row of its batch, so a
+checkpoint and its row are committed together: on resume, rows after the checkpoint are dropped,
+its own row is restored if a kill lost it, and TensorBoard is purged from that step on and given the
+row again. After any kill ``metrics.csv`` and TensorBoard hold the same rows, each once; at most the
+batches since the last checkpoint are redone. See ``docs/run_safety.md``.
 """
 
 from __future__ import annotations
 
 import csv
+import io
+import json
 import math
 import os
+import shutil
+import signal
+import sys
+import tempfile
+import threading
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -36,8 +52,10 @@ from torchrl.objectives import ClipPPOLoss
 from tqdm import tqdm
 
 from imap import keys
-from imap.config import ConfigError, to_container
+from imap.config import ConfigError, to_container, validate
 from imap.models.policy import HIDDEN, LOGITS, VALUE as VALUE_KEY, PolicyModules, make_policy
+from imap.rl.checkpoint import (CheckpointError, check_same_network, config_changes, load_checkpoint, load_state,
+                                 previous_path, rng_state, save_checkpoint, set_rng_state)
 from imap.rl.envs import build_env, env_factory, world_options
 from imap.rl.vtrace import feasible_mass, log_importance_ratio, vtrace_targets
 
@@ -46,6 +64,31 @@ METRIC_FIELDS = ["frames", "batch", "time_s", "fps", "collect_fps", "update_fps"
                  "episode_return", "object_coverage", "position_coverage", "episodes",
                  "eval_return", "eval_object_coverage", "eval_position_coverage", "feasible_mass"]
 MASK_CORRECTIONS = ("none", "vtrace")
+
+
+FORMAT = "imap-train/2"
+"""Training checkpoint format: tensors and plain data only (loads with ``weights_only=True``)."""
+
+atomic_save = save_checkpoint  # the name this module used before imap.rl.checkpoint existed
+
+
+class RunDirError(RuntimeError):
+    """The run directory cannot be used: in use by another process, or not creatable/writable."""
+
+
+class TrainingInterrupted(KeyboardInterrupt):
+    """Ctrl-C (SIGINT) or SIGTERM stopped a run; the last checkpoint is intact.
+
+    Attributes:
+        run: the run directory. frames: frames trained when it stopped. checkpoint_frames: frames of
+        the last checkpoint (``None``: none was written). removed: the run had no checkpoint yet and
+        its directory was removed. signum: the signal.
+    """
+
+    def __init__(self, run: Path, frames: int, checkpoint_frames: int | None, signum: int):
+        super().__init__(f"interrupted at {frames} frames")
+        self.run, self.frames, self.checkpoint_frames, self.signum = run, frames, checkpoint_frames, signum
+        self.removed = False
 
 
 @dataclass
@@ -69,30 +112,112 @@ class RunPaths:
         return self.root / "checkpoints" / "latest.pt"
 
     @property
+    def previous(self) -> Path:
+        return previous_path(self.latest)
+
+    @property
     def best(self) -> Path:
         return self.root / "checkpoints" / "best.pt"
 
+    @property
+    def lock(self) -> Path:
+        return self.root / "train.lock"
 
-def atomic_save(obj, path: Path) -> None:
-    """``torch.save`` to a temporary file, fsync, then rename: a crash never leaves half a file."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    with open(tmp, "wb") as f:
-        torch.save(obj, f)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    @property
+    def resumes(self) -> Path:
+        return self.root / "resumes.jsonl"
+
+
+class RunLock:
+    """An exclusive ``flock`` on ``<run>/train.lock``, held while a process trains in the run.
+
+    The kernel drops the lock when the process ends, however it ends (``kill -9`` included), so a
+    stale lock never blocks a resume; the file keeps the holder's PID for the error message.
+    (``flock`` is per machine: two hosts sharing a run directory over NFS are not excluded.)
+
+    Raises:
+        RunDirError: another process holds the lock (naming its PID), or the file cannot be made.
+    """
+
+    def __init__(self, root: Path):
+        import fcntl
+
+        self.path = Path(root) / "train.lock"
+        try:
+            self.fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+        except OSError as err:
+            raise RunDirError(f"cannot use run directory {root}: cannot create {self.path.name} "
+                              f"({err.strerror}); the run directory must be writable") from None
+        try:
+            fcntl.flock(self.fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            other = os.pread(self.fd, 512, 0).decode(errors="replace").split()
+            os.close(self.fd)
+            pid = other[0] if other else "unknown"
+            raise RunDirError(f"run directory {root} is in use by another imap-train (pid {pid}); wait for it to "
+                              f"finish or stop it (kill {pid}) before resuming it") from None
+        os.ftruncate(self.fd, 0)
+        os.pwrite(self.fd, f"{os.getpid()} {time.strftime('%Y-%m-%d %H:%M:%S')} {' '.join(sys.argv)}\n".encode(), 0)
+
+    def release(self) -> None:
+        if self.fd is not None:
+            os.close(self.fd)  # closing the last descriptor releases the flock
+            self.fd = None
 
 
 def new_run_dir(cfg) -> RunPaths:
     stamp = time.strftime("%Y%m%d-%H%M%S")
     root = Path(cfg.run_dir) / f"{cfg.name}__{cfg.seed}__{stamp}"
     k = 1
-    while root.exists():
-        k += 1
-        root = Path(cfg.run_dir) / f"{cfg.name}__{cfg.seed}__{stamp}-{k}"
-    root.mkdir(parents=True)
-    return RunPaths(root)
+    while True:
+        try:
+            root.mkdir(parents=True)
+            return RunPaths(root)
+        except FileExistsError:  # another run started in the same second
+            k += 1
+            root = Path(cfg.run_dir) / f"{cfg.name}__{cfg.seed}__{stamp}-{k}"
+        except OSError as err:
+            raise RunDirError(f"cannot create run directory {root}: {err.strerror}; set run_dir= to a writable "
+                              "directory") from None
+
+
+def _atomic_text(path: Path, text: str) -> None:
+    """Write a small text file by rename, so a kill leaves the old or the new file, never half of one."""
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "w", newline="") as f:
+        f.write(text)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def _save_config(run: RunPaths, cfg) -> None:
+    c = to_container(cfg)
+    c["resume"] = None  # the config describes the run; resuming it is a command, not part of it
+    _atomic_text(run.config, OmegaConf.to_yaml(OmegaConf.create(c)))
+
+
+def preflight(cfg) -> None:
+    """Every check that needs no simulator: run before a run directory exists, so a bad config
+    leaves nothing behind.
+
+    Raises:
+        ConfigError: a value out of range or inconsistent, a bad env/mapping option, an unknown scene.
+    """
+    validate(cfg)
+    mask_correction(cfg)
+    from imap.envs.kitchen_env import world_config
+    from imap.sim.scenes import resolve_scenes
+    from imap.transforms.mapping import mapping_config
+
+    for section, check in (("env", lambda: world_config(world_options(cfg.env))),
+                           ("train.eval_scenes", lambda: resolve_scenes(to_container(cfg.train)["eval_scenes"])),
+                           ("mapping", lambda: mapping_config({k: v for k, v in to_container(cfg.mapping).items()
+                                                              if k not in ("enabled", "completeness_every")}))):
+        try:
+            check()
+        except (ValueError, TypeError) as err:
+            raise ConfigError(f"config section {section}: {str(err).splitlines()[0]}") from None
 
 
 def _obs_shape(cfg) -> tuple[int, tuple[int, int], int]:
@@ -131,7 +256,13 @@ class Trainer:
         self.cfg, self.run = cfg, run
         t = cfg.train
         self.correction = mask_correction(cfg)
+        # the recipe seeds the global RNGs (library code uses local generators); checkpoints save
+        # and restore all three
         torch.manual_seed(int(cfg.seed))
+        np.random.seed(int(cfg.seed))
+        import random
+
+        random.seed(int(cfg.seed))
         self.modules = build_modules(cfg)
         # with the V-trace correction the loss trains the unmasked policy: its log-probability over
         # the stored (masked, behaviour) ``action_log_prob`` is the ratio π_θ / π_old_mask
@@ -143,30 +274,53 @@ class Trainer:
         self.optim = torch.optim.Adam(self.modules.parameters(), lr=float(t.lr), eps=1e-5, fused=True)
         self.frames, self.batches = 0, 0
         self.best_eval = -math.inf
+        self.time_s = 0.0  # wall time of the training so far (continues across resumes)
         self.last = {"episode_return": float("nan"), "object_coverage": float("nan"),
                      "position_coverage": float("nan")}
 
     # ------------------------------------------------------------------ checkpoints
-    def state(self) -> dict:
-        return {"modules": self.modules.state_dict(), "optim": self.optim.state_dict(), "frames": self.frames,
-                "batches": self.batches, "best_eval": self.best_eval, "torch_rng": torch.get_rng_state(),
-                "numpy_rng": np.random.get_state(), "config": to_container(self.cfg), "last": self.last}
+    def state(self, row: dict | None = None) -> dict:
+        """Everything a resume needs, as tensors and plain data (``weights_only=True`` loads it);
+        ``row`` is this batch's metrics row, committed with the checkpoint."""
+        return {"format": FORMAT, "modules": self.modules.state_dict(), "optim": self.optim.state_dict(),
+                "frames": self.frames, "batches": self.batches, "best_eval": float(self.best_eval),
+                "time_s": float(self.time_s), "rng": rng_state(), "config": to_container(self.cfg),
+                "last": dict(self.last), "row": dict(row) if row is not None else None}
 
-    def load(self, ckpt: dict) -> None:
-        self.modules.load_state_dict(ckpt["modules"])
+    def load(self, ckpt: dict, where: str | Path = "the checkpoint") -> None:
+        """Restore :meth:`state` (or an older checkpoint's). Refuses a checkpoint whose ``model.*``
+        config differs from this trainer's (one-line :class:`~imap.rl.checkpoint.CheckpointError`)."""
+        check_same_network(ckpt["config"], to_container(self.cfg), where)
+        load_state(self.modules, ckpt["modules"], where)
         self.optim.load_state_dict(ckpt["optim"])
-        self.frames, self.batches, self.best_eval = ckpt["frames"], ckpt["batches"], ckpt["best_eval"]
-        torch.set_rng_state(ckpt["torch_rng"])
-        self.last = ckpt.get("last", self.last)
+        self.frames, self.batches, self.best_eval = int(ckpt["frames"]), int(ckpt["batches"]), float(ckpt["best_eval"])
+        self.time_s = float(ckpt.get("time_s", 0.0))
+        set_rng_state(ckpt["rng"] if "rng" in ckpt else {"torch": ckpt.get("torch_rng"), "numpy": ckpt.get("numpy_rng")})
+        self.last = dict(ckpt.get("last", self.last))
+
+    def learning_rate(self) -> float:
+        """``train.lr``, or with ``train.anneal_lr`` decayed linearly to 0 over ``train.frames``
+        (CleanRL's schedule), from the frames trained before the coming update."""
+        t = self.cfg.train
+        lr = float(t.lr)
+        if bool(t.anneal_lr):
+            lr *= max(0.0, 1.0 - self.frames / int(t.frames))
+        return lr
+
+    def set_learning_rate(self) -> float:
+        """Apply :meth:`learning_rate` to the optimiser (also after a resume that changed
+        ``train.lr``: the optimiser state from the checkpoint carries the old one)."""
+        lr = self.learning_rate()
+        for group in self.optim.param_groups:
+            group["lr"] = lr
+        return lr
 
     # ------------------------------------------------------------------ collection
     def make_collector(self, total_frames: int):
         cfg, t = self.cfg, self.cfg.train
         env_cfg, reward_cfg = to_container(cfg.env), to_container(cfg.reward)
-        n_envs, n_workers = int(cfg.env.num_envs), max(1, int(cfg.env.num_workers))
-        if n_envs % n_workers:
-            raise ValueError(f"env.num_envs ({n_envs}) must be a multiple of env.num_workers ({n_workers})")
-        per = n_envs // n_workers
+        n_envs, n_workers = int(cfg.env.num_envs), int(cfg.env.num_workers)
+        per = n_envs // n_workers  # validated: a multiple (imap.config.validate)
         frames_per_batch = n_envs * int(t.steps_per_env)
         # a fresh seed per (run seed, batch): resumed runs do not replay the episodes already seen
         base_seed = int(cfg.seed) * 100_003 + self.batches * 1_009
@@ -186,9 +340,10 @@ class Trainer:
                                  scenes=shares[i]) for i in range(n_workers)]
         threads = torch.get_num_threads()
         # atomic: workers copy the weights on update_policy_weights_(), never read them mid-step
-        collector = MultiSyncCollector(factories, self.modules.collect_policy, frames_per_batch=frames_per_batch,
-                                       total_frames=total_frames, cat_results="stack",
-                                       weight_sync_schemes={"policy": SharedMemWeightSyncScheme(atomic=True)})
+        with _workers_ignore_sigint():
+            collector = MultiSyncCollector(factories, self.modules.collect_policy, frames_per_batch=frames_per_batch,
+                                           total_frames=total_frames, cat_results="stack",
+                                           weight_sync_schemes={"policy": SharedMemWeightSyncScheme(atomic=True)})
         # the collector lowers this process's torch threads to leave cores to its workers; in a
         # synchronous collector the workers are idle while we update, so take the cores back
         torch.set_num_threads(threads)
@@ -300,113 +455,301 @@ class Trainer:
             env.close()
 
 
-def _truncate_metrics(path: Path, frames: int) -> None:
-    """Drop metric rows written after the checkpoint we resume from."""
-    if not path.exists():
+# --------------------------------------------------------------------------- signals
+@contextmanager
+def _workers_ignore_sigint():
+    """Spawned collector workers inherit an ignored SIGINT (Python keeps it ignored): Ctrl-C reaches
+    the main process only, which shuts the workers down, instead of a traceback from each worker.
+    (A Ctrl-C during the few seconds the workers start is ignored with them.)"""
+    if threading.current_thread() is not threading.main_thread():
+        yield
         return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+@contextmanager
+def _stop_on_signals():
+    """SIGINT and SIGTERM raise ``KeyboardInterrupt`` once and are noted in the yielded list (the
+    exception may surface wrapped in another one, e.g. from inside TensorDict); repeats are ignored
+    while the run shuts down."""
+    got: list[int] = []
+    if threading.current_thread() is not threading.main_thread():
+        yield got
+        return
+
+    def handler(signum, frame):
+        if got:
+            return
+        got.append(signum)
+        raise KeyboardInterrupt
+
+    previous = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield got
+    finally:
+        for s, h in previous.items():
+            signal.signal(s, h)
+
+
+# --------------------------------------------------------------------------- metrics
+def _read_rows(path: Path) -> list[dict]:
+    """The complete rows of ``metrics.csv`` (a line cut short by a kill is dropped)."""
+    if not path.exists():
+        return []
+    rows = []
     with open(path, newline="") as f:
-        rows = [r for r in csv.DictReader(f) if int(r["frames"]) <= frames]
-    with open(path, "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=METRIC_FIELDS)
-        w.writeheader()
-        w.writerows(rows)
+        for r in csv.DictReader(f):
+            try:
+                int(r["frames"])
+            except (KeyError, TypeError, ValueError):
+                continue
+            if None in r.values() or None in r:  # too few or too many fields
+                continue
+            rows.append(r)
+    return rows
+
+
+def _csv_row(row: dict) -> dict:
+    return {k: row.get(k, "") for k in METRIC_FIELDS}
+
+
+def _restore_metrics(path: Path, frames: int, ckpt_row: dict | None) -> dict | None:
+    """Make ``metrics.csv`` end at the checkpoint of ``frames``: drop later rows, add the checkpoint's
+    own row if a kill lost it; returns that row (for TensorBoard), ``None`` if neither has it."""
+    rows = [r for r in _read_rows(path) if int(r["frames"]) <= frames]
+    have = next((r for r in rows if int(r["frames"]) == frames), None)
+    if have is None and ckpt_row is not None:
+        rows.append(_csv_row(ckpt_row))
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=METRIC_FIELDS, extrasaction="ignore")
+    w.writeheader()
+    w.writerows(rows)
+    _atomic_text(path, buf.getvalue())
+    if ckpt_row is not None:
+        return dict(ckpt_row)
+    return dict(have) if have is not None else None
+
+
+def _tb_row(writer, row: dict, step: int) -> None:
+    for k, v in row.items():
+        if k in ("frames", "batch"):
+            continue
+        try:
+            x = float(v)
+        except (TypeError, ValueError):
+            continue
+        if math.isfinite(x):
+            writer.add_scalar(k, x, step)
+
+
+# --------------------------------------------------------------------------- resume
+def _warn(msg: str) -> None:
+    print(f"warning: {msg}", file=sys.stderr, flush=True)
+
+
+def load_latest(run: RunPaths) -> tuple[dict, Path]:
+    """The newest readable checkpoint of ``run``: ``latest.pt``, else (with a one-line warning)
+    ``latest.prev.pt``.
+
+    Raises:
+        FileNotFoundError: neither exists. CheckpointError: neither is readable.
+    """
+    existing = [p for p in (run.latest, run.previous) if p.exists()]
+    if not existing:
+        raise FileNotFoundError(f"cannot resume: no checkpoint at {run.latest}")
+    problems = [] if run.latest.exists() else [f"{run.latest} is missing"]
+    for path in existing:
+        try:
+            ckpt = load_checkpoint(path, policy=True)
+        except CheckpointError as err:
+            problems.append(str(err))
+            continue
+        if problems:
+            _warn(f"{problems[0]}; resuming from {path.name} ({int(ckpt['frames'])} frames) instead")
+        return ckpt, path
+    raise CheckpointError(f"cannot resume {run.root}: " + "; ".join(problems))
 
 
 def resume_config(run_dir: str | Path, overrides=(), schema: str | Path | None = None):
-    """The saved config of ``run_dir`` with ``overrides`` applied (``resume=`` itself dropped)."""
+    """The saved config of ``run_dir`` with ``overrides`` applied (``resume=`` itself dropped),
+    checked (:func:`imap.config.validate`). Without ``config.yaml`` the config stored in the
+    checkpoint is used (with a warning); :func:`train` writes ``config.yaml`` again."""
     from imap.config import load_config
 
-    path = Path(run_dir) / "config.yaml"
-    if not path.exists():
-        raise FileNotFoundError(f"cannot resume: no checkpoint at {Path(run_dir) / 'checkpoints' / 'latest.pt'} "
-                                f"(and no config.yaml)")
+    run = RunPaths(Path(run_dir))
+    if not run.root.is_dir():
+        raise FileNotFoundError(f"cannot resume: no checkpoint at {run.latest} (no such run directory)")
     overrides = [o for o in overrides if not o.startswith("resume=")] + [f"resume={run_dir}"]
-    return load_config(path, overrides, schema=schema)
+    if run.config.is_file():
+        return load_config(run.config, overrides, schema=schema)
+    ckpt, used = load_latest(run)
+    _warn(f"{run.config} is missing; using the config saved in {used}")
+    with tempfile.TemporaryDirectory() as d:
+        path = Path(d) / "config.yaml"
+        OmegaConf.save(OmegaConf.create(ckpt["config"]), path)
+        return load_config(path, overrides, schema=schema)
 
 
+def _record_resume(run: RunPaths, saved: dict, cfg, frames: int, used: Path) -> None:
+    """Write the config now in effect to ``config.yaml`` and one line about this resume to ``resumes.jsonl``."""
+    changes = config_changes(saved, to_container(cfg))
+    _save_config(run, cfg)
+    entry = {"time": time.strftime("%Y-%m-%d %H:%M:%S"), "pid": os.getpid(), "frames": frames,
+             "checkpoint": str(used.relative_to(run.root)), "changed": {k: list(v) for k, v in changes.items()}}
+    with open(run.resumes, "a") as f:
+        f.write(json.dumps(entry) + "\n")
+        f.flush()
+        os.fsync(f.fileno())
+    what = "; changed: " + ", ".join(f"{k} {a!r} -> {b!r}" for k, (a, b) in changes.items()) if changes else ""
+    print(f"resuming {run.root} at {frames} frames from {entry['checkpoint']}{what}", flush=True)
+
+
+# --------------------------------------------------------------------------- training
 def train(cfg, resume: str | Path | None = None, progress: bool = True) -> RunPaths:
     """Train PPO as configured; returns the run directory. See the module docstring.
 
     With ``resume``, ``cfg`` should be the run's own ``config.yaml`` (with any explicit overrides,
-    e.g. a larger ``train.frames``): :func:`resume_config` makes it.
+    e.g. a larger ``train.frames``): :func:`resume_config` makes it. Everything that can be checked
+    without the simulator is checked before a run directory is made; a new run that fails or is
+    interrupted before its first checkpoint removes its directory.
+
+    Raises:
+        ConfigError: a bad config. RunDirError: the run directory is in use or not writable.
+        CheckpointError: a checkpoint cannot be read or written. TrainingInterrupted: SIGINT/SIGTERM.
     """
-    mask_correction(cfg)  # a bad loss section fails before a run directory is made
+    preflight(cfg)
     if resume is not None:
         run = RunPaths(Path(resume))
-        if not run.latest.exists():
-            raise FileNotFoundError(f"cannot resume: no checkpoint at {run.latest}")
-        # ``cfg`` is the run's saved config (plus explicit overrides, see imap.cli.train)
+        if not run.root.is_dir():
+            raise FileNotFoundError(f"cannot resume: no checkpoint at {run.latest} (no such run directory)")
     else:
         run = new_run_dir(cfg)
-        OmegaConf.save(cfg, run.config, resolve=True)
+    try:
+        lock = RunLock(run.root)
+    except RunDirError:
+        if resume is None:
+            shutil.rmtree(run.root, ignore_errors=True)
+        raise
+    try:
+        return _train(cfg, run, resume is not None, progress)
+    except BaseException as err:
+        if resume is None and not run.latest.exists():  # nothing to resume: leave no empty run behind
+            shutil.rmtree(run.root, ignore_errors=True)
+            if isinstance(err, TrainingInterrupted):
+                err.removed = True
+        raise
+    finally:
+        lock.release()
+
+
+def _train(cfg, run: RunPaths, resuming: bool, progress: bool) -> RunPaths:
     trainer = Trainer(cfg, run)
-    if resume is not None:
-        trainer.load(torch.load(run.latest, weights_only=False))
-        _truncate_metrics(run.metrics, trainer.frames)
+    row_at_checkpoint = None
+    checkpoint_frames = None
+    if resuming:
+        ckpt, used = load_latest(run)
+        trainer.load(ckpt, used)
+        checkpoint_frames = trainer.frames
+        row_at_checkpoint = _restore_metrics(run.metrics, trainer.frames, ckpt.get("row"))
+        if "time_s" not in ckpt and row_at_checkpoint is not None:  # an older checkpoint: its row has it
+            trainer.time_s = float(row_at_checkpoint.get("time_s") or 0.0)
+        _record_resume(run, ckpt["config"], cfg, trainer.frames, used)
+    else:
+        _save_config(run, cfg)
     from torch.utils.tensorboard import SummaryWriter
 
-    writer = SummaryWriter(str(run.tb), purge_step=trainer.frames if resume is not None else None)
+    # purge from the checkpoint's step on (points of redone batches, and of the checkpoint's own
+    # batch, which may or may not have been written before a kill), then give that row again
+    writer = SummaryWriter(str(run.tb), purge_step=trainer.frames if resuming else None)
+    if row_at_checkpoint is not None:
+        _tb_row(writer, row_at_checkpoint, trainer.frames)
+    writer.flush()
     new_file = not run.metrics.exists()
     csv_f = open(run.metrics, "a", newline="")
     csv_w = csv.DictWriter(csv_f, fieldnames=METRIC_FIELDS)
     if new_file:
         csv_w.writeheader()
+        csv_f.flush()
     total = int(cfg.train.frames)
-    remaining = total - trainer.frames
-    if remaining <= 0:
-        print(f"nothing to do: {trainer.frames} of {total} frames done in {run.root}")
-        return run
-    collector = trainer.make_collector(remaining)
-    bar = tqdm(total=total, initial=trainer.frames, unit="frame", disable=not progress, dynamic_ncols=True)
-    every = int(cfg.train.eval_every)  # 0: only the final evaluation
-    next_eval = (trainer.frames // every + 1) * every if every > 0 else float("inf")
-    t_start, t_prev = time.perf_counter(), time.perf_counter()
-    try:
-        for batch in collector:
-            t_collected = time.perf_counter()
-            stats = trainer.update(batch)
-            t_updated = time.perf_counter()
-            n = batch.numel()
-            trainer.frames += n
-            trainer.batches += 1
-            collector.update_policy_weights_()
-            ep = trainer.episode_stats(batch)
-            for k in ("episode_return", "object_coverage", "position_coverage"):
-                if k in ep:
-                    trainer.last[k] = ep[k]
-            row = {"frames": trainer.frames, "batch": trainer.batches, "time_s": round(t_updated - t_start, 2),
-                   "fps": n / (t_updated - t_prev), "collect_fps": n / max(t_collected - t_prev, 1e-9),
-                   "update_fps": n / max(t_updated - t_collected, 1e-9), "lr": trainer.optim.param_groups[0]["lr"],
-                   "episodes": ep["episodes"], **trainer.last, **stats}
-            if trainer.frames >= next_eval or trainer.frames >= total:
-                ev = trainer.evaluate()
-                row.update(ev)
-                next_eval += every if every > 0 else 0
-                if ev["eval_return"] > trainer.best_eval:
-                    trainer.best_eval = ev["eval_return"]
-                    atomic_save(trainer.state(), run.best)
-            if trainer.batches % int(cfg.train.checkpoint_every) == 0 or trainer.frames >= total:
-                atomic_save(trainer.state(), run.latest)
-            # metrics after the checkpoint: a crash in between loses the row, never duplicates it
-            csv_w.writerow({k: row.get(k, "") for k in METRIC_FIELDS})
-            csv_f.flush()
-            os.fsync(csv_f.fileno())
-            for k, v in row.items():
-                if isinstance(v, (int, float)) and k not in ("frames", "batch") and not math.isnan(float(v)):
-                    writer.add_scalar(k, v, trainer.frames)
-            bar.update(n)
-            bar.set_postfix(fps=f"{row['fps']:.0f}", ret=f"{trainer.last['episode_return']:.2f}",
-                            OC=f"{trainer.last['object_coverage']:.2f}", PC=f"{trainer.last['position_coverage']:.2f}")
-            t_prev = time.perf_counter()
-            if trainer.frames >= total:
-                break
-    finally:
-        bar.close()
-        collector.shutdown()
+    if total - trainer.frames <= 0:
         csv_f.close()
         writer.close()
-    elapsed = time.perf_counter() - t_start
-    print(f"trained {trainer.frames} frames in {elapsed / 60:.1f} min; best eval return {trainer.best_eval:.3f}\n"
+        print(f"nothing to do: {trainer.frames} of {total} frames done in {run.root}")
+        return run
+    collector, bar, stop = None, None, None
+    with _stop_on_signals() as interrupted:
+        try:
+            collector = trainer.make_collector(total - trainer.frames)
+            bar = tqdm(total=total, initial=trainer.frames, unit="frame", disable=not progress, dynamic_ncols=True)
+            every = int(cfg.train.eval_every)  # 0: only the final evaluation
+            next_eval = (trainer.frames // every + 1) * every if every > 0 else float("inf")
+            t_start, t_prev = time.perf_counter(), time.perf_counter()
+            time_before = trainer.time_s
+            for batch in collector:
+                t_collected = time.perf_counter()
+                lr = trainer.set_learning_rate()
+                stats = trainer.update(batch)
+                t_updated = time.perf_counter()
+                n = batch.numel()
+                trainer.frames += n
+                trainer.batches += 1
+                trainer.time_s = time_before + (t_updated - t_start)
+                collector.update_policy_weights_()
+                ep = trainer.episode_stats(batch)
+                for k in ("episode_return", "object_coverage", "position_coverage"):
+                    if k in ep:
+                        trainer.last[k] = ep[k]
+                row = {"frames": trainer.frames, "batch": trainer.batches, "time_s": round(trainer.time_s, 2),
+                       "fps": n / (t_updated - t_prev), "collect_fps": n / max(t_collected - t_prev, 1e-9),
+                       "update_fps": n / max(t_updated - t_collected, 1e-9), "lr": lr,
+                       "episodes": ep["episodes"], **trainer.last, **stats}
+                improved = False
+                if trainer.frames >= next_eval or trainer.frames >= total:
+                    ev = trainer.evaluate()
+                    row.update(ev)
+                    next_eval += every if every > 0 else 0
+                    if ev["eval_return"] > trainer.best_eval:
+                        trainer.best_eval = ev["eval_return"]
+                        improved = True
+                # the checkpoint carries its row: a kill between the two loses neither (see _restore_metrics);
+                # best.pt is always a copy of a latest.pt, so it is a state the run really passed through
+                if improved or trainer.batches % int(cfg.train.checkpoint_every) == 0 or trainer.frames >= total:
+                    state = trainer.state(row)
+                    save_checkpoint(state, run.latest, keep_previous=True)
+                    checkpoint_frames = trainer.frames
+                    if improved:
+                        save_checkpoint(state, run.best)
+                csv_w.writerow(_csv_row(row))
+                csv_f.flush()
+                os.fsync(csv_f.fileno())
+                _tb_row(writer, row, trainer.frames)
+                writer.flush()  # a kill -9 loses no TensorBoard point that metrics.csv has
+                bar.update(n)
+                bar.set_postfix(fps=f"{row['fps']:.0f}", ret=f"{trainer.last['episode_return']:.2f}",
+                                OC=f"{trainer.last['object_coverage']:.2f}",
+                                PC=f"{trainer.last['position_coverage']:.2f}")
+                t_prev = time.perf_counter()
+                if trainer.frames >= total:
+                    break
+        except BaseException:
+            if not interrupted:
+                raise
+            stop = TrainingInterrupted(run.root, trainer.frames, checkpoint_frames, interrupted[0])
+        finally:
+            for close in (lambda: bar is not None and bar.close(), lambda: collector is not None and collector.shutdown(),
+                          csv_f.close, writer.close):
+                try:
+                    close()
+                except Exception:
+                    if not interrupted:
+                        raise
+    if stop is not None:
+        raise stop
+    print(f"trained {trainer.frames} frames in {trainer.time_s / 60:.1f} min; best eval return {trainer.best_eval:.3f}\n"
           f"run directory: {run.root}\n  config {run.config.name}, metrics {run.metrics.name}, TensorBoard tb/, "
           f"checkpoints {run.latest.relative_to(run.root)} and {run.best.relative_to(run.root)}")
     return run

@@ -219,7 +219,9 @@ class _LoadedGlobal:
 
 def load_global_policy(path: str | Path) -> _LoadedGlobal:
     """The :class:`GlobalNet` of a :mod:`imap.scanbot.train_global` checkpoint."""
-    ckpt = torch.load(Path(path), map_location="cpu", weights_only=False)
+    from imap.rl.checkpoint import load_checkpoint
+
+    ckpt = load_checkpoint(Path(path))  # weights_only=True
     if not isinstance(ckpt, dict) or ckpt.get("kind") != "scanbot_global":
         raise ValueError(f"{path} is not a scanbot global-policy checkpoint (train it with imap.scanbot.train_global)")
     net = GlobalNet(int(ckpt["channels"]), int(ckpt["blocks"]), int(ckpt["width"]))
