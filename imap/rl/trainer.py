@@ -487,7 +487,9 @@ def _stop_on_signals():
         got.append(signum)
         raise KeyboardInterrupt
 
-    previous = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
+    # a signal the parent process ignores stays ignored (e.g. SIGINT of a background job `imap-train ... &`)
+    previous = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)
+                if signal.getsignal(s) is not signal.SIG_IGN}
     try:
         yield got
     finally:
@@ -622,31 +624,47 @@ def train(cfg, resume: str | Path | None = None, progress: bool = True) -> RunPa
         CheckpointError: a checkpoint cannot be read or written. TrainingInterrupted: SIGINT/SIGTERM.
     """
     preflight(cfg)
-    if resume is not None:
-        run = RunPaths(Path(resume))
-        if not run.root.is_dir():
-            raise FileNotFoundError(f"cannot resume: no checkpoint at {run.latest} (no such run directory)")
-    else:
-        run = new_run_dir(cfg)
-    try:
-        lock = RunLock(run.root)
-    except RunDirError:
-        if resume is None:
-            shutil.rmtree(run.root, ignore_errors=True)
-        raise
-    try:
-        return _train(cfg, run, resume is not None, progress)
-    except BaseException as err:
-        if resume is None and not run.latest.exists():  # nothing to resume: leave no empty run behind
-            shutil.rmtree(run.root, ignore_errors=True)
-            if isinstance(err, TrainingInterrupted):
-                err.removed = True
-        raise
-    finally:
-        lock.release()
+    with _stop_on_signals() as interrupted:
+        if resume is not None:
+            run = RunPaths(Path(resume))
+            if not run.root.is_dir():
+                raise FileNotFoundError(f"cannot resume: no checkpoint at {run.latest} (no such run directory)")
+        else:
+            run = new_run_dir(cfg)
+        try:
+            lock = RunLock(run.root)
+            _check_writable(run.root)
+        except BaseException:
+            if resume is None:
+                shutil.rmtree(run.root, ignore_errors=True)
+            raise
+        at = {"frames": 0, "checkpoint": None}  # where the run is, for the message of an interrupt
+        try:
+            return _train(cfg, run, resume is not None, progress, interrupted, at)
+        except BaseException as err:
+            stop = err
+            if interrupted and not isinstance(err, TrainingInterrupted):  # a signal outside the training loop
+                stop = TrainingInterrupted(run.root, at["frames"], at["checkpoint"], interrupted[0])
+            if resume is None and not run.latest.exists():  # nothing to resume: leave no empty run behind
+                shutil.rmtree(run.root, ignore_errors=True)
+                if isinstance(stop, TrainingInterrupted):
+                    stop.removed = True
+            if stop is err:
+                raise
+            raise stop from None
+        finally:
+            lock.release()
 
 
-def _train(cfg, run: RunPaths, resuming: bool, progress: bool) -> RunPaths:
+def _check_writable(root: Path) -> None:
+    try:
+        with tempfile.TemporaryFile(dir=root):
+            pass
+    except OSError as err:
+        raise RunDirError(f"cannot use run directory {root}: it is not writable ({err.strerror})") from None
+
+
+def _train(cfg, run: RunPaths, resuming: bool, progress: bool, interrupted: list[int], at: dict) -> RunPaths:
     trainer = Trainer(cfg, run)
     row_at_checkpoint = None
     checkpoint_frames = None
@@ -654,6 +672,7 @@ def _train(cfg, run: RunPaths, resuming: bool, progress: bool) -> RunPaths:
         ckpt, used = load_latest(run)
         trainer.load(ckpt, used)
         checkpoint_frames = trainer.frames
+        at.update(frames=trainer.frames, checkpoint=checkpoint_frames)
         row_at_checkpoint = _restore_metrics(run.metrics, trainer.frames, ckpt.get("row"))
         if "time_s" not in ckpt and row_at_checkpoint is not None:  # an older checkpoint: its row has it
             trainer.time_s = float(row_at_checkpoint.get("time_s") or 0.0)
@@ -681,72 +700,73 @@ def _train(cfg, run: RunPaths, resuming: bool, progress: bool) -> RunPaths:
         print(f"nothing to do: {trainer.frames} of {total} frames done in {run.root}")
         return run
     collector, bar, stop = None, None, None
-    with _stop_on_signals() as interrupted:
-        try:
-            collector = trainer.make_collector(total - trainer.frames)
-            bar = tqdm(total=total, initial=trainer.frames, unit="frame", disable=not progress, dynamic_ncols=True)
-            every = int(cfg.train.eval_every)  # 0: only the final evaluation
-            next_eval = (trainer.frames // every + 1) * every if every > 0 else float("inf")
-            t_start, t_prev = time.perf_counter(), time.perf_counter()
-            time_before = trainer.time_s
-            for batch in collector:
-                t_collected = time.perf_counter()
-                lr = trainer.set_learning_rate()
-                stats = trainer.update(batch)
-                t_updated = time.perf_counter()
-                n = batch.numel()
-                trainer.frames += n
-                trainer.batches += 1
-                trainer.time_s = time_before + (t_updated - t_start)
-                collector.update_policy_weights_()
-                ep = trainer.episode_stats(batch)
-                for k in ("episode_return", "object_coverage", "position_coverage"):
-                    if k in ep:
-                        trainer.last[k] = ep[k]
-                row = {"frames": trainer.frames, "batch": trainer.batches, "time_s": round(trainer.time_s, 2),
-                       "fps": n / (t_updated - t_prev), "collect_fps": n / max(t_collected - t_prev, 1e-9),
-                       "update_fps": n / max(t_updated - t_collected, 1e-9), "lr": lr,
-                       "episodes": ep["episodes"], **trainer.last, **stats}
-                improved = False
-                if trainer.frames >= next_eval or trainer.frames >= total:
-                    ev = trainer.evaluate()
-                    row.update(ev)
-                    next_eval += every if every > 0 else 0
-                    if ev["eval_return"] > trainer.best_eval:
-                        trainer.best_eval = ev["eval_return"]
-                        improved = True
-                # the checkpoint carries its row: a kill between the two loses neither (see _restore_metrics);
-                # best.pt is always a copy of a latest.pt, so it is a state the run really passed through
-                if improved or trainer.batches % int(cfg.train.checkpoint_every) == 0 or trainer.frames >= total:
-                    state = trainer.state(row)
-                    save_checkpoint(state, run.latest, keep_previous=True)
-                    checkpoint_frames = trainer.frames
-                    if improved:
-                        save_checkpoint(state, run.best)
-                csv_w.writerow(_csv_row(row))
-                csv_f.flush()
-                os.fsync(csv_f.fileno())
-                _tb_row(writer, row, trainer.frames)
-                writer.flush()  # a kill -9 loses no TensorBoard point that metrics.csv has
-                bar.update(n)
-                bar.set_postfix(fps=f"{row['fps']:.0f}", ret=f"{trainer.last['episode_return']:.2f}",
-                                OC=f"{trainer.last['object_coverage']:.2f}",
-                                PC=f"{trainer.last['position_coverage']:.2f}")
-                t_prev = time.perf_counter()
-                if trainer.frames >= total:
-                    break
-        except BaseException:
-            if not interrupted:
-                raise
-            stop = TrainingInterrupted(run.root, trainer.frames, checkpoint_frames, interrupted[0])
-        finally:
-            for close in (lambda: bar is not None and bar.close(), lambda: collector is not None and collector.shutdown(),
-                          csv_f.close, writer.close):
-                try:
-                    close()
-                except Exception:
-                    if not interrupted:
-                        raise
+    try:
+        collector = trainer.make_collector(total - trainer.frames)
+        bar = tqdm(total=total, initial=trainer.frames, unit="frame", disable=not progress, dynamic_ncols=True)
+        every = int(cfg.train.eval_every)  # 0: only the final evaluation
+        next_eval = (trainer.frames // every + 1) * every if every > 0 else float("inf")
+        t_start, t_prev = time.perf_counter(), time.perf_counter()
+        time_before = trainer.time_s
+        for batch in collector:
+            t_collected = time.perf_counter()
+            lr = trainer.set_learning_rate()
+            stats = trainer.update(batch)
+            t_updated = time.perf_counter()
+            n = batch.numel()
+            trainer.frames += n
+            trainer.batches += 1
+            trainer.time_s = time_before + (t_updated - t_start)
+            at["frames"] = trainer.frames
+            collector.update_policy_weights_()
+            ep = trainer.episode_stats(batch)
+            for k in ("episode_return", "object_coverage", "position_coverage"):
+                if k in ep:
+                    trainer.last[k] = ep[k]
+            row = {"frames": trainer.frames, "batch": trainer.batches, "time_s": round(trainer.time_s, 2),
+                   "fps": n / (t_updated - t_prev), "collect_fps": n / max(t_collected - t_prev, 1e-9),
+                   "update_fps": n / max(t_updated - t_collected, 1e-9), "lr": lr,
+                   "episodes": ep["episodes"], **trainer.last, **stats}
+            improved = False
+            if trainer.frames >= next_eval or trainer.frames >= total:
+                ev = trainer.evaluate()
+                row.update(ev)
+                next_eval += every if every > 0 else 0
+                if ev["eval_return"] > trainer.best_eval:
+                    trainer.best_eval = ev["eval_return"]
+                    improved = True
+            # the checkpoint carries its row: a kill between the two loses neither (see _restore_metrics);
+            # best.pt is always a copy of a latest.pt, so it is a state the run really passed through
+            if improved or trainer.batches % int(cfg.train.checkpoint_every) == 0 or trainer.frames >= total:
+                state = trainer.state(row)
+                save_checkpoint(state, run.latest, keep_previous=True)
+                checkpoint_frames = trainer.frames
+                at["checkpoint"] = checkpoint_frames
+                if improved:
+                    save_checkpoint(state, run.best)
+            csv_w.writerow(_csv_row(row))
+            csv_f.flush()
+            os.fsync(csv_f.fileno())
+            _tb_row(writer, row, trainer.frames)
+            writer.flush()  # a kill -9 loses no TensorBoard point that metrics.csv has
+            bar.update(n)
+            bar.set_postfix(fps=f"{row['fps']:.0f}", ret=f"{trainer.last['episode_return']:.2f}",
+                            OC=f"{trainer.last['object_coverage']:.2f}",
+                            PC=f"{trainer.last['position_coverage']:.2f}")
+            t_prev = time.perf_counter()
+            if trainer.frames >= total:
+                break
+    except BaseException:
+        if not interrupted:
+            raise
+        stop = TrainingInterrupted(run.root, trainer.frames, checkpoint_frames, interrupted[0])
+    finally:
+        for close in (lambda: bar is not None and bar.close(), lambda: collector is not None and collector.shutdown(),
+                      csv_f.close, writer.close):
+            try:
+                close()
+            except Exception:
+                if not interrupted:
+                    raise
     if stop is not None:
         raise stop
     print(f"trained {trainer.frames} frames in {trainer.time_s / 60:.1f} min; best eval return {trainer.best_eval:.3f}\n"
