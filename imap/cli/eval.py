@@ -55,7 +55,8 @@ def main(argv=None) -> None:
     p.add_argument("--out", default=None, help="output directory, new or empty (default: "
                                                 "runs/eval/<protocol>__<seed>__<time>)")
     p.add_argument("--overwrite", action="store_true",
-                   help="replace an earlier imap-eval output in --out (refused for a directory imap-eval did not write)")
+                   help="replace an earlier imap-eval output in --out (refused for a directory imap-eval did "
+                        "not write)")
     p.add_argument("--categories", nargs="+", default=[], help="voxels: only these object categories")
     p.add_argument("--completeness-every", type=int, default=None,
                    help="voxels/occlusion: steps between completeness evaluations")

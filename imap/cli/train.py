@@ -56,13 +56,15 @@ def _main(args) -> None:
         train(cfg, resume=cfg.resume, progress=not args.no_progress)
     except TrainingInterrupted as stop:
         if stop.removed or stop.checkpoint_frames is None:
-            msg = f"interrupted at {stop.frames} frames, before the first checkpoint: nothing to resume (removed {stop.run})"
+            msg = (f"interrupted at {stop.frames} frames, before the first checkpoint: nothing to resume "
+                   f"(removed {stop.run})")
         else:
             msg = (f"interrupted at {stop.frames} frames; the checkpoint at {stop.checkpoint_frames} frames is intact. "
                    f"Resume with: imap-train {shlex.quote(args.config)} resume={shlex.quote(str(stop.run))}")
         print(f"imap-train: {msg}", file=sys.stderr, flush=True)
         sys.exit(128 + stop.signum)
-    except (ValueError, FileNotFoundError, ConfigError, CheckpointError, RenderDeviceError, RunDirError, OSError) as err:
+    except (ValueError, FileNotFoundError, ConfigError, CheckpointError, RenderDeviceError, RunDirError,
+            OSError) as err:
         sys.exit(f"imap-train: {err}")
 
 

@@ -46,8 +46,8 @@ class KitchenGymEnv(gymnasium.Env):
 
     def __init__(self, config=None, render_mode: str | None = None, **kwargs):
         if config is not None and not isinstance(config, (Mapping, WorldConfig)):
-            raise TypeError(f"config must be a mapping of env options (e.g. {{'scenes': {config!r}}}) or a WorldConfig, "
-                            f"got {type(config).__name__} {config!r}")
+            raise TypeError(f"config must be a mapping of env options (e.g. {{'scenes': {config!r}}}) or a "
+                            f"WorldConfig, got {type(config).__name__} {config!r}")
         if render_mode not in (None, *self.metadata["render_modes"]):
             raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']} (imap renders "
                              f"off-screen; there is no window), got {render_mode!r}")

@@ -37,7 +37,8 @@ import numpy as np
 import torch
 
 from imap import keys
-from imap.rl.checkpoint import CHECKPOINT_DIR, checkpoint_file, load_checkpoint, load_policy, shipped_checkpoints  # noqa: F401 (re-exported)
+from imap.rl.checkpoint import (CHECKPOINT_DIR, checkpoint_file, load_checkpoint, load_policy,  # noqa: F401
+                                 shipped_checkpoints)  # (CHECKPOINT_DIR, shipped_checkpoints: re-exported)
 
 BUILTINS = ("random", "frontier", "autoscan")
 

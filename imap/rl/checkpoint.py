@@ -145,7 +145,8 @@ def _write_error(path: Path, err: BaseException) -> str:
     if code in (errno.EROFS, errno.EACCES, errno.EPERM):
         return (f"cannot write checkpoint {path}: {os.strerror(code).lower()}; the directory must be writable "
                 f"({keep})")
-    reason = (os.strerror(code) if code else str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__)
+    text = str(err).strip()
+    reason = os.strerror(code) if code else text.splitlines()[0] if text else type(err).__name__
     return f"cannot write checkpoint {path}: {reason} ({keep})"
 
 

@@ -15,7 +15,8 @@ from imap.transforms import PanopticMapping, make_transforms
 def record_episode(checkpoint: str | Path | None, scene: str, out_dir: str | Path, seed: int = 0,
                    steps: int | None = None, mesh_every: int = 10) -> Path:
     """Run one episode on ``scene`` with the checkpoint's policy (a file, a run directory or a shipped
-    name, see :func:`imap.rl.checkpoint.load_policy`; ``None``: uniformly random actions), mapping every frame, and write ``<out_dir>/env0_ep0000.rrd``; returns its path."""
+    name, see :func:`imap.rl.checkpoint.load_policy`; ``None``: uniformly random actions), mapping
+    every frame, and write ``<out_dir>/env0_ep0000.rrd``; returns its path."""
     from omegaconf import OmegaConf
 
     from imap.rl.checkpoint import load_policy

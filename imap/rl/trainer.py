@@ -295,7 +295,8 @@ class Trainer:
         self.optim.load_state_dict(ckpt["optim"])
         self.frames, self.batches, self.best_eval = int(ckpt["frames"]), int(ckpt["batches"]), float(ckpt["best_eval"])
         self.time_s = float(ckpt.get("time_s", 0.0))
-        set_rng_state(ckpt["rng"] if "rng" in ckpt else {"torch": ckpt.get("torch_rng"), "numpy": ckpt.get("numpy_rng")})
+        # an older checkpoint: torch_rng / numpy_rng
+        set_rng_state(ckpt.get("rng") or {"torch": ckpt.get("torch_rng"), "numpy": ckpt.get("numpy_rng")})
         self.last = dict(ckpt.get("last", self.last))
 
     def learning_rate(self) -> float:
@@ -769,7 +770,8 @@ def _train(cfg, run: RunPaths, resuming: bool, progress: bool, interrupted: list
                     raise
     if stop is not None:
         raise stop
-    print(f"trained {trainer.frames} frames in {trainer.time_s / 60:.1f} min; best eval return {trainer.best_eval:.3f}\n"
+    print(f"trained {trainer.frames} frames in {trainer.time_s / 60:.1f} min; "
+          f"best eval return {trainer.best_eval:.3f}\n"
           f"run directory: {run.root}\n  config {run.config.name}, metrics {run.metrics.name}, TensorBoard tb/, "
           f"checkpoints {run.latest.relative_to(run.root)} and {run.best.relative_to(run.root)}")
     return run
