@@ -3,7 +3,7 @@
 # (scripts/train_all.sh trains and exports those policies.) Outputs: runs/eval/<name>/.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-ev=.venv/bin/imap-eval
+ev=".venv/bin/imap-eval --overwrite"  # a rerun replaces its earlier outputs (imap-eval refuses a used --out)
 w=${WORKERS:-2}
 # Figure 4: the paper's budget (5 eval scenes x 10 episodes x 1024 steps)
 $ev coverage --policies random frontier autoscan --workers "$w" --out runs/eval/coverage_baselines
