@@ -57,12 +57,18 @@ from imap.models.policy import HIDDEN, LOGITS, VALUE as VALUE_KEY, PolicyModules
 from imap.rl.checkpoint import (CheckpointError, check_same_network, config_changes, load_checkpoint, load_state,
                                  previous_path, rng_state, save_checkpoint, set_rng_state)
 from imap.rl.envs import build_env, env_factory, world_options
+from imap.rl.cpu import CpuMonitor, available_cpus
 from imap.rl.vtrace import feasible_mass, log_importance_ratio, vtrace_targets
 
 METRIC_FIELDS = ["frames", "batch", "time_s", "fps", "collect_fps", "update_fps", "loss_objective", "loss_critic",
                  "loss_entropy", "entropy", "kl_approx", "clip_fraction", "explained_variance", "lr",
                  "episode_return", "object_coverage", "position_coverage", "episodes",
-                 "eval_return", "eval_object_coverage", "eval_position_coverage", "feasible_mass"]
+                 "eval_return", "eval_object_coverage", "eval_position_coverage", "feasible_mass",
+                 # what the policy does with interaction (see Trainer.action_stats) and the two reward terms
+                 "take_chosen", "take_feasible", "take_chosen_if_feasible", "put_feasible", "put_chosen_if_feasible",
+                 "adv_take_if_feasible", "adv_other_if_take_feasible", "reward_int", "reward_nav",
+                 # the machine: torch threads of the update and CPU cores other processes used meanwhile
+                 "threads", "cpu_others"]
 MASK_CORRECTIONS = ("none", "vtrace")
 
 
@@ -277,6 +283,12 @@ class Trainer:
         self.time_s = 0.0  # wall time of the training so far (continues across resumes)
         self.last = {"episode_return": float("nan"), "object_coverage": float("nan"),
                      "position_coverage": float("nan")}
+        # torch threads of an update: as many as torch would use, but no more than the CPUs this
+        # process may run on (affinity, cgroup quota); lowered per update while others use cores
+        self.threads = max(1, min(torch.get_num_threads(), available_cpus()))
+        from imap.envs.kitchen_env import world_config
+
+        self._actions = world_config(world_options(cfg.env)).actions
 
     # ------------------------------------------------------------------ checkpoints
     def state(self, row: dict | None = None) -> dict:
@@ -339,7 +351,7 @@ class Trainer:
                              frames_per_batch=frames_per_batch, total_frames=total_frames)
         factories = [env_factory(env_cfg, reward_cfg, per, base_seed + 7919 * i, masked, map_cfg, True,
                                  scenes=shares[i]) for i in range(n_workers)]
-        threads = torch.get_num_threads()
+        threads = self.threads
         # atomic: workers copy the weights on update_policy_weights_(), never read them mid-step
         with _workers_ignore_sigint():
             collector = MultiSyncCollector(factories, self.modules.collect_policy, frames_per_batch=frames_per_batch,
@@ -423,6 +435,38 @@ class Trainer:
                     if k in out.keys():
                         logs.setdefault(k, []).append(float(out[k].detach().mean()))
         return {k: float(np.mean(v)) for k, v in logs.items()}
+
+    def action_stats(self, batch: TensorDict) -> dict:
+        """How the batch used the interaction actions: the share of steps that chose ``take``, that
+        could have taken (the action mask), P(take | feasible), the same for ``put``; the mean
+        advantage of taking against doing something else where taking was feasible; and the mean
+        weighted reward terms per step (``alpha * new_interaction``, ``beta * new_cell``)."""
+        names = self._actions
+        a = batch.get(keys.ACTION).reshape(-1)
+        out = {}
+        nxt = batch.get("next")
+        r = self.cfg.reward
+        out["reward_int"] = float(r.alpha) * float(nxt.get(keys.NEW_INTERACTION).float().mean())
+        out["reward_nav"] = float(r.beta) * float(nxt.get(keys.NEW_CELL).float().mean())
+        if "take" not in names or keys.ACTION_MASK not in batch.keys():
+            return out
+        mask = batch.get(keys.ACTION_MASK).reshape(a.numel(), -1)
+        adv = batch.get("advantage", None)
+        adv = adv.reshape(-1) if adv is not None else None
+        for n in ("take", "put"):
+            i = names.index(n)
+            chosen, feas = a == i, mask[:, i]
+            if n == "take":
+                out["take_chosen"] = float(chosen.float().mean())
+            out[f"{n}_feasible"] = float(feas.float().mean())
+            if feas.any():
+                out[f"{n}_chosen_if_feasible"] = float(chosen[feas].float().mean())
+            if n == "take" and adv is not None:
+                if (feas & chosen).any():
+                    out["adv_take_if_feasible"] = float(adv[feas & chosen].mean())
+                if (feas & ~chosen).any():
+                    out["adv_other_if_take_feasible"] = float(adv[feas & ~chosen].mean())
+        return out
 
     @staticmethod
     def episode_stats(batch: TensorDict) -> dict:
@@ -719,10 +763,17 @@ def _train(cfg, run: RunPaths, resuming: bool, progress: bool, interrupted: list
         next_eval = (trainer.frames // every + 1) * every if every > 0 else float("inf")
         t_start, t_prev = time.perf_counter(), time.perf_counter()
         time_before = trainer.time_s
+        monitor, shared_warned = CpuMonitor(), False
         for batch in collector:
             t_collected = time.perf_counter()
             lr = trainer.set_learning_rate()
+            # an update's threads on cores that other processes also use wait for each other at every
+            # barrier: use only the cores others left free during the collection (imap.rl.cpu)
+            load = monitor.sample()
+            torch.set_num_threads(monitor.threads(trainer.threads, load))
             stats = trainer.update(batch)
+            stats.update(trainer.action_stats(batch), threads=torch.get_num_threads(), cpu_others=round(load.others, 2))
+            torch.set_num_threads(trainer.threads)
             t_updated = time.perf_counter()
             n = batch.numel()
             trainer.frames += n
@@ -761,9 +812,16 @@ def _train(cfg, run: RunPaths, resuming: bool, progress: bool, interrupted: list
             _tb_row(writer, row, trainer.frames)
             writer.flush()  # a kill -9 loses no TensorBoard point that metrics.csv has
             bar.update(n)
-            bar.set_postfix(fps=f"{row['fps']:.0f}", ret=f"{trainer.last['episode_return']:.2f}",
-                            OC=f"{trainer.last['object_coverage']:.2f}",
-                            PC=f"{trainer.last['position_coverage']:.2f}")
+            post = dict(fps=f"{row['fps']:.0f}", ret=f"{trainer.last['episode_return']:.2f}",
+                        OC=f"{trainer.last['object_coverage']:.2f}", PC=f"{trainer.last['position_coverage']:.2f}")
+            if load.oversubscribed:
+                post["shared"] = f"{load.others:.1f}/{load.cpus} cores"
+                if not shared_warned:
+                    shared_warned = True
+                    bar.write(f"imap-train: other processes use {load.others:.1f} of {load.cpus} cores: training "
+                              f"is slower than on a quiet machine (update threads lowered to "
+                              f"{stats['threads']}; 'threads' and 'cpu_others' in metrics.csv)")
+            bar.set_postfix(**post)
             t_prev = time.perf_counter()
             if trainer.frames >= total:
                 break
