@@ -26,18 +26,19 @@ env:
   rotate_deg: 30.0
   look_deg: 15.0
 
-reward:
+reward:                  # imap.transforms.InteractionNavigationReward: the one place the reward is weighted
   alpha: 1.0             # weight of R_int (new interactions)
   beta: 0.2              # weight of R_nav (new cells)
   voxel_gain: 0.0        # weight of newly observed object voxels (needs mapping)
 
-mapping:                 # per-object TSDF mapping (imap/mapping); runs when enabled or reward.voxel_gain > 0
-  enabled: false
-  frame: object          # object: submaps in each object's frame; world: the paper's behaviour
-  object_voxel_size: 0.02
-  background_voxel_size: 0.05
-  min_distance_world: 0.5
+mapping:                 # per-object TSDF mapping as a transform (imap.transforms.PanopticMapping)
+  enabled: false         # run it (it also runs whenever reward.voxel_gain > 0)
   completeness_every: 0  # steps between completeness evaluations against ground truth (0: never)
+  mapper:                # the mapper itself: fields of imap.mapping.MappingConfig (the schema lists those a config sets)
+    frame: object        # object: submaps in each object's frame; world: the paper's behaviour
+    object_voxel_size: 0.02
+    background_voxel_size: 0.05
+    min_distance_world: 0.5
 
 model:
   channels: [32, 64, 32]

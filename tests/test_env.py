@@ -29,8 +29,9 @@ def test_check_env_specs_batched(env2):
     assert td["next", keys.DEPTH].dtype == torch.float32
     assert td["next", keys.AFFORDANCE].shape == (2, 5, 2, 80, 80)
     assert td["next", keys.ACTION_MASK].shape == (2, 5, 7)
+    # no reward weights in the env: its reward is the unweighted count of firsts (the transform weights it)
     r = td["next", keys.REWARD]
-    torch.testing.assert_close(r, 1.0 * td["next", keys.NEW_INTERACTION] + 0.2 * td["next", keys.NEW_CELL])
+    torch.testing.assert_close(r, td["next", keys.NEW_INTERACTION] + td["next", keys.NEW_CELL])
 
 
 def test_check_env_specs_unbatched_and_options():

@@ -10,7 +10,7 @@ from torchrl.envs.utils import check_env_specs
 
 from imap.envs import KitchenEnv
 from imap.transforms import InteractionNavigationReward, PanopticMapping
-from imap.transforms.mapping import COMPLETENESS, MAP_OBSERVED_VOXELS, OBSERVED_VOXELS, VOXEL_GAIN
+from imap.keys import COMPLETENESS, MAP_OBSERVED_VOXELS, OBSERVED_VOXELS, VOXEL_GAIN
 
 TINY = {"scenes": "tiny_kitchen", "max_steps": 30}
 

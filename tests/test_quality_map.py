@@ -17,8 +17,10 @@ from imap import keys
 from imap.envs import KitchenEnv
 from imap.sim.grid import Footprint
 from imap.transforms.metrics import CoverageMetrics
-from imap.transforms.quality_map import (QUALITY_MAP, SEMANTIC_CATEGORIES, QualityGrid, QualityMap, QualityMapConfig,
-                                         heading_of, quality_map_config, quality_score, semantic_lut, view_bin)
+from imap.keys import QUALITY_MAP
+from imap.mapping.quality_grid import (SEMANTIC_CATEGORIES, QualityGrid, QualityMapConfig, heading_of,
+                                       quality_map_config, quality_score, semantic_lut, view_bin)
+from imap.transforms.quality_map import QualityMap
 
 TINY = {"scenes": "tiny_kitchen", "max_steps": 40}
 MOVE, LEFT, LOOK_DOWN = 0, 1, 4

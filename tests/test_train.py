@@ -154,8 +154,7 @@ def test_resume_from_a_missing_run_fails_clearly(tmp_path):
 
 @pytest.mark.slow
 def test_short_training_beats_the_random_policy_on_position_coverage(tmp_path):
-    from imap.config import to_container
-    from imap.rl.envs import build_env
+    from imap.factory import build_env
 
     over = ["env.scenes=tiny_kitchen", "env.num_envs=4", "env.num_workers=1", "train.steps_per_env=64",
             "env.max_steps=100", "train.frames=8192", "train.eval_every=100000", "train.eval_episodes=6",
@@ -165,7 +164,7 @@ def test_short_training_beats_the_random_policy_on_position_coverage(tmp_path):
     trainer = Trainer(cfg, run)
     trainer.load(torch.load(run.latest, weights_only=False))
     trained = trainer.evaluate()["eval_position_coverage"]
-    env = build_env(to_container(cfg.env), to_container(cfg.reward), 6, seed=12345, scenes="tiny_kitchen")
+    env = build_env(cfg, num_envs=6, seed=12345, env={"scenes": "tiny_kitchen"})
     torch.manual_seed(0)
     td = env.rollout(100, break_when_any_done=True)  # uniformly random actions, the same episodes
     random_pc = float(td[..., -1]["next", "position_coverage"].mean())

@@ -18,6 +18,7 @@ import time
 
 import torch
 
+from imap import keys
 from imap.envs import KitchenEnv
 
 
@@ -41,9 +42,9 @@ def _env(env: KitchenEnv, steps: int, gen: torch.Generator) -> float:
     acts = torch.randint(0, 5, (steps,), generator=gen)
     t0 = time.perf_counter()
     for i in range(steps):
-        td.set("action", acts[i : i + 1])
+        td.set(keys.ACTION, acts[i : i + 1])
         td = env.step(td)["next"]
-        if td.get("done").any():
+        if td.get(keys.DONE).any():
             td = env.reset()
     return (time.perf_counter() - t0) / steps * 1e3
 

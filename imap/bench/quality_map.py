@@ -26,7 +26,8 @@ from torchrl.envs import TransformedEnv
 
 from imap import keys
 from imap.envs import KitchenEnv
-from imap.transforms.quality_map import QualityMap, heading_of
+from imap.mapping.quality_grid import heading_of
+from imap.transforms.quality_map import QualityMap
 
 
 def _rollout(env, steps: int, gen: torch.Generator, frames: list | None = None) -> float:
@@ -35,11 +36,11 @@ def _rollout(env, steps: int, gen: torch.Generator, frames: list | None = None) 
     acts = torch.randint(0, 5, (steps,), generator=gen)
     t0 = time.perf_counter()
     for i in range(steps):
-        td.set("action", acts[i : i + 1])
+        td.set(keys.ACTION, acts[i : i + 1])
         td = env.step(td)["next"]
         if frames is not None:
             frames.append(td)
-        if td.get("done").any():
+        if td.get(keys.DONE).any():
             td = env.reset()
     return (time.perf_counter() - t0) / steps * 1e3
 

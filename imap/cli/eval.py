@@ -55,6 +55,9 @@ def main(argv=None) -> None:
     p.add_argument("--no-record", action="store_true", help="voxels/occlusion: no Rerun recordings")
     p.add_argument("--open-close", action="store_true", help="give the built-in baselines open/close actions")
     p.add_argument("--deterministic", action="store_true", help="checkpoints act by argmax instead of sampling")
+    p.add_argument("--config", default=None,
+                   help="a YAML config (e.g. conf/base.yaml) whose sections every env is built from: its mapping "
+                        "section (mapping.mapper: voxel sizes, frame) maps every policy alike (default: the defaults)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = p.parse_args(argv)
     import signal
@@ -90,6 +93,11 @@ def _run(args, DEFAULTS, PROTOCOLS):
         raise ValueError("--include works with the coverage protocol only")
     names = default_policies() if args.policies is None else args.policies
     policies = resolve_policies(names, args.open_close, args.deterministic)
+    config = {}
+    if args.config is not None:
+        from imap.config import load_config, to_container
+
+        config = to_container(load_config(args.config))
     out = Path(args.out) if args.out else Path("runs") / "eval" / (
         f"{args.protocol}__{args.seed}__{time.strftime('%Y%m%d-%H%M%S')}")
     s = EvalSettings(args.protocol, policies, out, seed=args.seed, scenes=scenes,
@@ -97,7 +105,7 @@ def _run(args, DEFAULTS, PROTOCOLS):
                      completeness_every=(args.completeness_every if args.completeness_every is not None
                                          else d.get("completeness_every", 0)),
                      record=not args.no_record, categories=list(args.categories), progress=not args.no_progress,
-                     include=list(args.include))
+                     include=list(args.include), config=config)
     try:
         return run_protocol(s), out
     except RenderDeviceError as err:

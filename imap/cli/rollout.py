@@ -9,40 +9,37 @@ from pathlib import Path
 import torch
 from tqdm import tqdm
 
-from imap.envs import KitchenEnv
+from imap import keys
+from imap.factory import build_env
 from imap.viz import observation_panels, save_grid
-
-
-def env_from_config(cfg, num_envs: int | None = 1, **kw) -> KitchenEnv:
-    """The KitchenEnv described by the ``env`` section of a loaded config."""
-    from imap.rl.envs import world_options
-
-    return KitchenEnv(world_options(cfg.env), num_envs=num_envs, alpha=cfg.reward.alpha, beta=cfg.reward.beta, seed=cfg.seed, **kw)
 
 
 def rollout(cfg, out_dir: Path) -> Path:
     """Run ``cfg.rollout.steps`` random (action-mask-respecting) steps; write a PNG of every
     ``cfg.rollout.image_every``-th observation. Returns the image path."""
-    env = env_from_config(cfg, num_envs=1)
+    # the env the config describes (its env, reward and mapping sections), like every entry point's;
+    # this loop picks its own mask-respecting actions, so no ActionMask
+    env = build_env(cfg, num_envs=1, seed=int(cfg.seed), masked_actions=False)
+    base = env.base_env
     gen = torch.Generator().manual_seed(int(cfg.seed))
     td = env.reset()
     rows, total_reward = [], 0.0
     t0 = time.perf_counter()
     for step in tqdm(range(int(cfg.rollout.steps)), desc="random rollout", unit="step"):
-        mask = td["action_mask"][0]
+        mask = td[keys.ACTION_MASK][0]
         choices = torch.nonzero(mask).flatten()
-        td["action"] = choices[torch.randint(len(choices), (1,), generator=gen)]
+        td[keys.ACTION] = choices[torch.randint(len(choices), (1,), generator=gen)]
         td = env.step(td)["next"]
-        total_reward += float(td["reward"].sum())
+        total_reward += float(td[keys.REWARD].sum())
         if step % int(cfg.rollout.image_every) == 0:
-            obs = {k: td[k][0].numpy() for k in ("rgb", "depth", "instance", "affordance")}
-            rows.append((f"step {step}", observation_panels(obs, env.cfg.affordances)))
-        if td["done"].any():
+            obs = {k: td[k][0].numpy() for k in (keys.RGB, keys.DEPTH, keys.INSTANCE, keys.AFFORDANCE)}
+            rows.append((f"step {step}", observation_panels(obs, base.cfg.affordances)))
+        if td[keys.DONE].any():
             td = env.reset()
     dt = time.perf_counter() - t0
     path = save_grid(rows, out_dir / "rollout.png")
-    k = env.kitchens[0]
+    k = base.kitchens[0]
     print(f"{cfg.rollout.steps} steps in {dt:.1f} s ({cfg.rollout.steps / dt:.0f} steps/s) on {k.spec.name}: "
-          f"return {total_reward:.2f}, visited {int(td['visited_cells'])}/{int(td['reachable_cells'])} cells")
+          f"return {total_reward:.2f}, visited {int(td[keys.VISITED_CELLS])}/{int(td[keys.REACHABLE_CELLS])} cells")
     env.close()
     return path

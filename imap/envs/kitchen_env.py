@@ -1,10 +1,14 @@
 """``KitchenEnv``: procedural SAPIEN kitchens as a batched, batch-locked TorchRL environment.
 
 Several kitchens live in one process (``num_envs``); each has its own local random generator, so
-the same seed and actions give identical observations in any process. Reward components are
-separate keys (``new_interaction``, ``new_cell``); ``reward`` defaults to
-``alpha * new_interaction + beta * new_cell`` (the paper's R_tot with α=1, β=0.2), and
-:class:`imap.transforms.InteractionNavigationReward` re-weights it.
+the same seed and actions give identical observations in any process.
+
+The env emits the reward *components* as separate keys (``new_interaction``: objects interacted
+with for the first time this step, R_int; ``new_cell``: 1 on entering a grid cell for the first
+time, R_nav) and a default, unweighted ``reward = new_interaction + new_cell``: the number of firsts
+this step. It has no reward weights: the paper's ``R_tot = alpha * R_int + beta * R_nav`` is
+computed once, by :class:`imap.transforms.InteractionNavigationReward`, which overwrites ``reward``
+(``imap.factory.build_env`` always adds it, with the config's ``reward`` section).
 """
 
 from __future__ import annotations
@@ -87,7 +91,6 @@ class KitchenEnv(EnvBase):
         config: a :class:`~imap.sim.world.WorldConfig` or a mapping of its fields.
         num_envs: kitchens in this process; ``batch_size = [num_envs]``. ``None`` makes an
             unbatched env (``batch_size = []``), as gymnasium expects.
-        alpha / beta: weights of the default ``reward = alpha * new_interaction + beta * new_cell``.
         device: torch device of the outputs.
         seed: seed of the env's local generator (episode seeds are drawn from it).
         partition_scenes: give each of the ``num_envs`` kitchens its own share of the scene list
@@ -107,8 +110,8 @@ class KitchenEnv(EnvBase):
     batch_locked = True
 
     def __init__(self, config: WorldConfig | Mapping[str, Any] | None = None, num_envs: int | None = 1,
-                 alpha: float = 1.0, beta: float = 0.2, device: str | torch.device = "cpu", seed: int | None = None,
-                 partition_scenes: bool = False, **overrides):
+                 device: str | torch.device = "cpu", seed: int | None = None, partition_scenes: bool = False,
+                 **overrides):
         if num_envs is not None and (isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1):
             raise ValueError(f"num_envs must be a positive integer or None (unbatched), got {num_envs!r}")
         cfg = world_config(config, **overrides)
@@ -116,7 +119,6 @@ class KitchenEnv(EnvBase):
         self.batched = num_envs is not None
         self.n = num_envs or 1
         super().__init__(batch_size=torch.Size([self.n] if self.batched else []), device=device)
-        self.alpha, self.beta = float(alpha), float(beta)
         from imap.sim.scenes import resolve_scenes
 
         names = resolve_scenes(cfg.scenes)
@@ -210,7 +212,7 @@ class KitchenEnv(EnvBase):
         floats = torch.from_numpy(np.array([[o[k] for k in _FLOAT_KEYS] for o in obs], dtype=np.float32))
         ints = torch.from_numpy(np.array([[o[k] for k in _INT_KEYS] + [o[keys.HELD_OBJECT]] for o in obs],
                                          dtype=np.int64))
-        flags = torch.from_numpy(np.array([[o[keys.ACTION_SUCCESS], o["truncated"]] for o in obs], dtype=bool))
+        flags = torch.from_numpy(np.array([[o[keys.ACTION_SUCCESS], o[keys.TRUNCATED]] for o in obs], dtype=bool))
         if not self.batched:
             floats, ints, flags = floats[0], ints[0], flags[0]
         for j, k in enumerate(_FLOAT_KEYS):
@@ -223,8 +225,8 @@ class KitchenEnv(EnvBase):
         out[keys.TRUNCATED] = truncated
         out[keys.TERMINATED] = torch.zeros_like(truncated)
         out[keys.DONE] = truncated.clone()
-        if with_reward:
-            out[keys.REWARD] = self.alpha * out[keys.NEW_INTERACTION] + self.beta * out[keys.NEW_CELL]
+        if with_reward:  # the unweighted default (module docstring); weighting is the reward transform's job
+            out[keys.REWARD] = out[keys.NEW_INTERACTION] + out[keys.NEW_CELL]
         return TensorDict(out, batch_size=self.batch_size, device=self.device)
 
     # ------------------------------------------------------------------ conveniences

@@ -37,6 +37,7 @@ import numpy as np
 import torch
 
 from imap import keys
+from imap.policy_base import HEADINGS, EvalPolicy, GridWalkingPolicy, RandomPolicy
 
 BUILTINS = ("random", "frontier", "autoscan")
 CHECKPOINT_DIR = Path(__file__).resolve().parent.parent / "checkpoints"
@@ -101,7 +102,7 @@ def load_checkpoint(path: str | Path) -> dict:
 
 def policy_env_options(config: dict) -> dict:
     """The env options a checkpoint was trained with, minus where and how long it runs."""
-    from imap.rl.envs import world_options
+    from imap.factory import world_options
 
     from imap.sim.world import LEGACY_OPTIONS
 
@@ -143,34 +144,6 @@ def resolve_policies(specs, open_close: bool = False, deterministic: bool = Fals
 
 
 # --------------------------------------------------------------------------- policies
-class EvalPolicy:
-    """A policy over a batched :class:`~imap.envs.KitchenEnv` (possibly inside a ``TransformedEnv``)."""
-
-    def __init__(self, env, seed: int):
-        self.env = env
-        self.base = env.base_env if hasattr(env, "base_env") else env
-        self.n = self.base.n
-        self.actions = tuple(self.base.actions)
-
-    def reset(self) -> None:
-        """Called after ``env.reset()``: a new episode in every env."""
-
-    def act(self, td) -> torch.Tensor:
-        """Actions ``(n,)`` int64 for the observation TensorDict ``td`` (batch ``[n]``)."""
-        raise NotImplementedError
-
-
-class RandomPolicy(EvalPolicy):
-    """Uniform over all actions, from a local generator."""
-
-    def __init__(self, env, seed: int):
-        super().__init__(env, seed)
-        self.gen = torch.Generator().manual_seed(int(seed))
-
-    def act(self, td) -> torch.Tensor:
-        return torch.randint(0, len(self.actions), (self.n,), generator=self.gen, dtype=torch.int64)
-
-
 class CheckpointPolicy(EvalPolicy):
     """A trained actor: trunk + actor head → logits; sampled with a local generator (or argmax)."""
 
@@ -194,49 +167,14 @@ class CheckpointPolicy(EvalPolicy):
 
     @torch.no_grad()
     def act(self, td) -> torch.Tensor:
-        from imap.models.policy import LOGITS
-
         sub = td.select(keys.RGB, keys.AFFORDANCE).clone(False)
-        logits = self.modules.actor_head(self.modules.trunk(sub)).get(LOGITS)
+        logits = self.modules.actor_head(self.modules.trunk(sub)).get(keys.LOGITS)
         if self.masked:
             logits = logits.masked_fill(~td.get(keys.ACTION_MASK), float("-inf"))
         if self.deterministic:
             return logits.argmax(-1)
         probs = torch.softmax(logits, -1)
         return torch.multinomial(probs, 1, generator=self.gen).squeeze(-1)
-
-
-HEADINGS = ((1, 0), (0, 1), (-1, 0), (0, -1))  # grid steps along yaw 0, 90, 180, 270 degrees
-NAV_CELL = 0.25  # the navigation grid's cell (m)
-
-
-class GridWalkingPolicy(EvalPolicy):
-    """Base of the scripted policies that walk the navigation grid cell by cell along the four
-    headings of :data:`HEADINGS`: checks that the env's moves land on cell centres, and turns.
-
-    Attributes:
-        quarter: rotation steps per 90 degrees; ``n_yaw``: rotation steps per turn.
-        a: action index by name.
-    """
-
-    name = "this policy"
-
-    def __init__(self, env, seed: int):
-        super().__init__(env, seed)
-        cfg = self.base.cfg
-        if abs(90.0 / cfg.rotate_deg - round(90.0 / cfg.rotate_deg)) > 1e-9:
-            raise ValueError(f"{self.name} needs rotate_deg to divide 90 degrees, got {cfg.rotate_deg}")
-        if abs(cfg.move_step - NAV_CELL) > 1e-9:
-            raise ValueError(f"{self.name} moves cell by cell: it needs move_step = {NAV_CELL} (the grid cell), "
-                             f"got {cfg.move_step}")
-        self.quarter = int(round(90.0 / cfg.rotate_deg))
-        self.n_yaw = 4 * self.quarter
-        self.a = {name: i for i, name in enumerate(self.actions)}
-
-    def _turn_towards(self, heading: int, target: int) -> int:
-        """The rotation that reaches yaw step ``target`` from ``heading`` the short way."""
-        diff = (target - heading) % self.n_yaw
-        return self.a["rotate_left"] if diff <= self.n_yaw // 2 else self.a["rotate_right"]
 
 
 class _FrontierState:

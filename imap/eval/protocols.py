@@ -54,6 +54,9 @@ class EvalSettings:
         progress: show a progress bar.
         include: coverage only: directories of earlier coverage runs with the same seed, scenes
             and budget whose policies join this run's tables and plot (without being rerun).
+        config: the config sections every job's env is built from (``env``, ``reward``,
+            ``mapping``, as in ``conf/base.yaml``; ``imap-eval --config``): one mapper for every
+            policy, so their maps compare. Empty: the defaults.
     """
 
     protocol: str
@@ -69,6 +72,7 @@ class EvalSettings:
     categories: list[str] = field(default_factory=list)
     progress: bool = True
     include: list[str] = field(default_factory=list)
+    config: dict = field(default_factory=dict)
 
 
 # --------------------------------------------------------------------------- running jobs
@@ -173,7 +177,7 @@ def _write_settings(s: EvalSettings) -> None:
 
 def _jobs(s: EvalSettings, extra=None) -> list[Job]:
     """One job per (policy, scene); ``extra(policy, scene)`` gives further :class:`Job` fields."""
-    return [Job(p, scene, s.episodes, s.steps, s.seed, **(extra(p, scene) if extra else {}))
+    return [Job(p, scene, s.episodes, s.steps, s.seed, config=s.config, **(extra(p, scene) if extra else {}))
             for p in s.policies for scene in s.scenes]
 
 

@@ -1,7 +1,8 @@
 """Run one evaluation job — one policy, one scene, a batch of episodes — and return per-step arrays.
 
-A job owns its env (``num_envs`` = episodes of that scene, all run side by side), so jobs are
-independent and can run in worker processes. The env's episode seeds come from a seed derived from
+A job owns its env (``num_envs`` = episodes of that scene, all run side by side), built by
+:func:`imap.factory.build_env` like every env of imap, so jobs are independent and can run in worker
+processes. The env's episode seeds come from a seed derived from
 (evaluation seed, scene) only, so every policy sees the same episodes: same object placement, same
 start pose (a paired comparison).
 """
@@ -14,10 +15,9 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from torchrl.envs import Compose, TransformedEnv
-
 from imap import keys
 from imap.eval.policies import PolicySpec, build_policy
+from imap.factory import build_env, find_transform
 
 
 @dataclass(frozen=True)
@@ -25,6 +25,10 @@ class Job:
     """One policy on one scene for ``episodes`` episodes of ``steps`` steps.
 
     Attributes:
+        config: the config sections the env is built from (``env``, ``reward``, ``mapping``, as in
+            ``conf/base.yaml``; missing ones take their defaults): the mapper's options
+            (``mapping.mapper``, e.g. the voxel sizes) and the reward weights act from here. The
+            policy's env options, the scene, ``steps`` and the two mapping switches below override it.
         mapping: run :class:`~imap.transforms.PanopticMapping` (observed voxels per object id).
         completeness_every: steps between completeness evaluations (mapping only; 0: never).
         record_dir: write each episode's map as a Rerun recording there (mapping only).
@@ -44,7 +48,7 @@ class Job:
     completeness_every: int = 0
     record_dir: str | None = None
     keep_points: tuple[str, ...] = ()
-    mapping_options: dict = field(default_factory=dict)
+    config: dict = field(default_factory=dict)
     mesh_every: int = 50
 
     @property
@@ -77,21 +81,16 @@ def run_job(job: Job, progress=None) -> dict:
     ``scene_metrics`` (per episode: SC, OQ, see :mod:`imap.eval.scene_metrics`; mapping only).
     ``progress(n)`` is called with the number of steps done since the last call.
     """
-    from imap.envs import KitchenEnv
-    from imap.transforms import CoverageMetrics, PanopticMapping
+    from imap.transforms import PanopticMapping
 
-    env_opts = {**job.policy.env, "scenes": job.scene, "max_steps": int(job.steps)}
-    base = KitchenEnv(env_opts, num_envs=int(job.episodes), seed=job.env_seed)
-    mapping = None
-    transforms = [CoverageMetrics()]
-    if job.mapping:
-        record = None
-        if job.record_dir is not None:
-            record = Path(job.record_dir)
-        mapping = PanopticMapping(dict(job.mapping_options), completeness_every=int(job.completeness_every),
-                                  record_dir=record, mesh_every=int(job.mesh_every))
-        transforms.insert(0, mapping)
-    env = TransformedEnv(base, Compose(*transforms))
+    # the policies sample their own actions (masking them as they were trained): no ActionMask
+    env = build_env(job.config, num_envs=int(job.episodes), seed=job.env_seed,
+                    env={**job.policy.env, "scenes": job.scene, "max_steps": int(job.steps)},
+                    mapping={"enabled": bool(job.mapping), "completeness_every": int(job.completeness_every)},
+                    masked_actions=False, record_dir=None if job.record_dir is None else Path(job.record_dir),
+                    mesh_every=int(job.mesh_every))
+    base = env.base_env
+    mapping = find_transform(env, PanopticMapping)
     E, T = int(job.episodes), int(job.steps)
     n_act = len(base.actions)
     out = {"object_coverage": np.zeros((E, T), np.float32), "position_coverage": np.zeros((E, T), np.float32),
@@ -121,8 +120,8 @@ def run_job(job: Job, progress=None) -> dict:
                 out["object_coverage"][:, t] = td.get(keys.OBJECT_COVERAGE).reshape(E).numpy()
                 out["position_coverage"][:, t] = td.get(keys.POSITION_COVERAGE).reshape(E).numpy()
                 if mapping is not None:
-                    out["observed_voxels"][:, t] = td.get("observed_voxels").reshape(E, -1).numpy()
-                    out["completeness"][:, t] = td.get("completeness").reshape(E, -1).numpy()
+                    out["observed_voxels"][:, t] = td.get(keys.OBSERVED_VOXELS).reshape(E, -1).numpy()
+                    out["completeness"][:, t] = td.get(keys.COMPLETENESS).reshape(E, -1).numpy()
                 pending += E
                 if progress is not None and (pending >= 64 or t == T - 1):
                     progress(pending)

@@ -36,6 +36,7 @@ from imap.mapping.metrics import (
     sample_mesh_points,
 )
 from imap.mapping.freespace import FreeSpaceGrid
+from imap.mapping.quality_grid import QualityGrid, QualityMapConfig
 from imap.mapping.store import BlockStore
 from imap.mapping.submap import ChangeState, Submap, SubmapCollection, palette_color
 from imap.mapping.tracker import FrameData, IdTracker
@@ -60,6 +61,8 @@ __all__ = [
     "ObjectKind",
     "ObjectState",
     "PanopticMapper",
+    "QualityGrid",
+    "QualityMapConfig",
     "Submap",
     "SubmapCollection",
     "TsdfIntegrator",

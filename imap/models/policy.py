@@ -21,10 +21,7 @@ from torchrl.modules import MaskedCategorical, ProbabilisticActor
 from torch.distributions import Categorical
 
 from imap import keys
-
-HIDDEN = "hidden"
-LOGITS = "logits"
-VALUE = "state_value"
+from imap.keys import HIDDEN, LOGITS, STATE_VALUE
 
 
 class NatureCNN(nn.Module):
@@ -144,7 +141,7 @@ def make_policy(in_channels: int, image_hw: tuple[int, int], n_actions: int, mod
         trunk = TensorDictModule(cnn, in_keys=[obs_key], out_keys=[HIDDEN])
     actor_head = TensorDictModule(_head(cfg["hidden"], cfg["head_hidden"], n_actions), in_keys=[HIDDEN],
                                   out_keys=[LOGITS])
-    value_head = TensorDictModule(_head(cfg["hidden"], cfg["head_hidden"], 1), in_keys=[HIDDEN], out_keys=[VALUE])
+    value_head = TensorDictModule(_head(cfg["hidden"], cfg["head_hidden"], 1), in_keys=[HIDDEN], out_keys=[STATE_VALUE])
     if cfg["masked_actions"]:
         dist_keys, dist_cls = {"logits": LOGITS, "mask": keys.ACTION_MASK}, MaskedCategorical
     else:

@@ -3,29 +3,32 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Sequence
+from typing import Any, Mapping, Sequence
 
 import torch
-from torchrl.envs import Transform, TransformedEnv
+from torchrl.envs import Transform
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from imap.envs import KitchenEnv
-from imap.transforms import PanopticMapping, make_transforms
+from imap.factory import build_env, find_transform
+from imap.transforms import PanopticMapping
 
 
 def record_episode(checkpoint: str | Path | None, scene: str, out_dir: str | Path, seed: int = 0,
-                   steps: int | None = None, mesh_every: int = 10, transforms: Sequence[Transform] = ()) -> Path:
+                   steps: int | None = None, mesh_every: int = 10, transforms: Sequence[Transform] = (),
+                   config: Mapping[str, Any] | None = None) -> Path:
     """Run one episode on ``scene`` with the checkpoint's policy (``None``: uniformly random
     actions), mapping every frame, and write ``<out_dir>/env0_ep0000.rrd``; returns its path.
 
-    ``transforms`` are appended after the standard chain (e.g. a
-    :class:`~imap.transforms.rosbag.RosbagRecorder` that exports the same episode)."""
+    The env is built by :func:`imap.factory.build_env` from the checkpoint's config (its env,
+    reward and mapping sections: the mapper's voxel sizes act from there); without a checkpoint,
+    from ``config`` (``None``: the defaults). ``transforms`` are appended after the standard chain
+    (e.g. a :class:`~imap.transforms.rosbag.RosbagRecorder` that exports the same episode).
+    """
     from omegaconf import OmegaConf
 
-    from imap.rl.envs import world_options
     from imap.rl.trainer import build_modules
 
-    modules, cfg = None, None
+    modules, cfg = None, config
     if checkpoint is not None:
         path = Path(checkpoint)
         if not path.is_file():
@@ -36,21 +39,14 @@ def record_episode(checkpoint: str | Path | None, scene: str, out_dir: str | Pat
         cfg = OmegaConf.create(ckpt["config"])
         modules = build_modules(cfg)
         modules.load_state_dict(ckpt["modules"])
-        env_cfg = world_options(cfg.env)
-        reward = OmegaConf.to_container(cfg.reward)
-        map_cfg = {k: v for k, v in OmegaConf.to_container(cfg.mapping).items()
-                   if k not in ("enabled", "completeness_every")}
-    else:
-        env_cfg, reward, map_cfg = {}, {"alpha": 1.0, "beta": 0.2}, {}
-    env_cfg["scenes"] = scene
-    if steps is not None:
-        env_cfg["max_steps"] = int(steps)
-    out_dir = Path(out_dir)
-    mapping = PanopticMapping(map_cfg, record_dir=out_dir, mesh_every=mesh_every)
-    base = KitchenEnv(env_cfg, num_envs=1, seed=seed)
-    env = TransformedEnv(base, make_transforms(reward, observation=False, mapping=mapping))
+    where = {"scenes": scene, **({} if steps is None else {"max_steps": int(steps)})}
+    # mapping every frame whatever the config says (completeness is not scored in a recording);
+    # a policy samples its own (masked) actions, and random actions span the whole action set
+    env = build_env(cfg, num_envs=1, seed=seed, env=where, mapping={"enabled": True, "completeness_every": 0},
+                    masked_actions=False, record_dir=Path(out_dir), mesh_every=mesh_every)
     for t in transforms:
         env.append_transform(t)
+    base, mapping = env.base_env, find_transform(env, PanopticMapping)
     try:
         with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
             env.rollout(base.cfg.max_steps, modules.policy if modules is not None else None, break_when_any_done=True)

@@ -1,8 +1,10 @@
 """PPO training of the interactive exploration policy (TorchRL ``ClipPPOLoss`` + ``GAE``).
 
-Data flow: env factories (:mod:`imap.rl.envs`) → TorchRL collector (in-process for one worker,
+Data flow: env factories (:func:`imap.factory.env_factory`, from the config's ``env``, ``reward``,
+``mapping`` and ``model`` sections) → TorchRL collector (in-process for one worker,
 ``MultiSyncCollector`` over worker processes otherwise; the policy runs batched in each worker) →
-GAE → ``ClipPPOLoss`` minibatch epochs → checkpoint / metrics / evaluation.
+GAE → ``ClipPPOLoss`` minibatch epochs (:func:`imap.rl.ppo.ppo_update`) → checkpoint / metrics /
+evaluation (its env from :func:`imap.factory.build_env` too).
 
 With ``model.masked_actions`` and ``loss.mask_correction: vtrace`` the actions are still sampled
 from the masked policy, but the loss trains the unmasked policy: V-trace targets and advantages
@@ -37,8 +39,10 @@ from tqdm import tqdm
 
 from imap import keys
 from imap.config import ConfigError, to_container
-from imap.models.policy import HIDDEN, LOGITS, VALUE as VALUE_KEY, PolicyModules, make_policy
-from imap.rl.envs import build_env, env_factory, world_options
+from imap.factory import TRAINING_EXCLUDE, build_env, env_factory, world_options
+from imap.keys import HIDDEN, LOGITS, STATE_VALUE as VALUE_KEY
+from imap.models.policy import PolicyModules, make_policy
+from imap.rl.ppo import ppo_update
 from imap.rl.vtrace import feasible_mass, log_importance_ratio, vtrace_targets
 
 METRIC_FIELDS = ["frames", "batch", "time_s", "fps", "collect_fps", "update_fps", "loss_objective", "loss_critic",
@@ -162,7 +166,6 @@ class Trainer:
     # ------------------------------------------------------------------ collection
     def make_collector(self, total_frames: int):
         cfg, t = self.cfg, self.cfg.train
-        env_cfg, reward_cfg = to_container(cfg.env), to_container(cfg.reward)
         n_envs, n_workers = int(cfg.env.num_envs), max(1, int(cfg.env.num_workers))
         if n_envs % n_workers:
             raise ValueError(f"env.num_envs ({n_envs}) must be a multiple of env.num_workers ({n_workers})")
@@ -170,20 +173,17 @@ class Trainer:
         frames_per_batch = n_envs * int(t.steps_per_env)
         # a fresh seed per (run seed, batch): resumed runs do not replay the episodes already seen
         base_seed = int(cfg.seed) * 100_003 + self.batches * 1_009
-        masked = bool(cfg.model.masked_actions)
-        map_cfg = to_container(cfg.mapping)
         # each worker, and each kitchen in it, cycles through its own share of the scenes, so that
         # scene caches hold them all (a rebuild costs ~0.2 s); together they cover every scene
         from imap.sim.scenes import resolve_scenes
 
-        names = resolve_scenes(env_cfg["scenes"])
+        names = resolve_scenes(to_container(cfg.env)["scenes"])
         shares = [names[w::n_workers] if len(names) >= n_envs else names for w in range(n_workers)]
+        factories = [env_factory(cfg, num_envs=per, seed=base_seed + 7919 * i, env={"scenes": shares[i]},
+                                 exclude=TRAINING_EXCLUDE, partition_scenes=True) for i in range(n_workers)]
         if n_workers == 1:
-            return Collector(env_factory(env_cfg, reward_cfg, per, base_seed, masked, map_cfg, True, scenes=shares[0]),
-                             self.modules.collect_policy,
+            return Collector(factories[0], self.modules.collect_policy,
                              frames_per_batch=frames_per_batch, total_frames=total_frames)
-        factories = [env_factory(env_cfg, reward_cfg, per, base_seed + 7919 * i, masked, map_cfg, True,
-                                 scenes=shares[i]) for i in range(n_workers)]
         threads = torch.get_num_threads()
         # atomic: workers copy the weights on update_policy_weights_(), never read them mid-step
         collector = MultiSyncCollector(factories, self.modules.collect_policy, frames_per_batch=frames_per_batch,
@@ -235,8 +235,8 @@ class Trainer:
         else:
             adv, target = generalized_advantage_estimate(gamma, lmbda, v, v_next, nxt.get(keys.REWARD), done,
                                                          terminated, time_dim=-2)
-        batch.set("advantage", adv)
-        batch.set("value_target", target)
+        batch.set(keys.ADVANTAGE, adv)
+        batch.set(keys.VALUE_TARGET, target)
         batch.set(VALUE_KEY, v)
 
     def update(self, batch: TensorDict) -> dict:
@@ -246,27 +246,14 @@ class Trainer:
         batch = batch.reshape(-1, T)
         self.advantages(batch)
         data = batch.reshape(-1)
-        n, mb = data.shape[0], int(t.minibatch)
-        logs: dict[str, list[float]] = {}
+        logs: dict[str, float] = {}
         if LOGITS in data.keys() and keys.ACTION_MASK in data.keys():
             # how much of the unmasked policy lies on feasible actions (with masking: ρ before truncation)
-            logs["feasible_mass"] = [float(feasible_mass(data.get(LOGITS), data.get(keys.ACTION_MASK)).mean())]
+            logs["feasible_mass"] = float(feasible_mass(data.get(LOGITS), data.get(keys.ACTION_MASK)).mean())
         gen = torch.Generator().manual_seed(int(self.cfg.seed) * 31 + self.batches)
-        for _ in range(int(t.epochs)):
-            perm = torch.randperm(n, generator=gen)
-            for start in range(0, n - mb + 1, mb):
-                sub = data[perm[start : start + mb]]
-                out = self.loss(sub)
-                loss = out["loss_objective"] + out["loss_critic"] + out["loss_entropy"]
-                self.optim.zero_grad(set_to_none=True)
-                loss.backward()
-                torch.nn.utils.clip_grad_norm_(self.modules.parameters(), float(t.max_grad_norm))
-                self.optim.step()
-                for k in ("loss_objective", "loss_critic", "loss_entropy", "entropy", "kl_approx", "clip_fraction",
-                          "explained_variance"):
-                    if k in out.keys():
-                        logs.setdefault(k, []).append(float(out[k].detach().mean()))
-        return {k: float(np.mean(v)) for k, v in logs.items()}
+        logs.update(ppo_update(self.loss, self.optim, self.modules.parameters(), data, epochs=int(t.epochs),
+                               minibatch=int(t.minibatch), max_grad_norm=float(t.max_grad_norm), generator=gen))
+        return logs
 
     @staticmethod
     def episode_stats(batch: TensorDict) -> dict:
@@ -275,7 +262,7 @@ class Trainer:
             return {"episodes": 0}
         nxt = batch.get("next")
         return {"episodes": int(done.sum()),
-                "episode_return": float(nxt.get("episode_reward")[done].mean()),
+                "episode_return": float(nxt.get(keys.EPISODE_REWARD)[done].mean()),
                 "object_coverage": float(nxt.get(keys.OBJECT_COVERAGE)[done].mean()),
                 "position_coverage": float(nxt.get(keys.POSITION_COVERAGE)[done].mean())}
 
@@ -285,15 +272,14 @@ class Trainer:
         seed every time, so evaluations differ only through the policy. Actions are sampled (the
         argmax of an untrained or entropic discrete policy repeats one action forever)."""
         cfg, t = self.cfg, self.cfg.train
-        env = build_env(to_container(cfg.env), to_container(cfg.reward), int(t.eval_episodes), seed=12345,
-                        masked_actions=bool(cfg.model.masked_actions), mapping_cfg=to_container(cfg.mapping),
-                        scenes=t.eval_scenes)
+        env = build_env(cfg, num_envs=int(t.eval_episodes), seed=12345, env={"scenes": t.eval_scenes},
+                        exclude=TRAINING_EXCLUDE)
         try:
             with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM), torch.random.fork_rng():
                 torch.manual_seed(2024)
                 td = env.rollout(int(cfg.env.max_steps), self.modules.policy, break_when_any_done=True)
             last = td[..., -1].get("next")
-            return {"eval_return": float(last.get("episode_reward").mean()),
+            return {"eval_return": float(last.get(keys.EPISODE_REWARD).mean()),
                     "eval_object_coverage": float(last.get(keys.OBJECT_COVERAGE).mean()),
                     "eval_position_coverage": float(last.get(keys.POSITION_COVERAGE).mean())}
         finally:

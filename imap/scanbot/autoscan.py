@@ -3,10 +3,11 @@
 Each env runs a small state machine, one low-level action per :meth:`AutoscanPolicy.act` call:
 
 * ``GLOBAL`` — pick a region-of-interest (ROI) goal cell on the env's 2-D quality map
-  (:class:`~imap.transforms.quality_map.QualityGrid`, filled from every observation's depth, ``K``,
+  (:class:`~imap.mapping.quality_grid.QualityGrid`, filled from every observation's depth, ``K``,
   ``T_world_cam`` and instance image). By default a frontier heuristic (:func:`roi_utility`,
-  :meth:`AutoscanPolicy._choose_roi`); with ``global_checkpoint`` the PPO-trained global policy of
-  :mod:`imap.scanbot.global_env` picks one of 8 x 8 ROI blocks of the egocentric crop.
+  :meth:`AutoscanPolicy._choose_roi`); with ``global_checkpoint`` the global policy trained with PPO
+  on the macro env :mod:`imap.scanbot.global_env` picks one of 8 x 8 ROI blocks of the egocentric
+  crop (:mod:`imap.scanbot.learned_roi`).
 * ``NAVIGATE`` — D* Lite (:class:`~imap.planning.dstar_lite.DStarLite`, 4-connected) from the agent's
   nav-grid cell to the goal on the known floor plan (``grid.reachable``), replanned with
   ``update_cells`` when a move fails; the camera is pitched 30 degrees down so it scans the counters
@@ -37,9 +38,10 @@ import numpy as np
 import torch
 
 from imap import keys
-from imap.eval.policies import HEADINGS, NAV_CELL, GridWalkingPolicy
+from imap.mapping.quality_grid import QualityGrid, QualityMapConfig, quality_score, semantic_lut, view_bin
 from imap.planning.dstar_lite import DStarLite, bfs_distances
-from imap.transforms.quality_map import QualityGrid, QualityMapConfig, quality_score, semantic_lut, view_bin
+from imap.policy_base import HEADINGS, NAV_CELL, GridWalkingPolicy
+from imap.scanbot.learned_roi import choose_roi_learned, load_global_policy
 
 GLOBAL, NAVIGATE, LOCAL = "global", "navigate", "local"
 
@@ -306,8 +308,6 @@ class AutoscanPolicy(GridWalkingPolicy):
         self.rng = np.random.default_rng(int(seed))
         self.global_net = None
         if global_checkpoint is not None:
-            from imap.scanbot.global_env import load_global_policy
-
             self.global_net = load_global_policy(global_checkpoint)
         self.state: list[_EnvState] = []
         self._rays: dict = {}
@@ -439,8 +439,6 @@ class AutoscanPolicy(GridWalkingPolicy):
             self._go(st, cell, goal, None, None, after="roi")
             return True
         if self.global_net is not None:
-            from imap.scanbot.global_env import choose_roi_learned
-
             goal = choose_roi_learned(self, world, st)
         kind = "learned" if goal is not None else "frontier"
         if goal is None:

@@ -14,6 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+NAV_CELL = 0.25  # the navigation grid's cell (m): scripted walkers step cell by cell with move_step = NAV_CELL
+
 
 @dataclass(frozen=True)
 class Footprint:
@@ -50,7 +52,7 @@ class NavGrid:
         True
     """
 
-    def __init__(self, size: tuple[float, float], footprints: list[Footprint], cell: float = 0.25,
+    def __init__(self, size: tuple[float, float], footprints: list[Footprint], cell: float = NAV_CELL,
                  agent_radius: float = 0.2):
         self.size = (float(size[0]), float(size[1]))
         self.footprints = list(footprints)

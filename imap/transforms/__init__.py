@@ -9,10 +9,12 @@ from typing import Any, Mapping
 
 from torchrl.envs.transforms import ActionMask, Compose, ExcludeTransform, InitTracker, RewardSum, StepCounter
 
+from imap import keys
 from imap.transforms.mapping import PanopticMapping
 from imap.transforms.metrics import CoverageMetrics
 from imap.transforms.observation import AffordanceObservation
-from imap.transforms.quality_map import QualityMap, QualityMapConfig
+from imap.mapping.quality_grid import QualityMapConfig
+from imap.transforms.quality_map import QualityMap
 from imap.transforms.reward import InteractionNavigationReward
 
 __all__ = ["AffordanceObservation", "CoverageMetrics", "InteractionNavigationReward", "PanopticMapping",
@@ -72,7 +74,8 @@ def make_transforms(cfg_reward: Mapping[str, Any] | None = None, size: int | tup
         transforms.append(AffordanceObservation(size=size))
     if mapping is not None:
         transforms.append(mapping)
-    transforms += [InteractionNavigationReward(**reward), CoverageMetrics(), RewardSum()]
+    transforms += [InteractionNavigationReward(**reward), CoverageMetrics(),
+                   RewardSum(in_keys=[keys.REWARD], out_keys=[keys.EPISODE_REWARD])]
     if exclude:
         transforms.append(ExcludeTransform(*exclude))
     if masked_actions:

@@ -36,13 +36,9 @@ from torchrl.data import Composite, Unbounded
 from torchrl.envs.transforms import Transform
 
 from imap import keys
+from imap.keys import COMPLETENESS, MAP_OBSERVED_VOXELS, OBSERVED_VOXELS, VOXEL_GAIN
 from imap.mapping import Frame, MappingConfig, ObjectState, PanopticMapper
 from imap.mapping.metrics import evaluate_object
-
-OBSERVED_VOXELS = "observed_voxels"
-COMPLETENESS = "completeness"
-MAP_OBSERVED_VOXELS = "map_observed_voxels"
-VOXEL_GAIN = "voxel_gain"
 
 _KIND = {"object": "object", "part": "part", "fixture": "background", "structure": "background"}
 

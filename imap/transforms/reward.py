@@ -44,7 +44,7 @@ class InteractionNavigationReward(StepTransform):
     """
 
     def __init__(self, alpha: float = 1.0, beta: float = 0.2, voxel_gain: float = 0.0,
-                 voxel_key: NestedKey = "voxel_gain"):
+                 voxel_key: NestedKey = keys.VOXEL_GAIN):
         self.alpha = _finite("alpha", alpha)
         self.beta = _finite("beta", beta)
         self.voxel_gain = _finite("voxel_gain", voxel_gain)

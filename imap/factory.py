@@ -1,0 +1,171 @@
+"""The one way from config sections to a running env: a :class:`~imap.envs.KitchenEnv` and imap's
+transforms, for every entry point.
+
+Training workers and ``Trainer.evaluate`` (:mod:`imap.rl.trainer`), ``imap-eval`` jobs
+(:mod:`imap.eval.runner`), ``imap-replay`` recordings (:mod:`imap.rl.record`), ``imap-train --rollout``
+(:mod:`imap.cli.rollout`) and the ScanBot macro env (:mod:`imap.scanbot.global_env`) all call
+:func:`build_env` with the sections of a config, so a value set in YAML reaches the same place
+whatever the entry point:
+
+==========================  =====================================================================
+config section              where it acts
+==========================  =====================================================================
+``env`` (but ``num_envs``,  :class:`~imap.sim.world.WorldConfig` of every kitchen (checked by
+``num_workers``)            :func:`~imap.envs.kitchen_env.world_config`)
+``reward``                  :class:`~imap.transforms.InteractionNavigationReward`, the only place a
+                            reward is weighted
+``mapping.enabled``,        whether :class:`~imap.transforms.PanopticMapping` runs (also when
+``mapping.completeness_``   ``reward.voxel_gain > 0``) and how often it scores completeness
+``every``
+``mapping.mapper``          :class:`~imap.mapping.MappingConfig` of every env's mapper (voxel sizes,
+                            frame, ...)
+``model.masked_actions``    ``ActionMask`` on the outermost env (random actions respect the mask)
+==========================  =====================================================================
+
+What depends on the entry point rather than the config (how many envs, their seed, where episodes
+run and for how long, recordings, keys to drop) is an argument of :func:`build_env`.
+
+A missing section or key takes the default of the class it configures (``conf/base.yaml`` restates
+those defaults as the config schema; ``tests/test_factory.py`` checks that the two agree).
+
+Layering: this module imports :mod:`imap.envs` and :mod:`imap.transforms`, so it sits above both
+and below :mod:`imap.rl`, :mod:`imap.scanbot` and :mod:`imap.eval` (docs/architecture.md).
+"""
+
+from __future__ import annotations
+
+from functools import partial
+from pathlib import Path
+from typing import Any, Mapping
+
+from torchrl.envs import TransformedEnv
+
+from imap import keys
+from imap.envs import KitchenEnv
+from imap.transforms import PanopticMapping, make_transforms
+
+#: Large arrays that no training step reads (the policy sees ``rgb`` and ``affordance``): dropped
+#: before they reach the collector.
+TRAINING_EXCLUDE = (keys.DEPTH, keys.INSTANCE, keys.T_WORLD_OBJ, keys.K, keys.T_WORLD_CAM)
+_LAYOUT_KEYS = ("num_envs", "num_workers")  # how envs are spread over processes, not how one behaves
+MAPPING_OPTIONS = ("enabled", "completeness_every", "mapper")
+
+
+def _plain(section) -> dict:
+    """A plain, resolved dict of a config section (OmegaConf or mapping); ``None`` -> ``{}``."""
+    from omegaconf import Container, OmegaConf
+
+    if section is None:
+        return {}
+    if isinstance(section, Container):
+        section = OmegaConf.to_container(section, resolve=True)
+    if not isinstance(section, Mapping):
+        raise ValueError(f"a config section must be a mapping, got {section!r}")
+    return {k: (OmegaConf.to_container(v, resolve=True) if isinstance(v, Container) else
+                _plain(v) if isinstance(v, Mapping) else v) for k, v in section.items()}
+
+
+def world_options(env_section) -> dict:
+    """The ``env`` config section as :class:`~imap.sim.world.WorldConfig` options (without
+    ``num_envs`` / ``num_workers``, which say how envs are spread over processes)."""
+    return {k: v for k, v in _plain(env_section).items() if k not in _LAYOUT_KEYS}
+
+
+def mapping_options(mapping_section) -> dict:
+    """The ``mapping`` section, checked: ``{"enabled", "completeness_every", "mapper": {...}}``.
+
+    Configs saved before the mapper's options moved to ``mapping.mapper`` (run directories and
+    checkpoints, e.g. the shipped ones) hold them beside ``enabled``; they are read as the mapper's.
+
+    Raises:
+        ValueError: for an unknown key.
+    """
+    import dataclasses
+
+    from imap.mapping import MappingConfig
+
+    m = _plain(mapping_section)
+    mapper_fields = {f.name for f in dataclasses.fields(MappingConfig)}
+    legacy = {k: v for k, v in m.items() if k in mapper_fields}
+    bad = set(m) - set(MAPPING_OPTIONS) - set(legacy)
+    if bad:
+        raise ValueError(f"unknown mapping option(s) {sorted(bad)}; valid: {', '.join(MAPPING_OPTIONS)} "
+                         f"(the mapper's own options go under mapping.mapper)")
+    mapper = {**legacy, **_plain(m.get("mapper"))}
+    return {"enabled": bool(m.get("enabled", False)), "completeness_every": m.get("completeness_every", 0),
+            "mapper": mapper}
+
+
+def sections(cfg: Mapping[str, Any] | None) -> dict:
+    """The parts of a config an env is built from, checked and as plain (picklable) dicts:
+    ``{"env", "reward", "mapping", "model": {"masked_actions"}}``. ``cfg`` is a whole config
+    (``imap-train``'s, a checkpoint's) or any part of it; a missing section takes its defaults."""
+    cfg = _plain(cfg)
+    return {"env": world_options(cfg.get("env")), "reward": _plain(cfg.get("reward")),
+            "mapping": mapping_options(cfg.get("mapping")),
+            "model": {"masked_actions": bool(_plain(cfg.get("model")).get("masked_actions", False))}}
+
+
+def build_env(cfg: Mapping[str, Any] | None = None, *, num_envs: int, seed: int, env: Mapping[str, Any] | None = None,
+              mapping: Mapping[str, Any] | None = None, masked_actions: bool | None = None,
+              exclude: tuple[str, ...] = (), record_dir: str | Path | None = None, mesh_every: int = 10,
+              partition_scenes: bool = False) -> TransformedEnv:
+    """A KitchenEnv with imap's transforms, from the config ``cfg`` (see the module docstring).
+
+    The chain (:func:`imap.transforms.make_transforms`, without the observation image: the policy
+    builds it from ``rgb`` and ``affordance``): ``InitTracker``, ``PanopticMapping`` (when mapping
+    runs), ``InteractionNavigationReward`` (the ``reward`` section), ``CoverageMetrics``,
+    ``RewardSum``, ``ExcludeTransform(*exclude)``, ``ActionMask`` (``masked_actions``).
+
+    Args:
+        cfg: a whole config or any part of it (``env``, ``reward``, ``mapping``, ``model`` sections).
+        num_envs: kitchens in the env (its batch size).
+        seed: seed of the env's episode seeds.
+        env: env options of this entry point that replace the config's (``scenes``, ``max_steps``).
+        mapping: mapping-transform options of this entry point that replace the config's
+            (``enabled``, ``completeness_every``); the mapper's own options come from the config only.
+        masked_actions: add ``ActionMask`` (``None``: the config's ``model.masked_actions``). Leave it
+            off where a policy picks its own actions: it fails on an infeasible one.
+        exclude: keys to drop at the end of the chain (e.g. :data:`TRAINING_EXCLUDE`).
+        record_dir: write every episode's map there as a Rerun recording (mapping only).
+        mesh_every: steps between the meshes of a recording.
+        partition_scenes: give each kitchen its own share of the scenes (:class:`~imap.envs.KitchenEnv`).
+
+    Raises:
+        ValueError: for an unknown or invalid option in any section, before any scene is built.
+
+    Examples:
+        >>> env = build_env({"env": {"scenes": "tiny_kitchen"}, "reward": {"alpha": 0.5}},  # doctest: +SKIP
+        ...                 num_envs=2, seed=0)
+        >>> env.rollout(3)["next", "reward"].shape                                        # doctest: +SKIP
+        torch.Size([2, 3, 1])
+    """
+    s = sections(cfg)
+    entry_mapping = _plain(mapping)
+    bad = set(entry_mapping) - {"enabled", "completeness_every"}
+    if bad:
+        raise ValueError(f"build_env(mapping=...) takes enabled and completeness_every, got {sorted(bad)}")
+    map_opts = {**s["mapping"], **entry_mapping}
+    voxel_gain = s["reward"].get("voxel_gain", 0.0)
+    runs_mapping = bool(map_opts["enabled"]) or (isinstance(voxel_gain, (int, float)) and voxel_gain > 0)
+    masked = s["model"]["masked_actions"] if masked_actions is None else bool(masked_actions)
+    # the transforms first: they check the reward and mapper sections before any kitchen exists
+    panoptic = None
+    if runs_mapping:
+        panoptic = PanopticMapping(map_opts["mapper"], completeness_every=map_opts["completeness_every"],
+                                   record_dir=record_dir, mesh_every=mesh_every)
+    chain = make_transforms(s["reward"], observation=False, mapping=panoptic, masked_actions=masked,
+                            exclude=tuple(exclude))
+    base = KitchenEnv({**s["env"], **_plain(env)}, num_envs=num_envs, seed=seed, partition_scenes=partition_scenes)
+    return TransformedEnv(base, chain)
+
+
+def env_factory(cfg: Mapping[str, Any] | None = None, **kwargs) -> partial:
+    """``partial(build_env, sections(cfg), **kwargs)``: picklable, for collector worker processes
+    (SAPIEN objects cannot be pickled, so workers get factories, never envs)."""
+    return partial(build_env, sections(cfg), **kwargs)
+
+
+def find_transform(env: TransformedEnv, cls: type):
+    """The first transform of type ``cls`` in ``env``'s chain, or ``None``."""
+    return next((t for t in env.transform if isinstance(t, cls)), None)

@@ -1,0 +1,115 @@
+"""imap.factory: the one builder of env + transforms from config sections."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import torch
+
+from imap import keys
+from imap.config import load_config, to_container
+from imap.envs import KitchenEnv
+from imap.factory import TRAINING_EXCLUDE, build_env, env_factory, find_transform, mapping_options, sections
+from imap.mapping import MappingConfig
+from imap.sim.agent import CameraConfig
+from imap.sim.world import WorldConfig
+from imap.transforms import InteractionNavigationReward, PanopticMapping
+
+CONF = Path(__file__).resolve().parents[1] / "conf"
+
+
+def test_the_schema_restates_the_code_defaults():
+    """conf/base.yaml and the classes it configures agree, so a missing section means the same as base.yaml."""
+    base = to_container(load_config(CONF / "base.yaml"))
+    reward = InteractionNavigationReward()
+    assert base["reward"] == {"alpha": reward.alpha, "beta": reward.beta, "voxel_gain": reward.voxel_gain}
+    mapping = mapping_options(base["mapping"])
+    assert mapping["enabled"] is False and mapping["completeness_every"] == PanopticMapping().completeness_every
+    for k, v in mapping["mapper"].items():
+        assert getattr(MappingConfig(), k) == v, k
+    world = WorldConfig()
+    env = sections(base)["env"]
+    for k, v in env.items():
+        if k == "camera":
+            assert all(getattr(CameraConfig(), ck) == cv for ck, cv in v.items()), v
+        else:
+            assert getattr(world, k) == v, k
+    assert sections(base)["model"] == {"masked_actions": False}
+
+
+def test_sections_split_the_mapping_section_without_popping():
+    cfg = load_config(CONF / "interact_nav_voxel.yaml", ["mapping.mapper.object_voxel_size=0.03"])
+    s = sections(cfg)
+    assert s["mapping"] == {"enabled": True, "completeness_every": 0,
+                            "mapper": {"frame": "object", "object_voxel_size": 0.03, "background_voxel_size": 0.05,
+                                       "min_distance_world": 0.5}}
+    assert "num_envs" not in s["env"] and "num_workers" not in s["env"]
+    assert cfg.mapping.enabled is True and "mapper" in cfg.mapping  # the config itself is untouched
+    assert sections(s) == s  # a section dict reads back to itself (what env_factory pickles)
+
+
+def test_configs_saved_before_the_split_are_read():
+    """Run directories and checkpoints (the shipped ones too) hold the mapper's options flat."""
+    legacy = {"enabled": False, "frame": "world", "object_voxel_size": 0.03, "background_voxel_size": 0.05,
+              "min_distance_world": 0.5, "completeness_every": 5}
+    assert mapping_options(legacy) == {"enabled": False, "completeness_every": 5,
+                                       "mapper": {"frame": "world", "object_voxel_size": 0.03,
+                                                  "background_voxel_size": 0.05, "min_distance_world": 0.5}}
+    shipped = torch.load(Path(__file__).resolve().parents[1] / "imap" / "checkpoints" / "interact_nav_voxel.pt",
+                         weights_only=False, map_location="cpu")["config"]
+    s = sections(shipped)
+    assert s["mapping"]["enabled"] is True and s["mapping"]["mapper"]["object_voxel_size"] == 0.02
+
+
+@pytest.mark.parametrize("cfg, match", [
+    ({"reward": {"alpah": 1.0}}, "unknown reward option.*alpha"),
+    ({"reward": {"beta": "high"}}, "beta must be a finite number"),
+    ({"mapping": {"bogus": 1}}, "unknown mapping option.*mapping.mapper"),
+    ({"mapping": {"enabled": True, "mapper": {"object_voxel_siz": 0.02}}}, "unknown mapping option.*object_voxel_size"),
+    ({"mapping": {"enabled": True, "mapper": {"object_voxel_size": 5.0}}}, "object_voxel_size must be in"),
+    ({"env": {"scenes": "tiny_kitchen", "look_dge": 3}}, "unknown env option 'look_dge'"),
+])
+def test_bad_sections_fail_with_one_clear_line(cfg, match):
+    with pytest.raises(ValueError, match=match):
+        build_env(cfg, num_envs=1, seed=0)
+
+
+def test_the_env_has_no_reward_weights():
+    with pytest.raises(ValueError, match="unknown env option 'alpha'"):
+        KitchenEnv({"scenes": "tiny_kitchen"}, alpha=0.5)
+
+
+def test_build_env_weights_once_and_maps_with_the_configs_mapper():
+    cfg = {"env": {"scenes": "tiny_kitchen", "max_steps": 8}, "reward": {"alpha": 0.5, "beta": 0.25, "voxel_gain": 0.01},
+           "mapping": {"mapper": {"object_voxel_size": 0.03}}, "model": {"masked_actions": True}}
+    env = build_env(cfg, num_envs=2, seed=0, exclude=TRAINING_EXCLUDE)
+    try:
+        assert isinstance(env.base_env, KitchenEnv) and env.base_env.cfg.max_steps == 8
+        mapping = find_transform(env, PanopticMapping)
+        assert mapping is not None and mapping.map_config.object_voxel_size == 0.03  # voxel_gain > 0 maps
+        td = env.rollout(6)  # random actions that respect the mask (ActionMask from model.masked_actions)
+        nxt = td["next"]
+        torch.testing.assert_close(nxt[keys.REWARD], 0.5 * nxt[keys.NEW_INTERACTION] + 0.25 * nxt[keys.NEW_CELL]
+                                   + 0.01 * nxt[keys.VOXEL_GAIN])
+        assert nxt[keys.VOXEL_GAIN].sum() > 0
+        assert td[keys.ACTION_MASK].gather(-1, td[keys.ACTION].unsqueeze(-1)).all()
+        assert keys.DEPTH not in nxt.keys() and keys.EPISODE_REWARD in nxt.keys()
+    finally:
+        env.close()
+
+
+def test_entry_point_options_replace_the_configs_and_factories_pickle():
+    import pickle
+
+    cfg = {"env": {"scenes": "train", "max_steps": 400}, "mapping": {"enabled": True, "completeness_every": 3}}
+    factory = env_factory(cfg, num_envs=1, seed=4, env={"scenes": "tiny_kitchen", "max_steps": 5},
+                          mapping={"enabled": False})
+    env = pickle.loads(pickle.dumps(factory))()
+    try:
+        assert env.base_env.cfg.scenes == "tiny_kitchen" and env.base_env.cfg.max_steps == 5
+        assert find_transform(env, PanopticMapping) is None
+    finally:
+        env.close()
+    with pytest.raises(ValueError, match="enabled and completeness_every"):
+        build_env(cfg, num_envs=1, seed=0, mapping={"object_voxel_size": 0.03})
