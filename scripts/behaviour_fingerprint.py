@@ -6,10 +6,11 @@ no behaviour: run it on the code before and after, then compare the two files.
 
 Recorded (all on ``tiny_kitchen``, fixed seeds, a few dozen steps): the ``imap-eval`` job arrays of the
 random, frontier, autoscan and shipped ``interact_nav`` policies with mapping; the per-step rewards,
-reward components, voxel gains and image sums of a fixed mask-respecting rollout in the training env
-(``interact_nav_voxel``: mapping and the voxel term on; the frontier policy acts, so take and put occur); ``Trainer.evaluate``; the ``--rollout``
-image; an ``imap-replay`` recording's row counts; two ScanBot macro steps. The builder's API changed
-with issue 14, so the few calls that differ are chosen by what the code provides.
+reward components, voxel gains, action masks and image and affordance sums of a frontier-policy
+rollout (it takes, puts and opens) in the training env of ``interact_nav_voxel`` (mapping and the
+voxel term on) and of ``interact_nav_openclose``; ``Trainer.evaluate``; the ``--rollout`` image; an
+``imap-replay`` recording's row counts; two ScanBot macro steps. The builder's API changed with
+issue 14, so the few calls that differ are chosen by what the code provides.
 """
 
 from __future__ import annotations
@@ -57,8 +58,8 @@ def _training_env(cfg, num_envs: int, seed: int):
                          masked_actions=bool(cfg.model.masked_actions), mapping_cfg=to_container(cfg.mapping))
 
 
-def training_rollout(out: dict) -> None:
-    cfg = _cfg("interact_nav_voxel", "env.max_steps=40")
+def training_rollout(out: dict, config: str = "interact_nav_voxel", tag: str = "train") -> None:
+    cfg = _cfg(config, "env.max_steps=40")
     env = _training_env(cfg, 2, 7)
     from imap.eval.policies import FrontierPolicy
 
@@ -75,8 +76,11 @@ def training_rollout(out: dict) -> None:
             nxt = td["next"]
             for k in ("reward", "new_interaction", "new_cell", "voxel_gain", "episode_reward", "object_coverage",
                       "position_coverage"):
-                rows[k].append(nxt[k].reshape(-1).numpy().copy())
+                if k in nxt.keys():  # voxel_gain: with mapping only
+                    rows[k].append(nxt[k].reshape(-1).numpy().copy())
             rows["action_mask"].append(nxt["action_mask"].numpy().copy())
+            rows.setdefault("affordance_sum", []).append(nxt["affordance"].reshape(2, nxt["affordance"].shape[1], -1)
+                                                         .sum(-1).numpy())
             rows["rgb_sum"].append(nxt["rgb"].reshape(2, -1).sum(-1).numpy())
             rows["action"].append(act.numpy())
             from torchrl.envs.utils import step_mdp
@@ -85,7 +89,13 @@ def training_rollout(out: dict) -> None:
     finally:
         env.close()
     for k, v in rows.items():
-        out[f"train/{k}"] = np.stack(v)
+        if v:
+            out[f"{tag}/{k}"] = np.stack(v)
+
+
+def openclose_rollout(out: dict) -> None:
+    """The same with open / close (the frontier policy opens whatever it can)."""
+    training_rollout(out, "interact_nav_openclose", "openclose")
 
 
 def trainer_evaluate(out: dict) -> None:
@@ -147,7 +157,8 @@ def record(path: str) -> None:
     out: dict = {}
     # the recording first: a resting object's logged pose changes by ~1e-5 m with what the process
     # simulated before (PhysX settling), on the code before issue 14 as after, which changes its row count
-    for fn in (replay_record, eval_arrays, training_rollout, trainer_evaluate, cli_rollout, scanbot_macro):
+    for fn in (replay_record, eval_arrays, training_rollout, openclose_rollout, trainer_evaluate, cli_rollout,
+               scanbot_macro):
         fn(out)
         print(f"{fn.__name__}: done", flush=True)
     np.savez_compressed(path, **out)

@@ -65,8 +65,8 @@ def _aim_take(world) -> bool:
                 for pitch in range(-2, 5):
                     world.agent.x, world.agent.y = map(float, centers[idx])
                     world.agent.yaw_steps, world.agent.pitch_steps = yaw, pitch
-                    world._observe(True, 0.0, 0.0)
-                    if world._targets["take"] > 0:
+                    world.observe()
+                    if world.targets["take"] > 0:
                         return True
     return False
 
@@ -226,7 +226,7 @@ def test_reward_exact_in_env_with_a_take(envs, alpha, beta):
     assert env.reward_spec == base.reward_spec
     td = env.reset()
     assert _aim_take(base.worlds[0])  # the world's own state now makes "take" succeed
-    assert base.worlds[0]._observe(True, 0.0, 0.0)[keys.ACTION_MASK][base.actions.index("take")]
+    assert base.worlds[0].observe()[keys.ACTION_MASK][base.actions.index("take")]
     td[keys.ACTION] = torch.tensor([base.actions.index("take"), base.actions.index("rotate_left")])
     nxt = env.step(td)["next"]
     assert nxt[keys.NEW_INTERACTION][0].item() == 1.0

@@ -27,8 +27,8 @@ def _aim_at(world: KitchenWorld, target_id: int, mask_key: str = "take", pitches
             for p in pitches:
                 world.agent.x, world.agent.y = float(x), float(y)
                 world.agent.yaw_steps, world.agent.pitch_steps = yaw_steps, p
-                world._observe(True, 0.0, 0.0)
-                if world._targets[mask_key] == target_id:
+                world.observe()
+                if world.targets[mask_key] == target_id:
                     return True
     return False
 
@@ -63,7 +63,7 @@ def test_observation_contents(tiny_world):
     k = tiny_world.kitchen
     floor_id = k.info("room").id
     tiny_world.agent.pitch_steps = 4  # look 60 degrees down
-    obs = tiny_world._observe(True, 0.0, 0.0)
+    obs = tiny_world.observe()
     v, u = np.nonzero(obs["instance"][0] == floor_id)
     assert len(u) > 50
     z = obs["depth"][0, v, u]
@@ -123,7 +123,7 @@ def test_take_and_put_succeed_and_fail_where_they_should(tiny_world):
     visible = [o for o in k.objects if k.surfaces[k.support[o.index]].enclosed_by == ()]
     apple = next(o for o in visible if o.category in ("Apple", "Tomato", "Mug", "Bread"))
     assert _aim_at(tiny_world, apple.id)
-    obs = tiny_world._observe(True, 0.0, 0.0)
+    obs = tiny_world.observe()
     assert obs["action_mask"][A["take"]]
     obs = tiny_world.step(A["take"])
     assert obs["action_success"] and obs["held_object"] == apple.id and obs["new_interaction"] == 1.0
@@ -149,7 +149,7 @@ def test_take_and_put_succeed_and_fail_where_they_should(tiny_world):
             for yaw in range(12):
                 for pitch in range(1, 5):
                     tiny_world.agent.yaw_steps, tiny_world.agent.pitch_steps = yaw, pitch
-                    obs = tiny_world._observe(True, 0.0, 0.0)
+                    obs = tiny_world.observe()
                     if obs["action_mask"][A["put"]] and tiny_world.targets["put"][0] in table_surfaces:
                         return tiny_world.step(A["put"])
         return None
@@ -190,7 +190,7 @@ def test_affordance_channels_cover_the_whole_view_or_only_reach(train_world):
     for seed in range(20):
         w.reset(seed)
         k = w.kitchen
-        obs = w._observe(True, 0.0, 0.0)
+        obs = w.observe()
         far = (obs["depth"][0] * w.built.camera.ray_scale > w.cfg.reach) & k.pickupable[obs["instance"][0]]
         if far.sum() > 5:
             break
@@ -200,7 +200,7 @@ def test_affordance_channels_cover_the_whole_view_or_only_reach(train_world):
     assert (take == k.pickupable[obs["instance"][0]]).all() and take[far].all()
     w.cfg.affordance_in_reach = True
     try:
-        limited = w._observe(True, 0.0, 0.0)["affordance"]
+        limited = w.observe()["affordance"]
     finally:
         w.cfg.affordance_in_reach = False
     assert not limited[0].astype(bool)[far].any() and limited[0].sum() < take.sum()
@@ -226,7 +226,7 @@ def test_open_and_close_reveal_objects(tiny_world):
     part = int(k.part_of_object[drawer.id])
     assert not k.part_is_open(part)
     obs = tiny_world.step(A["close"])
-    assert not obs["action_success"] or tiny_world._targets["close"] == 0
+    assert not obs["action_success"] or tiny_world.targets["close"] == 0
     assert _aim_at(tiny_world, drawer.id, mask_key="open")
     # something inside the drawer moves with it
     k.support[0] = next(s.index for s in k.surfaces if s.owner == drawer.id)
@@ -253,7 +253,7 @@ def test_occlusion_shelf_hides_the_back_row_until_a_front_object_is_taken(shelf_
             for pitch in (-2, 0, 1, 2, 3, 4):
                 shelf_world.agent.x, shelf_world.agent.y = x, y
                 shelf_world.agent.yaw_steps, shelf_world.agent.pitch_steps = yaw, pitch
-                obs = shelf_world._observe(True, 0.0, 0.0)
+                obs = shelf_world.observe()
                 seen = set(np.unique(obs["instance"])) & hidden
                 assert not seen, f"hidden object visible from cell {(i, j)}, yaw {yaw}, pitch {pitch}"
     middle = occluders[1]
@@ -270,7 +270,7 @@ def test_occlusion_shelf_hides_the_back_row_until_a_front_object_is_taken(shelf_
             for pitch in (0, 1, 2):
                 shelf_world.agent.x, shelf_world.agent.y = x, y
                 shelf_world.agent.yaw_steps, shelf_world.agent.pitch_steps = yaw, pitch
-                seen |= set(np.unique(shelf_world._observe(True, 0.0, 0.0)["instance"])) & hidden
+                seen |= set(np.unique(shelf_world.observe()["instance"])) & hidden
     assert len(seen) >= 1
 
 
@@ -291,7 +291,7 @@ def test_scene_switching_uses_a_bounded_cache():
     for s in range(8):
         w.reset(s)
         names.add(w.kitchen.spec.name)
-        assert len(w._cache) <= 2
+        assert len(w.cached_scenes) <= 2
     assert len(names) >= 2
 
 
@@ -305,7 +305,7 @@ def test_ground_truth_tables(train_world):
         assert info.shape_ids and info.entity_ids
         assert info.mesh_vertices.shape[1] == 3 and info.mesh_triangles.max() < len(info.mesh_vertices)
     # segmentation ids map back to the right object
-    obs = train_world._observe(True, 0.0, 0.0)
+    obs = train_world.observe()
     ids = np.unique(obs["instance"])
     assert all(0 < i < k.num_ids for i in ids)
     # objects are on surfaces; some start inside closed cabinets, drawers or the fridge

@@ -237,9 +237,7 @@ class KitchenEnv(EnvBase):
 
     def close(self, *, raise_if_closed: bool = True) -> None:  # noqa: D102
         for w in getattr(self, "worlds", []):
-            for b in w._cache.values():
-                b.kitchen.close()
-            w._cache.clear()
+            w.close()
         self.worlds = []
         super().close(raise_if_closed=raise_if_closed)
 

@@ -1,11 +1,12 @@
-"""One kitchen episode at a time: the agent's actions, its observations, and the bookkeeping
-behind the rewards and metrics. Pure numpy on the outside; :mod:`imap.envs` wraps several of these
-into a batched TorchRL environment.
+"""One kitchen episode at a time: :class:`WorldConfig` (how the kitchens and the agent behave) and
+:class:`KitchenWorld`, which runs the episode and keeps its books (steps, visited cells, what was
+interacted with: the reward components and the metrics' counters). Pure numpy on the outside;
+:mod:`imap.envs` wraps several of these into a batched TorchRL environment.
 
-Interaction follows the original code: the target of ``take``/``put``/``open``/``close`` is the
-object under the centre cell of a 5x5 grid over the image — it covers more than a threshold of
-that cell or has more than the threshold of its own pixels inside it; the nearest to the centre
-wins — within ``reach`` metres.
+The world's jobs live beside it: :mod:`imap.sim.targets` (what ``take``/``put``/``open``/``close``
+would act on, the original's centre-cell rule), :mod:`imap.sim.actions` (what they do to the
+kitchen), :mod:`imap.sim.observation` (the pictures, affordance channels and action mask, by
+action name).
 """
 
 from __future__ import annotations
@@ -14,12 +15,13 @@ from collections import OrderedDict
 from dataclasses import dataclass, field
 
 import numpy as np
-import sapien
 
+from imap.sim.actions import Hand, open_close
 from imap.sim.agent import AgentCamera, AgentState, CameraConfig
 from imap.sim.kitchen import Kitchen
+from imap.sim.observation import action_mask, affordance_channels, observation, render
 from imap.sim.scenes import get_scene, resolve_scenes
-from imap.sim.spec import rot_z, translation
+from imap.sim.targets import CentreCell, plan_put
 
 NAV_ACTIONS = ("move_ahead", "rotate_left", "rotate_right", "look_up", "look_down")
 INTERACT_ACTIONS = ("take", "put")
@@ -146,7 +148,7 @@ class KitchenWorld:
 
     Examples:
         >>> w = KitchenWorld(WorldConfig(scenes="tiny_kitchen"))  # doctest: +SKIP
-        >>> obs = w.reset(np.random.default_rng(0))               # doctest: +SKIP
+        >>> obs = w.reset(0)                                      # doctest: +SKIP
         >>> obs = w.step(w.cfg.actions.index("move_ahead"))       # doctest: +SKIP
     """
 
@@ -158,18 +160,13 @@ class KitchenWorld:
         self.n_actions = len(self.actions)
         self._cache: OrderedDict[str, _Built] = OrderedDict()
         self.built: _Built | None = None
-        H, W = cfg.camera.height, cfg.camera.width
-        self._box = (slice(2 * H // 5, 3 * H // 5), slice(2 * W // 5, 3 * W // 5))
-        self._box_area = (H // 5) * (W // 5)
-        rr, cc = np.mgrid[self._box[0], self._box[1]]
-        self._box_rows = rr.astype(np.float64).ravel()
-        self._box_cols = cc.astype(np.float64).ravel()
-        self._box_center = ((H - 1) / 2.0, (W - 1) / 2.0)
+        self._cell = CentreCell(cfg.camera.height, cfg.camera.width)
         self._yaw_step = np.deg2rad(cfg.rotate_deg)
         self._pitch_step = np.deg2rad(cfg.look_deg)
         self._pitch_lo = int(round(cfg.pitch_min_deg / cfg.look_deg))
         self._pitch_hi = int(round(cfg.pitch_max_deg / cfg.look_deg))
         self.episode_seed: int | None = None
+        self.hand = Hand()
 
     # ------------------------------------------------------------------ scenes
     def _get(self, name: str) -> _Built:
@@ -188,10 +185,27 @@ class KitchenWorld:
         return self.built.kitchen
 
     @property
+    def held(self) -> int:
+        """Id of the carried object, 0 = nothing."""
+        return self.hand.held
+
+    @property
+    def cached_scenes(self) -> list[str]:
+        """Names of the built kitchens kept (at most ``scene_cache``), least recently used first."""
+        return list(self._cache)
+
+    @property
     def targets(self) -> dict:
         """What ``take``/``open``/``close`` would act on now (object ids, 0 = nothing) and where ``put``
         would place the held object (``(surface index, T_world_obj)`` or ``None``)."""
         return dict(self._targets)
+
+    def close(self) -> None:
+        """Release every built kitchen (SAPIEN scenes); the world cannot be used afterwards."""
+        for b in self._cache.values():
+            b.kitchen.close()
+        self._cache.clear()
+        self.built = None
 
     # ------------------------------------------------------------------ episode
     def reset(self, seed: int) -> dict:
@@ -207,9 +221,7 @@ class KitchenWorld:
         x, y = k.grid.cell_center(int(i), int(j))
         n_yaw = int(round(360.0 / self.cfg.rotate_deg))
         self.agent = AgentState(x, y, int(rng.integers(n_yaw)), int(round(self.cfg.start_pitch_deg / self.cfg.look_deg)))
-        self.held: int = 0  # object id, 0 = nothing
-        self._held_group: list[tuple[int, np.ndarray]] = []  # (object index, T_held_obj)
-        self._T_agent_held = np.eye(4)
+        self.hand = Hand()
         self.visited = np.zeros(k.grid.num_reachable, dtype=bool)
         self.visited[k.grid.cell_index[k.grid.cell_of(x, y)]] = True
         self.interacted = np.zeros(k.num_ids, dtype=bool)
@@ -220,17 +232,20 @@ class KitchenWorld:
         self.interactable = k.interactable_count + (len(k.parts) if self.cfg.open_close else 0)
         return self._observe(success=True, new_interaction=0.0, new_cell=0.0)
 
+    def observe(self) -> dict:
+        """The observation of the current state without acting (e.g. after placing the agent by hand)."""
+        return self._observe(success=True, new_interaction=0.0, new_cell=0.0)
+
     def step(self, action: int) -> dict:
         """Apply one action (an index into ``self.actions``) and observe. Failed actions are normal steps."""
         if not 0 <= int(action) < self.n_actions:
             raise ValueError(f"action must be an integer in [0, {self.n_actions - 1}] "
                              f"({', '.join(f'{i}={a}' for i, a in enumerate(self.actions))}), got {action}")
         name = self.actions[int(action)]
-        a = self.agent
+        a, cfg = self.agent, self.cfg
         new_interaction = 0.0
         if name == "move_ahead":
-            yaw = a.yaw_steps * self._yaw_step
-            nx, ny = a.x + self.cfg.move_step * np.cos(yaw), a.y + self.cfg.move_step * np.sin(yaw)
+            nx, ny = self._ahead()
             success = self.kitchen.grid.is_free(nx, ny)
             if success:
                 a.x, a.y = nx, ny
@@ -245,249 +260,79 @@ class KitchenWorld:
             success = a.pitch_steps < self._pitch_hi
             a.pitch_steps += int(success)
         elif name == "take":
-            success, new_interaction = self._take()
+            oid = self._targets["take"]
+            success = not self.held and oid > 0
+            if success:
+                self.hand.take(self.kitchen, oid, a, self._yaw_step, cfg.camera.eye_height)
+                new_interaction = float(not self.interacted[oid])  # the first take of this object
+                self.interacted[oid] = True
         elif name == "put":
-            success, new_interaction = self._put()
+            plan = self._targets["put"]
+            success = bool(self.held) and plan is not None
+            if success:
+                surface, T_world_obj = plan
+                self.hand.put(self.kitchen, surface, T_world_obj, cfg.settle_steps)
+                new_interaction = float(cfg.reward_puts and not self.put_onto[surface])  # first put onto it
+                self.put_onto[surface] = True
         else:  # open / close
-            success, new_interaction = self._open_close(name == "open")
+            opening = name == "open"
+            oid = self._targets[name]
+            success = oid > 0
+            if success:
+                open_close(self.kitchen, oid, opening, cfg.settle_steps)
+                self._open_parts = self.kitchen.open_parts()
+                self._surface_open = self.kitchen.surface_open(self._open_parts)
+                new_interaction = float(opening and not self.interacted[oid])  # the first opening of it
+                self.interacted[oid] |= opening
         self.steps += 1
         idx = self.kitchen.grid.cell_index[self.kitchen.grid.cell_of(a.x, a.y)]
         new_cell = 0.0 if self.visited[idx] else 1.0
         self.visited[idx] = True
         return self._observe(success, new_interaction, new_cell)
 
-    # ------------------------------------------------------------------ interactions
-    def _take(self) -> tuple[bool, float]:
-        oid = self._targets["take"]
-        if self.held or oid <= 0:
-            return False, 0.0
-        k = self.kitchen
-        oi = int(k.object_index[oid])
-        group = self._group_of(oi)
-        T_world_held = k.objects[oi].T_world_obj
-        self._held_group = [(g, np.linalg.inv(T_world_held) @ k.objects[g].T_world_obj) for g in group]
-        for g in group:
-            body = k.objects[g].entity.find_component_by_type(sapien.physx.PhysxRigidDynamicComponent)
-            body.set_kinematic(True)
-        k.support[oi] = -1
-        # keep the object's yaw relative to the agent; hold it in front of and below the camera
-        yaw_obj = np.arctan2(T_world_held[1, 0], T_world_held[0, 0])
-        rel = yaw_obj - self.agent.yaw_steps * self._yaw_step
-        m = k.spec.objects[oi]
-        self._T_agent_held = translation(0.5 + m.footprint_radius, 0.0, self.cfg.camera.eye_height - 0.3) @ rot_z(rel)
-        self.held = oid
-        k.moving_ids = [k.objects[g].id for g in group]
-        first = not self.interacted[oid]
-        self.interacted[oid] = True
-        self._update_held_pose()
-        return True, float(first)
-
-    def _group_of(self, oi: int) -> list[int]:
-        """The object and everything resting in/on it (recursively)."""
-        k = self.kitchen
-        group, frontier = [oi], [oi]
-        while frontier:
-            cur = frontier.pop()
-            for s in k.surfaces:
-                if s.on_object and s.owner == k.objects[cur].id:
-                    for child in np.flatnonzero(k.support == s.index):
-                        if int(child) not in group:
-                            group.append(int(child))
-                            frontier.append(int(child))
-        return group
-
-    def _update_held_pose(self) -> None:
-        if not self.held:
-            return
+    def _ahead(self) -> tuple[float, float]:
+        """Where ``move_ahead`` would put the agent."""
         a = self.agent
-        T_world_agent = translation(a.x, a.y, 0.0) @ rot_z(a.yaw_steps * self._yaw_step)
-        T_world_held = T_world_agent @ self._T_agent_held
-        for g, T_held_obj in self._held_group:
-            self.kitchen.objects[g].entity.set_pose(sapien.Pose(T_world_held @ T_held_obj))
-
-    def _put(self) -> tuple[bool, float]:
-        plan = self._targets["put"]
-        if not self.held or plan is None:
-            return False, 0.0
-        si, T_world_obj = plan
-        k = self.kitchen
-        oi = int(k.object_index[self.held])
-        T_new_held = T_world_obj
-        for g, T_held_obj in self._held_group:
-            ent = k.objects[g].entity
-            ent.set_pose(sapien.Pose(T_new_held @ T_held_obj))
-            body = ent.find_component_by_type(sapien.physx.PhysxRigidDynamicComponent)
-            body.set_kinematic(False)
-            body.set_linear_velocity([0.0, 0.0, 0.0])
-            body.set_angular_velocity([0.0, 0.0, 0.0])
-        k.support[oi] = si
-        self.held, self._held_group = 0, []
-        k.moving_ids = []
-        k.settle(self.cfg.settle_steps)
-        first = self.cfg.reward_puts and not self.put_onto[si]
-        self.put_onto[si] = True
-        return True, float(first)
-
-    def _open_close(self, opening: bool) -> tuple[bool, float]:
-        oid = self._targets["open" if opening else "close"]
-        if oid <= 0:
-            return False, 0.0
-        k = self.kitchen
-        part = int(k.part_of_object[oid])
-        p = k.parts[part]
-        k.set_part(part, p.open_q if opening else p.closed_q)
-        k.settle(min(10, self.cfg.settle_steps))
-        self._open_parts = k.open_parts()
-        self._surface_open = k.surface_open(self._open_parts)
-        first = opening and not self.interacted[oid]
-        self.interacted[oid] |= opening
-        return True, float(first)
+        yaw = a.yaw_steps * self._yaw_step
+        return a.x + self.cfg.move_step * np.cos(yaw), a.y + self.cfg.move_step * np.sin(yaw)
 
     # ------------------------------------------------------------------ observation
-    def _pick(self, ids: np.ndarray, allowed: np.ndarray, reach_ids: np.ndarray, threshold: float) -> int:
-        """The id under the centre cell (see module docstring), or 0."""
-        n = len(allowed)
-        box = ids[self._box].ravel()
-        box_counts = np.bincount(box, minlength=n)
-        cand = np.flatnonzero((box_counts > 0) & allowed)
-        cand = cand[cand > 0]
-        if len(cand) == 0:
-            return 0
-        total = np.bincount(ids.ravel(), minlength=n)
-        frac_box = box_counts[cand] / self._box_area
-        frac_own = box_counts[cand] / np.maximum(total[cand], 1)
-        in_reach = np.bincount(reach_ids[self._box].ravel(), minlength=n)[cand] > 0
-        ok = ((frac_box > threshold) | (frac_own > threshold)) & in_reach
-        cand = cand[ok]
-        if len(cand) == 0:
-            return 0
-        if len(cand) == 1:
-            return int(cand[0])
-        r = np.bincount(box, weights=self._box_rows, minlength=n)[cand] / box_counts[cand]
-        c = np.bincount(box, weights=self._box_cols, minlength=n)[cand] / box_counts[cand]
-        return int(cand[np.argmin((r - self._box_center[0]) ** 2 + (c - self._box_center[1]) ** 2)])
-
-    def _plan_put(self, surf_img: np.ndarray, reach_img: np.ndarray, depth: np.ndarray, T_world_cam) -> tuple | None:
-        """Where the held object would go: (surface index, T_world_obj) or None."""
-        k = self.kitchen
-        n = len(k.surfaces) + 1
-        allowed = np.zeros(n, dtype=bool)
-        allowed[1:] = self._surface_open
-        held = k.info(self.held)
-        oi = int(k.object_index[self.held])
-        model = k.spec.objects[oi]
-        group_ids = {k.objects[g].id for g, _ in self._held_group}
-        for s in k.surfaces:
-            if s.owner in group_ids:
-                allowed[s.index + 1] = False
-        sid = self._pick(surf_img, allowed, np.where(reach_img, surf_img, 0), self.cfg.put_threshold) - 1
-        if sid < 0:
-            return None
-        s = k.surfaces[sid]
-        yaw = np.arctan2(held.T_world_obj[1, 0], held.T_world_obj[0, 0])
-        if s.on_object:
-            recept = k.info(s.owner)
-            rm = k.spec.objects[recept.index]
-            if model.footprint_radius > 0.85 * rm.footprint_radius or np.any(k.support == s.index):
-                return None
-            # drop it 1 cm above the inner floor / plate top; it settles physically
-            p = s.T_world_surface @ np.array([0.0, 0.0, 0.01, 1.0])
-            return sid, translation(*p[:3]) @ rot_z(yaw)
-        if model.height > s.clearance or min(s.half_extent) < model.footprint_radius:
-            return None
-        # candidate spots: the surface's pixels in the centre cell, nearest to the centre first
-        box_s = surf_img[self._box].ravel() == sid + 1
-        rows, cols = self._box_rows[box_s], self._box_cols[box_s]
-        order = np.argsort((rows - self._box_center[0]) ** 2 + (cols - self._box_center[1]) ** 2)
-        order = order[:: max(1, len(order) // 12)][:12]
-        K = self.built.camera.K
-        z = depth[rows[order].astype(int), cols[order].astype(int)]
-        P_cam = np.stack([(cols[order] + 0.5 - K[0, 2]) / K[0, 0] * z, (rows[order] + 0.5 - K[1, 2]) / K[1, 1] * z, z,
-                          np.ones_like(z)])
-        T_surface_world = np.linalg.inv(s.T_world_surface)
-        P_s = T_surface_world @ T_world_cam @ P_cam
-        r = model.footprint_radius
-        others = [o for o in np.flatnonzero(k.support == s.index)]
-        other_xy = [(T_surface_world @ k.objects[o].T_world_obj)[:2, 3] for o in others]
-        other_r = [k.spec.objects[o].footprint_radius for o in others]
-        for u, v in P_s[:2].T:
-            u = float(np.clip(u, -s.half_extent[0] + r, s.half_extent[0] - r))
-            v = float(np.clip(v, -s.half_extent[1] + r, s.half_extent[1] - r))
-            if all(np.hypot(u - xy[0], v - xy[1]) >= r + ro + 0.01 for xy, ro in zip(other_xy, other_r)):
-                p = s.T_world_surface @ np.array([u, v, 0.003, 1.0])
-                return sid, translation(*p[:3]) @ rot_z(yaw)
-        return None
-
     def _observe(self, success: bool, new_interaction: float, new_cell: float) -> dict:
-        self._update_held_pose()
         b, k, a, cfg = self.built, self.kitchen, self.agent, self.cfg
-        T_world_cam = b.camera.set_pose(a.x, a.y, a.yaw_steps * self._yaw_step, a.pitch_steps * self._pitch_step)
-        k.scene.update_render()
-        cam = b.camera.camera
-        cam.take_picture()
-        color = cam.get_picture("Color")
-        position = cam.get_picture("Position")
-        seg = cam.get_picture("Segmentation")
-        shape_ids = seg[..., 0]
-        instance = k.shape_to_object[shape_ids]
-        depth = np.maximum(-position[..., 2], 0.0)
-        in_reach = depth * b.camera.ray_scale <= cfg.reach
+        self.hand.follow(k, a, self._yaw_step)
+        pic = render(b.camera, k, a.x, a.y, a.yaw_steps * self._yaw_step, a.pitch_steps * self._pitch_step)
+        instance, held = pic.instance, self.held
+        in_reach = pic.depth_m * b.camera.ray_scale <= cfg.reach
         reach_ids = np.where(in_reach, instance, 0)
-        not_held = instance != self.held if self.held else np.ones_like(in_reach)
+        not_held = instance != held if held else np.ones_like(in_reach)
         shown = in_reach if cfg.affordance_in_reach else True  # pixels the affordance channels may mark
-        H, W = cfg.camera.height, cfg.camera.width
-        aff = np.zeros((len(cfg.affordances), H, W), dtype=np.uint8)
+        channels: dict[str, np.ndarray] = {}
         targets = {"take": 0, "put": None, "open": 0, "close": 0}
         if cfg.interaction:
-            aff[0] = k.pickupable[instance] & shown & not_held
-            surf = k.shape_to_surface[shape_ids]
-            surf_open = np.concatenate([[False], self._surface_open])[surf + 1]
-            aff[1] = surf_open & shown & not_held
-            if not self.held:
-                allowed = k.pickupable.copy()
-                targets["take"] = self._pick(instance, allowed, reach_ids, cfg.take_threshold)
+            channels["take"] = k.pickupable[instance] & shown & not_held
+            surf = k.shape_to_surface[pic.shape_ids]
+            channels["put"] = np.concatenate([[False], self._surface_open])[surf + 1] & shown & not_held
+            if not held:
+                targets["take"] = self._cell.pick(instance, k.pickupable.copy(), reach_ids, cfg.take_threshold)
             else:
-                targets["put"] = self._plan_put(surf + 1, in_reach & not_held, depth, T_world_cam)
+                targets["put"] = plan_put(self._cell, k, held, self.hand.carried_ids, self._surface_open, surf + 1,
+                                          in_reach & not_held, pic.depth_m, b.camera.K, pic.T_world_cam,
+                                          cfg.put_threshold)
         if cfg.open_close:
-            c = 2 if cfg.interaction else 0
             op = self._open_parts[instance]
             openable = k.openable[instance] & shown
-            aff[c] = openable & ~op
-            aff[c + 1] = openable & op
-            targets["open"] = self._pick(instance, k.openable & ~self._open_parts, reach_ids, cfg.open_threshold)
-            targets["close"] = self._pick(instance, k.openable & self._open_parts, reach_ids, cfg.open_threshold)
+            channels["open"], channels["close"] = openable & ~op, openable & op
+            targets["open"] = self._cell.pick(instance, k.openable & ~self._open_parts, reach_ids, cfg.open_threshold)
+            targets["close"] = self._cell.pick(instance, k.openable & self._open_parts, reach_ids, cfg.open_threshold)
         self._targets = targets
-        yaw = a.yaw_steps * self._yaw_step
-        mask = np.ones(self.n_actions, dtype=bool)
-        mask[0] = k.grid.is_free(a.x + cfg.move_step * np.cos(yaw), a.y + cfg.move_step * np.sin(yaw))
-        mask[3] = a.pitch_steps > self._pitch_lo
-        mask[4] = a.pitch_steps < self._pitch_hi
-        if cfg.interaction:
-            mask[5] = (not self.held) and targets["take"] > 0
-            mask[6] = bool(self.held) and targets["put"] is not None
-        if cfg.open_close:
-            c = 7 if cfg.interaction else 5
-            mask[c] = targets["open"] > 0
-            mask[c + 1] = targets["close"] > 0
+        feasible = {"move_ahead": k.grid.is_free(*self._ahead()), "rotate_left": True, "rotate_right": True,
+                    "look_up": a.pitch_steps > self._pitch_lo, "look_down": a.pitch_steps < self._pitch_hi,
+                    "take": not held and targets["take"] > 0, "put": bool(held) and targets["put"] is not None,
+                    "open": targets["open"] > 0, "close": targets["close"] > 0}
         poses = np.tile(np.eye(4, dtype=np.float32), (cfg.max_ids, 1, 1))
         poses[: k.num_ids] = k.object_poses()
-        return {
-            # both shader packs clamp colours to [0, 1]
-            "rgb": (color[..., :3] * 255.0 + 0.5).astype(np.uint8).transpose(2, 0, 1),
-            "depth": depth[None].astype(np.float32, copy=False),
-            "instance": instance[None],
-            "affordance": aff,
-            "action_mask": mask,
-            "K": b.camera.K.astype(np.float32),
-            "T_world_cam": T_world_cam.astype(np.float32),
-            "T_world_obj": poses,
-            "held_object": self.held,
-            "action_success": bool(success),
-            "new_interaction": float(new_interaction),
-            "new_cell": float(new_cell),
-            "interacted_objects": int(self.interacted.sum()),
-            "visited_cells": int(self.visited.sum()),
-            "reachable_cells": k.grid.num_reachable,
-            "interactable_objects": int(self.interactable),
-            "truncated": self.steps >= cfg.max_steps,
-        }
+        return observation(
+            pic, b.camera.K, affordance_channels(cfg.affordances, channels, instance.shape),
+            action_mask(self.actions, feasible), poses, held=held, success=success, new_interaction=new_interaction,
+            new_cell=new_cell, interacted=int(self.interacted.sum()), visited=int(self.visited.sum()),
+            reachable=k.grid.num_reachable, interactable=self.interactable, truncated=self.steps >= cfg.max_steps)
