@@ -110,8 +110,12 @@ def test_voxels_protocol_writes_recordings_and_images(tmp_path):
     eval_main(["voxels", "--policies", "random", "frontier", "--scenes", "tiny_kitchen", "--episodes", "1",
                "--steps", "30", "--completeness-every", "10", "--out", str(out), "--no-progress"])
     summary = json.loads((out / "summary.json").read_text())
+    curves, objects = _rows(out / "voxels_curves.csv"), _rows(out / "voxels_objects.csv")
     for p in ("random", "frontier"):
-        assert summary["policies"][p]["observed_voxels_final"]["mean"] >= 0
+        # the headline number, the last point of the curve and the per-object table tell the same count
+        final = summary["policies"][p]["observed_voxels_final"]["mean"]
+        assert final == float([r for r in curves if r["policy"] == p][-1]["voxels_mean"])
+        assert final == sum(int(r["observed_voxels"]) for r in objects if r["policy"] == p)
         recs = summary["policies"][p]["recordings"]
         assert len(recs) == 1 and Path(recs[0]).stat().st_size > 10_000
     assert summary["policies"]["frontier"]["observed_voxels_final"]["mean"] > 0
@@ -121,7 +125,6 @@ def test_voxels_protocol_writes_recordings_and_images(tmp_path):
     rows = _rows(out / "voxels_curves.csv")
     vox = [float(r["voxels_mean"]) for r in rows if r["policy"] == "frontier"]
     assert len(vox) == 30 and all(b >= a for a, b in zip(vox, vox[1:]))  # observed voxels never decrease
-    objects = _rows(out / "voxels_objects.csv")
     assert objects and {"object", "category", "completeness", "interacted"} <= set(objects[0])
     for name in ("voxels.png", "voxels_by_category.png", "reconstructions.png"):
         _png_ok(out / name)

@@ -59,8 +59,9 @@ def test_specs_and_keys(env2):
 
 
 def test_reset_clears_the_map(env2):
-    td = env2.rollout(8)
-    assert td["next", MAP_OBSERVED_VOXELS][:, -1].sum() > 0 or True
+    td = env2.rollout(8, _look_around)  # looks at the counters: both maps hold object or part voxels
+    assert (td["next", MAP_OBSERVED_VOXELS][:, -1, 0] > 0).all()
+    assert env2.transform.mappers[0].frame_index > 1
     out = env2.reset()
     mapper = env2.transform.mappers[0]
     assert mapper.frame_index == 1  # only the reset frame is in the new map

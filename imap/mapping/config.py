@@ -189,17 +189,24 @@ class MappingConfig:
                 "(observed-voxel accounting reads the grid buffers as numpy views)"
             )
 
+    @staticmethod
+    def voxel_class(kind: str) -> str:
+        """``"background"`` for background submaps, ``"object"`` for objects and parts: the two voxel
+        classes (sizes, block resolutions and block stores) of the map. Every per-kind setting below
+        goes through this one rule."""
+        return "background" if kind == "background" else "object"
+
     def voxel_size(self, kind: str) -> float:
         """Voxel edge for a submap of ``kind`` (``"object"``, ``"part"`` or ``"background"``)."""
-        return self.background_voxel_size if kind == "background" else self.object_voxel_size
+        return self.background_voxel_size if self.voxel_class(kind) == "background" else self.object_voxel_size
 
     def resolution(self, kind: str) -> int:
         """Block resolution (voxels per block edge) for a submap of ``kind``."""
-        return self.background_block_resolution if kind == "background" else self.block_resolution
+        return self.background_block_resolution if self.voxel_class(kind) == "background" else self.block_resolution
 
     def block_count(self, kind: str) -> int:
         """Initial block capacity for a submap of ``kind``."""
-        return self.background_block_count if kind == "background" else self.object_block_count
+        return self.background_block_count if self.voxel_class(kind) == "background" else self.object_block_count
 
     def truncation_m(self, kind: str) -> float:
         """TSDF truncation distance in metres for a submap of ``kind``."""

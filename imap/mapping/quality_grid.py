@@ -235,6 +235,18 @@ class QualityGrid:
     def num_channels(self) -> int:
         return 2 + self.n_sem + 1 + self.cfg.n_bins
 
+    def channel(self, name: str) -> int:
+        """Index of channel ``name`` (one of ``cfg.channel_names``) in :attr:`values` and the maps."""
+        try:
+            return self.cfg.channel_names.index(name)
+        except ValueError:
+            raise KeyError(f"no quality map channel {name!r}; channels: {', '.join(self.cfg.channel_names)}") from None
+
+    @property
+    def quality_channels(self) -> slice:
+        """The ``n_bins`` view-quality channels (``quality_0`` ...), in bin order."""
+        return slice(self.channel("quality_0"), self.channel("quality_0") + self.cfg.n_bins)
+
     @property
     def cell(self) -> float:
         return self.cfg.cell

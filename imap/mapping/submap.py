@@ -257,7 +257,7 @@ class SubmapCollection:
 
     def store(self, kind: str, config: "MappingConfig") -> BlockStore:
         """The block store of ``kind``'s voxel class (objects and parts share one), created on demand."""
-        cls = "background" if kind == "background" else "object"
+        cls = config.voxel_class(kind)
         if cls not in self.stores:
             self.stores[cls] = BlockStore(
                 config.voxel_size(cls),

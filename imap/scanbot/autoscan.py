@@ -553,7 +553,7 @@ class AutoscanPolicy(GridWalkingPolicy):
         """The heading whose cone (+-45 degrees, up to look_range) holds the most unexplored map cells."""
         a = world.agent
         wx, wy = st.map_xy
-        explored = st.qgrid.values[:, 0].reshape(wx.shape) > 0
+        explored = st.qgrid.values[:, st.qgrid.channel("exploration")].reshape(wx.shape) > 0
         dx, dy = wx - a.x, wy - a.y
         sel = st.inside & ~explored & (dx ** 2 + dy ** 2 <= self.cfg.look_range ** 2)
         if not sel.any():
@@ -618,9 +618,9 @@ def roi_utility(policy: AutoscanPolicy, st: _EnvState) -> np.ndarray:
     cfg, g = policy.cfg, st.qgrid
     n = g.n
     vals = g.values.reshape(n, n, -1)
-    explored = vals[..., 0] > 0
-    qbest = vals[..., -g.cfg.n_bins:].max(-1)
-    lowq = (vals[..., 1] > 0) & (qbest < cfg.bin_quality) & st.inside
+    explored = vals[..., g.channel("exploration")] > 0
+    qbest = vals[..., g.quality_channels].max(-1)
+    lowq = (vals[..., g.channel("obstacle")] > 0) & (qbest < cfg.bin_quality) & st.inside
     per = cfg.w_unexplored * (st.inside & ~explored) + cfg.w_quality * lowq
     r = int(round(cfg.window / g.cell))
     win = box_sum(per, r)

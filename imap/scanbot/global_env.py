@@ -32,9 +32,10 @@ from imap.scanbot.learned_roi import quality_crop, roi_blocks
 
 def scan_progress(st) -> tuple[int, float]:
     """(explored map cells in the room, summed view quality of the room's cells)."""
-    n = st.qgrid.n
-    v = st.qgrid.values.reshape(n, n, -1)
-    return int(((v[..., 0] > 0) & st.inside).sum()), float(v[..., -st.qgrid.cfg.n_bins:][st.inside].sum())
+    g = st.qgrid
+    v = g.values.reshape(g.n, g.n, -1)
+    return (int(((v[..., g.channel("exploration")] > 0) & st.inside).sum()),
+            float(v[..., g.quality_channels][st.inside].sum()))
 
 
 class GlobalScanEnv(EnvBase):

@@ -123,7 +123,7 @@ class PanopticMapping(Transform):
 
     def _map(self, td: TensorDictBase, only: list[bool] | None = None) -> TensorDictBase:
         """Integrate each env's frame (only the envs flagged in ``only``, if given: the others keep
-        their last outputs, with no gain)."""
+        their last outputs, with no gain), then score and record it; write the outputs."""
         base = self._base()
         flat = td.reshape(-1) if td.batch_dims else td.unsqueeze(0)
         n = flat.shape[0]
@@ -143,41 +143,52 @@ class PanopticMapping(Transform):
             if only is not None and not only[i]:
                 observed[i], totals[i, 0] = self._last_observed[i], self._last_total[i]
                 continue
-            kitchen = base.kitchens[i]
-            objects = {info.id: ObjectState(T_obj[i, info.id], _KIND[info.kind]) for info in kitchen.infos[1:]}
+            kitchen = base.kitchens[i]  # the ground truth: each id's kind, pose and mesh
             frame = Frame(np.ascontiguousarray(rgb[i].transpose(1, 2, 0)), depth[i, 0], inst[i, 0], K[i], T_cam[i])
-            mapper = self._mappers[i]
-            result = mapper.integrate(frame, objects)
-            for oid, r in result["objects"].items():
-                if oid < max_ids:
-                    observed[i, oid] = r["observed_voxels"]
-            totals[i, 0] = result["observed_voxels"]
-            gains[i, 0] = result["new_voxels"]
-            self._last_observed[i], self._last_total[i] = observed[i].copy(), int(totals[i, 0])
-            self._steps[i] += 1
+            totals[i, 0], gains[i, 0] = self._integrate(i, kitchen, frame, T_obj[i], observed[i])
             if self.completeness_every and self._steps[i] % self.completeness_every == 0:
-                for info in kitchen.infos[1:]:
-                    if info.kind in ("object", "part") and mapper.observed_voxels(info.id) > 0:
-                        ev = evaluate_object(mapper, info.id, info.mesh_vertices, info.mesh_triangles,
-                                             T_obj[i, info.id], n_samples=1000)
-                        self._completeness[i][info.id] = ev["completeness"]
-            sink = self._sinks[i] if self.record_dir is not None else None
-            if sink is not None:
-                sink.log_step(self._steps[i], rgb[i], depth[i, 0], inst[i, 0], K[i], T_cam[i],
-                              held_object=int(held[i]), observed_voxels={k: v for k, v in enumerate(observed[i]) if v},
-                              T_world_obj=T_obj[i])
-                if self._steps[i] % self.mesh_every == 0:
-                    meshes = {}
-                    for oid, m in mapper.extract_meshes(in_world=False, kinds=("object", "part")).items():
-                        meshes[oid] = (np.asarray(m.vertices, np.float32), np.asarray(m.triangles, np.int32),
-                                       (np.asarray(m.vertex_colors) * 255).astype(np.uint8) if m.has_vertex_colors() else None)
-                    sink.log_meshes(self._steps[i], meshes, {oid: T_obj[i, oid] for oid in meshes})
+                self._score(i, kitchen, T_obj[i])
+            if self.record_dir is not None and self._sinks[i] is not None:
+                self._record(i, frame, rgb[i], int(held[i]), observed[i], T_obj[i])
         shape = td.batch_size
         td.set(OBSERVED_VOXELS, torch.from_numpy(observed).reshape(*shape, max_ids))
         td.set(COMPLETENESS, torch.from_numpy(np.stack([self._completeness[i] for i in range(n)])).reshape(*shape, max_ids))
         td.set(MAP_OBSERVED_VOXELS, torch.from_numpy(totals).reshape(*shape, 1))
         td.set(VOXEL_GAIN, torch.from_numpy(gains).reshape(*shape, 1))
         return td
+
+    def _integrate(self, i: int, kitchen, frame: Frame, T_world_obj: np.ndarray, observed: np.ndarray) -> tuple[int, float]:
+        """Fuse env ``i``'s frame; fills ``observed`` (per id) and returns (total observed, new voxels)."""
+        objects = {info.id: ObjectState(T_world_obj[info.id], _KIND[info.kind]) for info in kitchen.infos[1:]}
+        result = self._mappers[i].integrate(frame, objects)
+        for oid, r in result["objects"].items():
+            if oid < observed.shape[0]:
+                observed[oid] = r["observed_voxels"]
+        self._last_observed[i], self._last_total[i] = observed.copy(), int(result["observed_voxels"])
+        self._steps[i] += 1
+        return int(result["observed_voxels"]), float(result["new_voxels"])
+
+    def _score(self, i: int, kitchen, T_world_obj: np.ndarray) -> None:
+        """Completeness of every observed object and part of env ``i`` against its ground-truth mesh."""
+        mapper = self._mappers[i]
+        for info in kitchen.infos[1:]:
+            if info.kind in ("object", "part") and mapper.observed_voxels(info.id) > 0:
+                ev = evaluate_object(mapper, info.id, info.mesh_vertices, info.mesh_triangles, T_world_obj[info.id],
+                                     n_samples=1000)
+                self._completeness[i][info.id] = ev["completeness"]
+
+    def _record(self, i: int, frame: Frame, rgb: np.ndarray, held: int, observed: np.ndarray,
+                T_world_obj: np.ndarray) -> None:
+        """Log env ``i``'s step (and every ``mesh_every`` steps its object and part meshes) to its recording."""
+        sink, step = self._sinks[i], self._steps[i]
+        sink.log_step(step, rgb, frame.depth_m, frame.instance, frame.K, frame.T_world_cam, held_object=held,
+                      observed_voxels={k: v for k, v in enumerate(observed) if v}, T_world_obj=T_world_obj)
+        if step % self.mesh_every == 0:
+            meshes = {}
+            for oid, m in self._mappers[i].extract_meshes(in_world=False, kinds=("object", "part")).items():
+                meshes[oid] = (np.asarray(m.vertices, np.float32), np.asarray(m.triangles, np.int32),
+                               (np.asarray(m.vertex_colors) * 255).astype(np.uint8) if m.has_vertex_colors() else None)
+            sink.log_meshes(step, meshes, {oid: T_world_obj[oid] for oid in meshes})
 
     # ------------------------------------------------------------------ Transform hooks
     def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
