@@ -28,7 +28,7 @@ ALPHA, BETA, VOXEL = 0.7, 0.35, 0.003
 OBJECT_VOXEL, BACKGROUND_VOXEL, LOOK_DEG = 0.031, 0.07, 10.0
 OVERRIDES = [f"reward.alpha={ALPHA}", f"reward.beta={BETA}", f"reward.voxel_gain={VOXEL}",
              f"mapping.mapper.object_voxel_size={OBJECT_VOXEL}", f"mapping.mapper.background_voxel_size={BACKGROUND_VOXEL}",
-             f"env.look_deg={LOOK_DEG}", "env.scenes=tiny_kitchen", "env.max_steps=12", "env.num_envs=2",
+             f"env.look_deg={LOOK_DEG}", "env.scenes=tiny_kitchen", "env.max_steps=30", "env.num_envs=2",
              "env.num_workers=1", "train.steps_per_env=8", "train.minibatch=8", "train.epochs=1",
              "train.eval_episodes=2", "train.eval_scenes=tiny_kitchen", "rollout.steps=12", "rollout.image_every=6"]
 
