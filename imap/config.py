@@ -115,6 +115,9 @@ def load_config(path: str | Path, overrides: Sequence[str] = (), schema: str | P
     return merged
 
 
+# keys whose null has a meaning (documented in conf/base.yaml); any other null is an error
+NULLABLE = ("resume", "env.enclosed_fraction")
+
 _TYPE_NAMES = {bool: "true/false", int: "an integer", float: "a number", str: "a string", list: "a list"}
 
 
@@ -130,6 +133,8 @@ def _check_types(cfg: DictConfig, base: DictConfig, prefix: str = "") -> None:
             _check_types(v, b, name + ".")
             continue
         if b is None:
+            continue
+        if v is None and name in NULLABLE:
             continue
         if v is None:
             expected = list if isinstance(b, ListConfig) else type(b)

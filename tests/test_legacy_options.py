@@ -20,12 +20,28 @@ def test_shipped_checkpoints_predating_the_options_act_in_the_old_world():
 
 
 def test_resuming_a_run_that_predates_the_options_keeps_them_as_they_were(tmp_path):
-    from imap.rl.trainer import _legacy_env_overrides
+    """A run dir saved by imap before 2026-12-15 (no interaction-setting keys, the mapper's options
+    flat in ``mapping``) resumes under today's schema with the meaning it had."""
+    from pathlib import Path
 
-    old = tmp_path / "config.yaml"
-    old.write_text("name: x\nenv:\n  reach: 1.5\n")
-    assert _legacy_env_overrides(old) == ["env.enclosed_fraction=null", "env.affordance_in_reach=true",
-                                          "env.reward_puts=false"]
-    new = tmp_path / "new.yaml"
-    new.write_text("name: x\nenv:\n  enclosed_fraction: 0.0\n  affordance_in_reach: false\n  reward_puts: true\n")
-    assert _legacy_env_overrides(new) == []
+    import yaml
+
+    from imap.config import load_config, to_container
+    from imap.rl.trainer import migrate_config, resume_config
+
+    conf = Path(__file__).resolve().parent.parent / "conf"
+    old = to_container(load_config(conf / "interact_nav.yaml"))
+    for k in LEGACY_OPTIONS:
+        del old["env"][k]
+    old["mapping"] = {"enabled": False, "completeness_every": 0, **old["mapping"].pop("mapper")}
+    assert migrate_config(old)["env"] | LEGACY_OPTIONS == migrate_config(old)["env"]
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "config.yaml").write_text(yaml.safe_dump(old))
+    cfg = resume_config(run, ["train.frames=2000000"], schema=conf / "base.yaml")
+    assert {k: cfg.env[k] for k in LEGACY_OPTIONS} == LEGACY_OPTIONS
+    assert cfg.mapping.mapper.object_voxel_size == old["mapping"]["object_voxel_size"]
+    assert cfg.train.frames == 2000000 and str(cfg.resume) == str(run)
+    # a run of today's configs is unchanged by the migration
+    new = to_container(load_config(conf / "interact_nav.yaml"))
+    assert migrate_config(new) == new

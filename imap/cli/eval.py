@@ -63,6 +63,9 @@ def main(argv=None) -> None:
     p.add_argument("--no-record", action="store_true", help="voxels/occlusion: no Rerun recordings")
     p.add_argument("--open-close", action="store_true", help="give the built-in baselines open/close actions")
     p.add_argument("--deterministic", action="store_true", help="checkpoints act by argmax instead of sampling")
+    p.add_argument("--config", default=None,
+                   help="a YAML config (e.g. conf/base.yaml) whose sections every env is built from: its mapping "
+                        "section (mapping.mapper: voxel sizes, frame) maps every policy alike (default: the defaults)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = p.parse_args(argv)
     import signal
@@ -103,13 +106,18 @@ def _run(args, DEFAULTS, PROTOCOLS):
         from imap.eval.protocols import occlusion_groups
 
         occlusion_groups(scenes)
+    config = {}
+    if args.config is not None:
+        from imap.config import load_config, to_container
+
+        config = to_container(load_config(args.config))
     out = _prepare_out(args)
     s = EvalSettings(args.protocol, policies, out, seed=args.seed, scenes=scenes,
                      episodes=args.episodes or d["episodes"], steps=args.steps or d["steps"], workers=args.workers,
                      completeness_every=(args.completeness_every if args.completeness_every is not None
                                          else d.get("completeness_every", 0)),
                      record=not args.no_record, categories=list(args.categories), progress=not args.no_progress,
-                     include=list(args.include))
+                     include=list(args.include), config=config)
     try:
         return run_protocol(s), out
     except RenderDeviceError as err:
