@@ -16,8 +16,9 @@ from imap.config import ConfigError, load_config, to_container
 
 ROOT = Path(__file__).resolve().parents[1]
 CONF = ROOT / "conf"
-# recorded from the defaults-list loader before Hydra (commit "Record every conf/ config's resolved
-# values ..."): the resolved config of every file, and of a few override sets
+# recorded with the defaults-list loader that Hydra replaced (main at 43cfedc, with the configs of
+# that commit; scripts in the commit message of "Record every conf/ config's resolved values"): the
+# resolved config of every file, and of a few override sets
 BEFORE = json.loads((Path(__file__).parent / "data" / "configs_before_hydra.json").read_text())
 TINY = ["env.scenes=tiny_kitchen", "env.num_envs=2", "env.num_workers=1", "train.steps_per_env=32",
         "train.minibatch=32", "train.epochs=1", "env.max_steps=40", "train.eval_episodes=1"]
@@ -74,7 +75,7 @@ def test_groups_and_the_override_forms():
     # lists and quoted strings
     assert list(_load("nav", ["env.scenes=[tiny_kitchen,kitchen_train_00]"]).env.scenes) == [
         "tiny_kitchen", "kitchen_train_00"]
-    assert _load("nav", ["name='a,b'"]).name == "a,b"
+    assert _load("nav", ["run_dir='/tmp/a,b'"]).run_dir == "/tmp/a,b"
     assert inter_nav.reward.alpha == 1.0
 
 

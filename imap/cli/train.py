@@ -21,23 +21,53 @@ Examples:
 from __future__ import annotations
 
 import argparse
+import shlex
 import sys
 import time
 from pathlib import Path
 
-from imap.config import ConfigError, load_config
+from imap.config import ConfigError, load_config, validate
 from imap.sim.render import RenderDeviceError
 
-_FAILS = (ValueError, FileNotFoundError, ConfigError, RenderDeviceError)
+
+def _fails() -> tuple:
+    """The errors that end ``imap-train`` with one line (not a traceback)."""
+    from imap.rl.checkpoint import CheckpointError
+    from imap.rl.trainer import RunDirError
+
+    return (ValueError, FileNotFoundError, ConfigError, CheckpointError, RenderDeviceError, RunDirError, OSError)
+
+
+def _exit(err: BaseException, config) -> None:
+    """``sys.exit`` with the one line for ``err`` (an interrupt: what was kept and how to resume)."""
+    from imap.rl.trainer import TrainingInterrupted
+
+    if isinstance(err, TrainingInterrupted):
+        if err.removed or err.checkpoint_frames is None:
+            msg = (f"interrupted at {err.frames} frames, before the first checkpoint: nothing to resume "
+                   f"(removed {err.run})")
+        else:
+            msg = (f"interrupted at {err.frames} frames; the checkpoint at {err.checkpoint_frames} frames is intact. "
+                   f"Resume with: imap-train {shlex.quote(str(config))} resume={shlex.quote(str(err.run))}")
+        print(f"imap-train: {msg}", file=sys.stderr, flush=True)
+        sys.exit(128 + err.signum)
+    sys.exit(f"imap-train: {err}")
 
 
 def _is_config(item: str) -> bool:
     return item.endswith(".yaml") and "=" not in item and not item.startswith(("~", "+"))
 
 
+def _is_resume(cfg) -> bool:
+    return cfg.resume is not None and str(cfg.resume).strip() != ""
+
+
 def run_one(config: str | Path, overrides: list[str], rollout: bool = False, progress: bool = True) -> Path:
     """One run of ``config`` with ``overrides`` (a training, or a rollout); returns its directory."""
-    cfg = load_config(config, overrides)
+    # a resume's command line is checked once merged with the run's own config (resume_config)
+    cfg = load_config(config, overrides, check=False)
+    if not _is_resume(cfg):
+        validate(cfg)
     if rollout:
         from imap.cli.rollout import rollout as random_rollout
 
@@ -47,7 +77,7 @@ def run_one(config: str | Path, overrides: list[str], rollout: bool = False, pro
         return out
     from imap.rl.trainer import resume_config, train
 
-    if cfg.resume:  # the run's saved config wins; explicit overrides (e.g. train.frames) still apply
+    if _is_resume(cfg):  # the run's saved config wins; explicit overrides (e.g. train.frames) still apply
         cfg = resume_config(cfg.resume, overrides, schema=Path(config).parent / "base.yaml")
     return train(cfg, resume=cfg.resume, progress=progress).root
 
@@ -56,7 +86,7 @@ def _check_sweep(configs: list[str], overrides: list[str]) -> dict[str, list[lis
     """Every job of the sweep, composed and checked before the first one starts: a bad value in the
     last combination must not fail hours into a sweep."""
     from imap.conf_compose import ComposeError, sweep_jobs
-    from imap.rl.trainer import collector_backend, mask_correction
+    from imap.rl.trainer import preflight
 
     jobs = {}
     for config in configs:
@@ -65,10 +95,10 @@ def _check_sweep(configs: list[str], overrides: list[str]) -> dict[str, list[lis
         except ComposeError as err:
             raise ConfigError(str(err)) from None
         for job in jobs[config]:
-            cfg = load_config(config, job)
-            mask_correction(cfg)
-            collector_backend(cfg)
-            if cfg.resume and not (Path(cfg.resume) / "config.yaml").exists():
+            cfg = load_config(config, job, check=False)
+            if not _is_resume(cfg):
+                preflight(cfg)  # validation, loss and collector sections, env options, scenes
+            elif not (Path(cfg.resume) / "config.yaml").exists():
                 raise FileNotFoundError(f"cannot resume: no run at {cfg.resume} (job {' '.join(job)})")
     return jobs
 
@@ -81,7 +111,7 @@ def multirun(configs: list[str], overrides: list[str], rollout: bool = False, pr
     stamp = time.strftime("%Y%m%d-%H%M%S")
     sweeps = []
     for config in configs:
-        first = load_config(config, jobs[config][0])
+        first = load_config(config, jobs[config][0], check=False)
         print(f"{config}: {len(jobs[config])} runs", flush=True)
 
         def task(job_overrides: list[str], config=config) -> str:
@@ -89,8 +119,12 @@ def multirun(configs: list[str], overrides: list[str], rollout: bool = False, pr
 
             try:
                 root = run_one(config, job_overrides, rollout=rollout, progress=progress)
-            except _FAILS as err:  # SystemExit passes through Hydra: the sweep stops with this one line
-                sys.exit(f"imap-train: {err}")
+            except BaseException as err:  # SystemExit passes through Hydra: the sweep stops with one line
+                from imap.rl.trainer import TrainingInterrupted
+
+                if isinstance(err, (TrainingInterrupted, *_fails())):
+                    _exit(err, config)
+                raise
             (Path(HydraConfig.get().runtime.output_dir) / "run_dir.txt").write_text(f"{Path(root).resolve()}\n")
             return str(root)
 
@@ -114,6 +148,15 @@ def main(argv=None) -> None:
     if not configs:
         p.error("give a YAML config first, e.g. conf/interact_nav.yaml")
     try:
+        _main(args, configs, overrides)
+    except KeyboardInterrupt:  # outside a run (imports, config): nothing to keep
+        sys.exit("imap-train: interrupted")
+
+
+def _main(args, configs: list[str], overrides: list[str]) -> None:
+    from imap.rl.trainer import TrainingInterrupted
+
+    try:
         if args.multirun:
             for sweep in multirun(configs, overrides, rollout=args.rollout, progress=not args.no_progress):
                 print(f"sweep directory: {sweep}")
@@ -121,8 +164,8 @@ def main(argv=None) -> None:
         if len(configs) > 1:
             raise ConfigError(f"several configs ({', '.join(configs)}) make a sweep: add -m/--multirun")
         run_one(configs[0], overrides, rollout=args.rollout, progress=not args.no_progress)
-    except _FAILS as err:
-        sys.exit(f"imap-train: {err}")
+    except (TrainingInterrupted, *_fails()) as err:
+        _exit(err, configs[0])
 
 
 if __name__ == "__main__":

@@ -64,6 +64,9 @@ class EvalSettings:
             made before that file existed join with their policies' arrays and tables.
         ray: run the jobs as Ray tasks: ``local`` (a private cluster of ``workers`` CPUs on
             127.0.0.1), ``auto`` or ``host:port`` (an existing cluster); ``None``: no Ray.
+        config: the config sections every job's env is built from (``env``, ``reward``,
+            ``mapping``, as in ``conf/base.yaml``; ``imap-eval --config``): one mapper for every
+            policy, so their maps compare. Empty: the defaults.
     """
 
     protocol: str
@@ -79,6 +82,7 @@ class EvalSettings:
     categories: list[str] = field(default_factory=list)
     progress: bool = True
     include: list[str] = field(default_factory=list)
+    config: dict = field(default_factory=dict)
     ray: str | None = None
 
 
@@ -219,7 +223,7 @@ def _write_settings(s: EvalSettings) -> None:
 
 def _jobs(s: EvalSettings, extra=None) -> list[Job]:
     """One job per (policy, scene); ``extra(policy, scene)`` gives further :class:`Job` fields."""
-    return [Job(p, scene, s.episodes, s.steps, s.seed, **(extra(p, scene) if extra else {}))
+    return [Job(p, scene, s.episodes, s.steps, s.seed, config=s.config, **(extra(p, scene) if extra else {}))
             for p in s.policies for scene in s.scenes]
 
 
@@ -237,7 +241,7 @@ SHARD_FILE = "jobs.pkl.gz"
 
 def _shard_settings(s: EvalSettings) -> dict:
     """What makes two runs' jobs the same episodes (and their results comparable)."""
-    d = {"protocol": s.protocol, "seed": s.seed, "episodes": s.episodes, "steps": s.steps}
+    d = {"protocol": s.protocol, "seed": s.seed, "episodes": s.episodes, "steps": s.steps, "config": s.config}
     if s.protocol in ("voxels", "occlusion"):
         d["completeness_every"] = s.completeness_every
     if s.protocol == "voxels":
