@@ -18,11 +18,12 @@ IMAP = Path(__file__).resolve().parents[1] / "imap"
 #: Bottom to top. A module may import from its own unit and from the units of lower layers; units on
 #: one layer are independent of each other (e.g. the pure libraries sim / mapping / planning).
 LAYERS: list[tuple[str, tuple[str, ...]]] = [
+    ("composition", ("imap.conf_compose",)),  # Hydra, under imap.config (no imap import)
     ("foundations", ("imap", "imap.keys", "imap.config", "imap.viz")),
     ("libraries", ("imap.sim", "imap.mapping", "imap.planning", "imap.io")),
     ("env", ("imap.envs",)),
     ("transforms and models", ("imap.transforms", "imap.models")),
-    ("assembly", ("imap.factory", "imap.policy_base")),
+    ("assembly", ("imap.factory", "imap.policy_base", "imap.distributed")),
     ("training", ("imap.rl",)),
     ("scanbot", ("imap.scanbot",)),
     ("evaluation", ("imap.eval",)),

@@ -132,7 +132,7 @@ def run64(tmp_path_factory) -> Path:
     (["device=cuda"], "device must be one of cpu"),
     (["device=banana"], "device must be one of cpu"),
     (["env.num_envs=3", "env.num_workers=2"], "env.num_envs (3) must be a multiple of env.num_workers (2)"),
-    (["reward.alpha=.nan"], "reward.alpha must be a finite number"),
+    (["reward.alpha=nan"], "reward.alpha must be a finite number"),  # Hydra's grammar: nan, inf (YAML's .nan is a string)
     (["resume="], "override 'resume=' has no value"),  # 4
     (["train.eval_scenes=nowhere"], "config section train.eval_scenes: unknown scene 'nowhere'"),
     (["env.reach=-1.0"], "config section env: reach must be"),
