@@ -437,7 +437,7 @@ def test_every_loader_gives_one_line_for_a_corrupt_file(tmp_path):
     from imap.eval.policies import resolve_policy
     from imap.rl.export import export_policy
     from imap.rl.record import record_episode
-    from imap.scanbot.global_env import load_global_policy
+    from imap.scanbot.learned_roi import load_global_policy
 
     bad = tmp_path / "bad.pt"
     bad.write_bytes(b"PK\x03\x04 truncated zip")

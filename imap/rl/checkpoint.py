@@ -322,7 +322,7 @@ def load_policy(spec: str | Path):
     """
     from omegaconf import OmegaConf
 
-    from imap.rl.trainer import build_modules
+    from imap.rl.modules import build_modules
 
     path = checkpoint_file(spec)
     ckpt = load_checkpoint(path, policy=True)

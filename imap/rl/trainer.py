@@ -57,10 +57,11 @@ from imap import keys
 from imap.config import ConfigError, to_container, validate
 from imap.factory import TRAINING_EXCLUDE, build_env, env_factory, world_options
 from imap.keys import HIDDEN, LOGITS, STATE_VALUE as VALUE_KEY
-from imap.models.policy import PolicyModules, make_policy
+from imap.models.policy import PolicyModules  # noqa: F401 (annotations)
 from imap.rl.checkpoint import (CheckpointError, check_same_network, config_changes, load_checkpoint, load_state,
                                  previous_path, rng_state, save_checkpoint, set_rng_state)
 from imap.rl.cpu import CpuMonitor, available_cpus
+from imap.rl.modules import build_modules, obs_shape as _obs_shape  # noqa: F401 (re-exported)
 from imap.rl.ppo import ppo_update
 from imap.rl.vtrace import feasible_mass, log_importance_ratio, vtrace_targets
 
@@ -218,25 +219,16 @@ def preflight(cfg) -> None:
     mask_correction(cfg)
     from imap.envs.kitchen_env import world_config
     from imap.sim.scenes import resolve_scenes
+    from imap.factory import mapping_options
     from imap.transforms.mapping import mapping_config
 
     for section, check in (("env", lambda: world_config(world_options(cfg.env))),
                            ("train.eval_scenes", lambda: resolve_scenes(to_container(cfg.train)["eval_scenes"])),
-                           ("mapping", lambda: mapping_config({k: v for k, v in to_container(cfg.mapping).items()
-                                                              if k not in ("enabled", "completeness_every")}))):
+                           ("mapping", lambda: mapping_config(mapping_options(cfg.mapping)["mapper"]))):
         try:
             check()
         except (ValueError, TypeError) as err:
             raise ConfigError(f"config section {section}: {str(err).splitlines()[0]}") from None
-
-
-def _obs_shape(cfg) -> tuple[int, tuple[int, int], int]:
-    """(channels, (H, W), n_actions) of the training observation for ``cfg``."""
-    from imap.sim.world import WorldConfig
-    from imap.envs.kitchen_env import world_config
-
-    wc: WorldConfig = world_config(world_options(cfg.env))
-    return 3 + len(wc.affordances), (wc.camera.height, wc.camera.width), len(wc.actions)
 
 
 def mask_correction(cfg) -> str:
@@ -252,11 +244,6 @@ def mask_correction(cfg) -> str:
         if corr == "vtrace" and not float(cfg.loss[key]) > 0:
             raise ConfigError(f"loss.{key} must be positive, got {cfg.loss[key]}")
     return corr
-
-
-def build_modules(cfg) -> PolicyModules:
-    c, hw, n = _obs_shape(cfg)
-    return make_policy(c, hw, n, to_container(cfg.model), obs_key=None)
 
 
 class Trainer:
