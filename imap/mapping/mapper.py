@@ -186,14 +186,11 @@ class PanopticMapper:
             kinds: which submap kinds to mesh.
         """
         out = {}
-        store_meshes: dict = {}  # one marching-cubes pass per block store, split per submap
         thr = self.config.mesh_weight_threshold
-        for sm in self.submaps:
+        for sm in self.submaps:  # one marching-cubes pass per block store and version, split per submap
             if sm.kind not in kinds or sm.num_blocks == 0:
                 continue
-            if sm.store not in store_meshes:
-                store_meshes[sm.store] = sm.store.grid.extract_triangle_mesh(thr)
-            mesh = sm.extract_mesh(thr, color=color, in_world=in_world, store_mesh=store_meshes[sm.store])
+            mesh = sm.extract_mesh(thr, color=color, in_world=in_world)
             if len(mesh.triangles):
                 out[sm.id] = mesh
         return out

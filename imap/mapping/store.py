@@ -202,6 +202,9 @@ class BlockStore:
             names, dtypes, channels, self.voxel_size, self.block_resolution, int(block_count), dev
         )
         self.hashmap = self.grid.hashmap()
+        self.version = 0
+        self._index: tuple[int, dict] | None = None  # (version, slot -> (buffer indices, local keys))
+        self._extracted: dict[tuple[str, float], tuple[int, dict]] = {}  # (what, threshold) -> (version, per slot)
         self._refresh_views()
         self.zero_free_slots()
         self._free = list(range(SLOT_GRID**3 - 1, -1, -1))
@@ -226,6 +229,7 @@ class BlockStore:
 
     def clear(self) -> None:
         """Remove every block and free every slot; keeps the allocated capacity for reuse."""
+        self.touch()
         active = self.active()
         if active.size:
             keys = self.hashmap.key_tensor().numpy()[active]
@@ -234,6 +238,12 @@ class BlockStore:
         self._free = list(range(SLOT_GRID**3 - 1, -1, -1))
 
     # --------------------------------------------------------------- buffers
+    def touch(self) -> None:
+        """Mark the store as changed: every mutation (activation, integration, bookkeeping, clear,
+        rehash) calls it, so the per-version caches of :meth:`slot_blocks`, :meth:`slot_points`
+        and :meth:`store_mesh` are never stale."""
+        self.version += 1
+
     def _refresh_views(self) -> None:
         """Numpy views (no copy) of the hash map's value buffers; redone after every rehash."""
         self.capacity = self.hashmap.capacity()
@@ -285,6 +295,7 @@ class BlockStore:
         """
         need = self.hashmap.size() + extra_blocks
         if need > self.capacity:
+            self.touch()
             self.hashmap.reserve(max(2 * self.capacity, need))
             self._refresh_views()
             self.zero_free_slots()
@@ -316,6 +327,7 @@ class BlockStore:
     def integrate(self, keys_t: o3c.Tensor, depth: o3d.t.geometry.Image, color: o3d.t.geometry.Image | None,
                   K: o3c.Tensor, extrinsic: np.ndarray, depth_max: float) -> None:
         """One Open3D integration (one submap's masked depth) into the stored blocks ``keys_t``."""
+        self.touch()
         E = o3c.Tensor.from_numpy(np.ascontiguousarray(extrinsic, dtype=np.float64))
         if self.integrate_color and color is not None:
             self.grid.integrate(keys_t, depth, color, K, E, 1.0, depth_max, self.truncation_voxels)
@@ -338,6 +350,7 @@ class BlockStore:
         """
         if self.hashmap.capacity() != self.capacity:  # pragma: no cover - prevented by reserve()
             raise RuntimeError("Open3D grew the block hash map unexpectedly; new blocks may hold garbage")
+        self.touch()
         buf, _ = self.hashmap.find(keys_t)
         buf = buf.numpy()
         w = np.take(self.weight, buf, axis=0)
@@ -365,13 +378,58 @@ class BlockStore:
 
     # --------------------------------------------------------------- queries
     def slot_blocks(self, slot: int) -> tuple[np.ndarray, np.ndarray]:
-        """(buffer indices, local (N, 3) int64 keys) of the blocks of ``slot``."""
-        buf = self.active()
-        if buf.size == 0:
-            return buf, np.empty((0, 3), np.int64)
-        keys = self.hashmap.key_tensor().numpy()[buf].astype(np.int64)
-        mine = self.slot_of(keys) == slot
-        return buf[mine], keys[mine] - self.slot_offset(slot)
+        """(buffer indices, local (N, 3) int64 keys) of the blocks of ``slot``.
+
+        The index of all slots is built in one pass over the active blocks and kept until the store
+        changes (the map manager asks for many submaps per frame; one pass each was O(submaps x blocks)).
+        """
+        if self._index is None or self._index[0] != self.version:
+            buf = self.active()
+            per: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+            if buf.size:
+                keys = self.hashmap.key_tensor().numpy()[buf].astype(np.int64)
+                slots = self.slot_of(keys)
+                order = np.argsort(slots, kind="stable")  # stable: each slot keeps the active() order
+                bounds = np.flatnonzero(np.diff(slots[order])) + 1
+                for idx in np.split(order, bounds):
+                    s = int(slots[idx[0]])
+                    per[s] = (buf[idx], keys[idx] - self.slot_offset(s))
+            self._index = (self.version, per)
+        got = self._index[1].get(int(slot))
+        if got is None:
+            return np.empty(0, np.int64), np.empty((0, 3), np.int64)
+        return got
+
+    def _split_by_slot(self, positions: np.ndarray) -> dict[int, np.ndarray]:
+        """Row indices of stored ``positions`` (N, 3) per slot, each in input order."""
+        if positions.shape[0] == 0:
+            return {}
+        slots = self.slot_of(np.floor(positions / self.block_size).astype(np.int64))
+        order = np.argsort(slots, kind="stable")
+        bounds = np.flatnonzero(np.diff(slots[order])) + 1
+        return {int(slots[idx[0]]): idx for idx in np.split(order, bounds)}
+
+    def slot_points(self, slot: int, weight_threshold: float) -> np.ndarray:
+        """(N, 3) float32 stored positions of the iso-surface points of ``slot`` (Open3D's
+        ``extract_point_cloud`` of the whole grid, run once per store version and split by slot)."""
+        key = ("points", float(weight_threshold))
+        cached = self._extracted.get(key)
+        if cached is None or cached[0] != self.version:
+            pcd = self.grid.extract_point_cloud(float(weight_threshold))
+            p = pcd.point.positions.numpy() if pcd.point.positions.shape[0] else np.empty((0, 3), np.float32)
+            cached = (self.version, {s: p[idx] for s, idx in self._split_by_slot(p).items()})
+            self._extracted[key] = cached
+        got = cached[1].get(int(slot))
+        return np.empty((0, 3), np.float32) if got is None else got
+
+    def store_mesh(self, weight_threshold: float) -> o3d.t.geometry.TriangleMesh:
+        """Open3D's marching-cubes mesh of the whole grid, extracted once per store version."""
+        key = ("mesh", float(weight_threshold))
+        cached = self._extracted.get(key)
+        if cached is None or cached[0] != self.version:
+            cached = (self.version, self.grid.extract_triangle_mesh(float(weight_threshold)))
+            self._extracted[key] = cached
+        return cached[1]
 
     def voxel_positions(self, local_keys: np.ndarray, block_rows: np.ndarray, voxel_idx: np.ndarray) -> np.ndarray:
         """(N, 3) float32 submap-frame positions of voxels ``voxel_idx`` of blocks ``local_keys[block_rows]``."""

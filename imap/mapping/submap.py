@@ -166,11 +166,8 @@ class Submap:
         """(N, 3) float32 iso-surface (zero-crossing) points in the submap frame."""
         if self.num_blocks == 0:
             return np.empty((0, 3), np.float32)
-        pcd = self.store.grid.extract_point_cloud(weight_threshold)
-        if pcd.point.positions.shape[0] == 0:
-            return np.empty((0, 3), np.float32)
-        p = pcd.point.positions.numpy()
-        return (p[self._in_slot(p)] - self.offset_m).astype(np.float32)
+        p = self.store.slot_points(self.slot, weight_threshold)  # one extraction per store and version
+        return (p - self.offset_m).astype(np.float32)
 
     def extract_mesh(
         self,
@@ -193,7 +190,7 @@ class Submap:
         legacy = o3d.geometry.TriangleMesh()
         if self.num_blocks == 0:
             return legacy
-        mesh = store_mesh if store_mesh is not None else self.store.grid.extract_triangle_mesh(weight_threshold)
+        mesh = store_mesh if store_mesh is not None else self.store.store_mesh(weight_threshold)
         if mesh.vertex.positions.shape[0] == 0:
             return legacy
         V = mesh.vertex.positions.numpy()

@@ -37,7 +37,7 @@ from torchrl.envs.transforms import Transform
 
 from imap import keys
 from imap.mapping import Frame, MappingConfig, ObjectState, PanopticMapper
-from imap.mapping.metrics import evaluate_object
+from imap.mapping.metrics import CompletenessMonitor
 
 OBSERVED_VOXELS = "observed_voxels"
 COMPLETENESS = "completeness"
@@ -93,6 +93,7 @@ class PanopticMapping(Transform):
         self._episodes: list[int] = []
         self._last_observed: list[np.ndarray] = []
         self._last_total: list[int] = []
+        self._monitors: list[CompletenessMonitor] = []  # per env: completeness of changed submaps only
 
     # ------------------------------------------------------------------ helpers
     def _base(self):
@@ -110,11 +111,13 @@ class PanopticMapping(Transform):
             self._episodes.append(-1)
             self._last_observed.append(np.zeros(self._base().cfg.max_ids, dtype=np.int64))
             self._last_total.append(0)
+            self._monitors.append(CompletenessMonitor(n_samples=1000))
 
     def _start_episode(self, i: int) -> None:
         self._mappers[i].reset()
         self._steps[i] = 0
         self._completeness[i][:] = np.nan
+        self._monitors[i].reset()
         if self.record_dir is not None:
             from imap.mapping.rerun_sink import RerunSink
 
@@ -162,9 +165,8 @@ class PanopticMapping(Transform):
             if self.completeness_every and self._steps[i] % self.completeness_every == 0:
                 for info in kitchen.infos[1:]:
                     if info.kind in ("object", "part") and mapper.observed_voxels(info.id) > 0:
-                        ev = evaluate_object(mapper, info.id, info.mesh_vertices, info.mesh_triangles,
-                                             T_obj[i, info.id], n_samples=1000)
-                        self._completeness[i][info.id] = ev["completeness"]
+                        self._completeness[i][info.id] = self._monitors[i].update(
+                            mapper, info.id, info.mesh_vertices, info.mesh_triangles, T_obj[i, info.id])
             sink = self._sinks[i] if self.record_dir is not None else None
             if sink is not None:
                 sink.log_step(self._steps[i], rgb[i], depth[i, 0], inst[i, 0], K[i], T_cam[i],
