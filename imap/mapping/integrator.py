@@ -158,9 +158,10 @@ class TsdfIntegrator:
                     self._depth_flat[pix] = 0.0
             t4 = time.perf_counter()
             if bookkeeping:
-                per_block = store.finish(keys_t, old_w, old_tw)
+                per_block = store.finish(keys_t, old_w, old_tw, found)
                 counts = np.bincount(owner, weights=per_block, minlength=len(items)).astype(np.int64)
             else:
+                store.finish_plain(keys_t, found)
                 counts = np.zeros(len(items), np.int64)
             fresh = np.bincount(owner, weights=~found, minlength=len(items)).astype(np.int64)
             for (submap, *_), n, nb in zip(items, counts.tolist(), fresh.tolist()):

@@ -153,6 +153,15 @@ def blocks_near_surface_batched(
     return out, bounds
 
 
+def _groups(labels: np.ndarray) -> list[tuple[int, np.ndarray]]:
+    """``[(label, indices)]`` of an integer array, indices in input order within each label."""
+    if labels.shape[0] == 0:
+        return []
+    order = np.argsort(labels, kind="stable")
+    bounds = np.flatnonzero(np.diff(labels[order])) + 1
+    return [(int(labels[idx[0]]), idx) for idx in np.split(order, bounds)]
+
+
 class BlockStore:
     """A VoxelBlockGrid whose key space is divided into slots, one per submap.
 
@@ -203,7 +212,9 @@ class BlockStore:
         )
         self.hashmap = self.grid.hashmap()
         self.version = 0
-        self._index: tuple[int, dict] | None = None  # (version, slot -> (buffer indices, local keys))
+        # slot -> chunks of (buffer indices, local keys), appended as blocks are activated; None after
+        # a rehash (buffer indices moved): rebuilt from the hash map on the next query
+        self._slots: dict[int, list[tuple[np.ndarray, np.ndarray]]] | None = {}
         self._extracted: dict[tuple[str, float], tuple[int, dict]] = {}  # (what, threshold) -> (version, per slot)
         self._refresh_views()
         self.zero_free_slots()
@@ -234,6 +245,7 @@ class BlockStore:
         if active.size:
             keys = self.hashmap.key_tensor().numpy()[active]
             self.hashmap.erase(o3c.Tensor.from_numpy(np.ascontiguousarray(keys)))
+        self._slots = {}
         self.zero_free_slots()
         self._free = list(range(SLOT_GRID**3 - 1, -1, -1))
 
@@ -296,6 +308,7 @@ class BlockStore:
         need = self.hashmap.size() + extra_blocks
         if need > self.capacity:
             self.touch()
+            self._slots = None
             self.hashmap.reserve(max(2 * self.capacity, need))
             self._refresh_views()
             self.zero_free_slots()
@@ -319,10 +332,26 @@ class BlockStore:
         return keys_t, found, old_w, old_tw
 
     def begin_plain(self, keys: np.ndarray) -> tuple[o3c.Tensor, np.ndarray]:
-        """Like :meth:`begin` for an integration without bookkeeping: ``(keys_tensor, found)``."""
+        """Like :meth:`begin` for an integration without bookkeeping: ``(keys_tensor, found)``;
+        end it with :meth:`finish_plain`."""
         self.reserve(keys.shape[0])
         keys_t = o3c.Tensor.from_numpy(keys)
         return keys_t, self.hashmap.find(keys_t)[1].numpy()
+
+    def finish_plain(self, keys_t: o3c.Tensor, found: np.ndarray) -> None:
+        """End an integration begun with :meth:`begin_plain`: index the blocks it activated."""
+        if not found.all():
+            new = o3c.Tensor.from_numpy(np.ascontiguousarray(keys_t.numpy()[~found]))
+            self._index_new(new.numpy(), self.hashmap.find(new)[0].numpy())
+
+    def _index_new(self, keys: np.ndarray, buf: np.ndarray) -> None:
+        """Add newly activated blocks (stored ``keys`` (N, 3), buffer indices ``buf``) to the slot index."""
+        if self._slots is None or keys.shape[0] == 0:
+            return
+        keys = keys.astype(np.int64)
+        slots = self.slot_of(keys)
+        for s, idx in _groups(slots):
+            self._slots.setdefault(s, []).append((buf[idx], keys[idx] - self.slot_offset(s)))
 
     def integrate(self, keys_t: o3c.Tensor, depth: o3d.t.geometry.Image, color: o3d.t.geometry.Image | None,
                   K: o3c.Tensor, extrinsic: np.ndarray, depth_max: float) -> None:
@@ -334,8 +363,12 @@ class BlockStore:
         else:
             self.grid.integrate(keys_t, depth, K, E, 1.0, depth_max, self.truncation_voxels)
 
-    def finish(self, keys_t: o3c.Tensor, old_w: np.ndarray, old_tw: np.ndarray) -> np.ndarray:
+    def finish(self, keys_t: o3c.Tensor, old_w: np.ndarray, old_tw: np.ndarray,
+               found: np.ndarray | None = None) -> np.ndarray:
         """Post-process a frame: asymmetric truncation and observed flags; new observed voxels per block.
+
+        ``found`` (from :meth:`begin`) tells which blocks existed before the frame: the others are
+        added to the slot index (without it the index is rebuilt from the hash map on the next query).
 
         Open3D keeps running means (tsdf_new = (w * tsdf_old + m) / (w + 1), weight + 1), so the
         frame's own truncated sdf is recovered exactly as m = tsdf_new * w_new - tsdf_old * w_old.
@@ -353,6 +386,8 @@ class BlockStore:
         self.touch()
         buf, _ = self.hashmap.find(keys_t)
         buf = buf.numpy()
+        if found is not None and not found.all():
+            self._index_new(keys_t.numpy()[~found], buf[~found])
         w = np.take(self.weight, buf, axis=0)
         measured = np.take(self.tsdf, buf, axis=0)
         measured *= w
@@ -378,36 +413,29 @@ class BlockStore:
 
     # --------------------------------------------------------------- queries
     def slot_blocks(self, slot: int) -> tuple[np.ndarray, np.ndarray]:
-        """(buffer indices, local (N, 3) int64 keys) of the blocks of ``slot``.
+        """(buffer indices, local (N, 3) int64 keys) of the blocks of ``slot``, in activation order.
 
-        The index of all slots is built in one pass over the active blocks and kept until the store
-        changes (the map manager asks for many submaps per frame; one pass each was O(submaps x blocks)).
+        Served from an index that the integration keeps up to date (the map manager asks for many
+        submaps per frame; scanning the hash map for each was O(submaps x blocks)); a rehash
+        invalidates it and the next query rebuilds it in one pass.
         """
-        if self._index is None or self._index[0] != self.version:
+        if self._slots is None:
+            self._slots = {}
             buf = self.active()
-            per: dict[int, tuple[np.ndarray, np.ndarray]] = {}
             if buf.size:
-                keys = self.hashmap.key_tensor().numpy()[buf].astype(np.int64)
-                slots = self.slot_of(keys)
-                order = np.argsort(slots, kind="stable")  # stable: each slot keeps the active() order
-                bounds = np.flatnonzero(np.diff(slots[order])) + 1
-                for idx in np.split(order, bounds):
-                    s = int(slots[idx[0]])
-                    per[s] = (buf[idx], keys[idx] - self.slot_offset(s))
-            self._index = (self.version, per)
-        got = self._index[1].get(int(slot))
-        if got is None:
+                self._index_new(self.hashmap.key_tensor().numpy()[buf], buf)
+        chunks = self._slots.get(int(slot))
+        if not chunks:
             return np.empty(0, np.int64), np.empty((0, 3), np.int64)
-        return got
+        if len(chunks) > 1:
+            chunks[:] = [(np.concatenate([c[0] for c in chunks]), np.concatenate([c[1] for c in chunks]))]
+        return chunks[0]
 
     def _split_by_slot(self, positions: np.ndarray) -> dict[int, np.ndarray]:
         """Row indices of stored ``positions`` (N, 3) per slot, each in input order."""
         if positions.shape[0] == 0:
             return {}
-        slots = self.slot_of(np.floor(positions / self.block_size).astype(np.int64))
-        order = np.argsort(slots, kind="stable")
-        bounds = np.flatnonzero(np.diff(slots[order])) + 1
-        return {int(slots[idx[0]]): idx for idx in np.split(order, bounds)}
+        return dict(_groups(self.slot_of(np.floor(positions / self.block_size).astype(np.int64))))
 
     def slot_points(self, slot: int, weight_threshold: float) -> np.ndarray:
         """(N, 3) float32 stored positions of the iso-surface points of ``slot`` (Open3D's
