@@ -12,8 +12,8 @@ Examples:
     0
 """
 
-from imap.mapping.config import MappingConfig
-from imap.mapping.frame import OBJECT_KINDS, Frame, ObjectKind, ObjectState
+from imap.mapping.config import REWARD_ONLY, MappingConfig
+from imap.mapping.frame import OBJECT_KINDS, Frame, ObjectKind, ObjectState, ObjectStates
 from imap.mapping.integrator import TsdfIntegrator
 from imap.mapping.manager import MapManager
 from imap.mapping.mapper import (
@@ -49,6 +49,7 @@ __all__ = [
     "OBJECTS",
     "OBJECT_KINDS",
     "OBSERVED_VOXELS",
+    "REWARD_ONLY",
     "BlockStore",
     "ChangeState",
     "Frame",
@@ -59,6 +60,7 @@ __all__ = [
     "MappingConfig",
     "ObjectKind",
     "ObjectState",
+    "ObjectStates",
     "PanopticMapper",
     "Submap",
     "SubmapCollection",

@@ -6,6 +6,14 @@ from dataclasses import asdict, dataclass
 from typing import Literal
 
 
+#: Mapper settings for a consumer that reads only object and part voxels (the ``voxel_gain`` reward in
+#: training): no background submaps, free-space grid, change detection or colour. Objects and parts
+#: are mapped exactly as with the defaults (same observed voxels, same gain), at about half the cost
+#: in a kitchen. Evaluation and recordings keep the defaults (they score and show the background).
+REWARD_ONLY = {"background_every": 0, "free_space_voxel_size": 0.0, "change_detection": False,
+               "integrate_color": False}
+
+
 @dataclass
 class MappingConfig:
     """Settings of :class:`~imap.mapping.PanopticMapper` and its stages.
@@ -93,6 +101,12 @@ class MappingConfig:
     background submaps are plain Open3D TSDFs with ``observed_voxels`` always 0, and a frame
     costs ~0.6 ms less at 80x80 with a floor in view (the bookkeeping of ~50k voxels)."""
 
+    background_every: int = 1
+    """Integrate background submaps (room, furniture) in every this many frames (frame 0, k, 2k, ...
+    of an episode); 0: never, only objects and parts are mapped (what ``voxel_gain`` counts), ~half
+    the integration cost in a kitchen. Values above 1 change the background's numbers (SC); objects
+    and parts are mapped identically for every value."""
+
     persistent_after: int = 3
     """A submap seen in at least this many frames becomes ``kPersistent`` while not seen."""
 
@@ -163,6 +177,9 @@ class MappingConfig:
                 f"MappingConfig.observed_band_voxels ({self.observed_band_voxels}) must be <= "
                 f"truncation_voxels ({self.truncation_voxels})"
             )
+        if isinstance(self.background_every, bool) or not isinstance(self.background_every, int) \
+                or self.background_every < 0:
+            raise ValueError(f"MappingConfig.background_every must be an int >= 0 (0: never), got {self.background_every!r}")
         for name in ("depth_min_m", "min_distance_world", "free_space_voxel_size", "change_conflict_fraction"):
             value = getattr(self, name)
             if not isinstance(value, (int, float)) or isinstance(value, bool):

@@ -11,8 +11,9 @@ Conventions:
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Literal
+from typing import Iterator, Literal
 
 import numpy as np
 
@@ -45,6 +46,47 @@ class ObjectState:
         if T.shape != (4, 4):
             raise ValueError(f"ObjectState.T_world_obj must be (4, 4), got {T.shape}")
         self.T_world_obj = T
+
+
+class ObjectStates(Mapping):
+    """``id -> ObjectState`` for a fixed set of ids and kinds whose poses come from one array per step.
+
+    A kitchen's ids and kinds never change during an episode; :meth:`update` sets every state's pose
+    from the env's ``(max_ids, 4, 4)`` ``T_world_obj`` array (float64, row = id) without building
+    (and validating) one ``ObjectState`` per id per step.
+
+    Examples:
+        >>> import numpy as np
+        >>> states = ObjectStates({3: "object", 5: "background"})
+        >>> T = np.tile(np.eye(4), (8, 1, 1)); T[3, 0, 3] = 1.0
+        >>> states.update(T)[3].T_world_obj[0, 3], states[5].kind, len(states)
+        (1.0, 'background', 2)
+    """
+
+    def __init__(self, kinds: Mapping[int, str]) -> None:
+        self._states = {int(i): ObjectState(np.eye(4), k) for i, k in kinds.items()}
+
+    def update(self, T_world_obj: np.ndarray) -> "ObjectStates":
+        """Take the poses of this step (rows of ``T_world_obj``, float64, views are kept); returns self."""
+        T = np.asarray(T_world_obj, np.float64)
+        if T.ndim != 3 or T.shape[1:] != (4, 4) or (self._states and T.shape[0] <= max(self._states)):
+            raise ValueError(f"ObjectStates.update needs a (max_ids > {max(self._states, default=0)}, 4, 4) "
+                             f"array, got shape {T.shape}")
+        for i, s in self._states.items():
+            s.T_world_obj = T[i]
+        return self
+
+    def __getitem__(self, id: int) -> ObjectState:
+        return self._states[id]
+
+    def get(self, id, default=None):
+        return self._states.get(id, default)
+
+    def __iter__(self) -> Iterator[int]:
+        return iter(self._states)
+
+    def __len__(self) -> int:
+        return len(self._states)
 
 
 @dataclass

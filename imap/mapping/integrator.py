@@ -96,12 +96,16 @@ class TsdfIntegrator:
             color_img = self._color_img
         depth_src = frame.depth_m.reshape(-1)
         world_mode = c.frame == "world"
+        background_due = c.background_every > 0 and data.index % c.background_every == 0
         new: dict[int, int] = {}
 
         # 1. Per submap: its pixels, their points in the submap frame and its extrinsic.
         jobs: dict = {}  # store -> [(submap, pix, points (3, n), camera centre, T_cam_submap)]
         for sid in data.tracked:
             submap = submaps[sid]
+            if submap.kind == "background" and not background_due:
+                new[sid] = 0
+                continue
             sl = data.segments[sid]
             pix = data.pix[sl]
             pts = data.pts_cam[:, sl]

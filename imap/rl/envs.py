@@ -31,7 +31,10 @@ def build_env(env_cfg: dict, reward_cfg: dict, num_envs: int, seed: int, masked_
     mapping_cfg = dict(mapping_cfg or {})
     enabled = bool(mapping_cfg.pop("enabled", False)) or float(reward_cfg.get("voxel_gain", 0.0)) > 0
     completeness_every = int(mapping_cfg.pop("completeness_every", 0))
-    mapping = PanopticMapping(mapping_cfg, completeness_every=completeness_every) if enabled else None
+    # the reward reads object and part voxels only: skip what nothing in training reads (issue 11)
+    from imap.mapping import REWARD_ONLY
+
+    mapping = PanopticMapping({**REWARD_ONLY, **mapping_cfg}, completeness_every=completeness_every) if enabled else None
 
     env_cfg = {**world_options(env_cfg), **overrides}
     base = KitchenEnv(env_cfg, num_envs=num_envs, alpha=reward_cfg.get("alpha", 1.0),

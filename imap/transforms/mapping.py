@@ -36,7 +36,7 @@ from torchrl.data import Composite, Unbounded
 from torchrl.envs.transforms import Transform
 
 from imap import keys
-from imap.mapping import Frame, MappingConfig, ObjectState, PanopticMapper
+from imap.mapping import Frame, MappingConfig, ObjectStates, PanopticMapper
 from imap.mapping.metrics import CompletenessMonitor
 
 OBSERVED_VOXELS = "observed_voxels"
@@ -94,6 +94,7 @@ class PanopticMapping(Transform):
         self._last_observed: list[np.ndarray] = []
         self._last_total: list[int] = []
         self._monitors: list[CompletenessMonitor] = []  # per env: completeness of changed submaps only
+        self._states: list[tuple] = []  # per env: (kitchen, ObjectStates of its ids)
 
     # ------------------------------------------------------------------ helpers
     def _base(self):
@@ -112,6 +113,7 @@ class PanopticMapping(Transform):
             self._last_observed.append(np.zeros(self._base().cfg.max_ids, dtype=np.int64))
             self._last_total.append(0)
             self._monitors.append(CompletenessMonitor(n_samples=1000))
+            self._states.append((None, None))
 
     def _start_episode(self, i: int) -> None:
         self._mappers[i].reset()
@@ -151,7 +153,9 @@ class PanopticMapping(Transform):
                 observed[i], totals[i, 0] = self._last_observed[i], self._last_total[i]
                 continue
             kitchen = base.kitchens[i]
-            objects = {info.id: ObjectState(T_obj[i, info.id], _KIND[info.kind]) for info in kitchen.infos[1:]}
+            if self._states[i][0] is not kitchen:  # ids and kinds per kitchen, poses per step
+                self._states[i] = (kitchen, ObjectStates({info.id: _KIND[info.kind] for info in kitchen.infos[1:]}))
+            objects = self._states[i][1].update(T_obj[i])
             frame = Frame(np.ascontiguousarray(rgb[i].transpose(1, 2, 0)), depth[i, 0], inst[i, 0], K[i], T_cam[i])
             mapper = self._mappers[i]
             result = mapper.integrate(frame, objects)
