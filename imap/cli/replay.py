@@ -5,14 +5,24 @@ Usage::
 
     imap-replay runs/<run>/maps/0003.rrd         # native viewer; web viewer on a headless machine
     imap-replay --latest [--runs-dir runs]        # the newest .rrd under runs/
-    imap-replay --check FILE                      # load it, print entity paths and row counts, no viewer
+    imap-replay --check FILE                      # read it, print entity paths and row counts, no viewer
     imap-replay --web FILE                        # force the web viewer (http://127.0.0.1:9090)
+    imap-replay --policy interact_nav --scene kitchen_eval_00   # record a new episode, then open it
+
+``--policy`` (alias ``--checkpoint``) takes what ``imap-eval`` takes: ``random``, ``frontier``,
+``autoscan``, a shipped checkpoint name (``interact_nav``, ...), a checkpoint file or a run directory.
+A new recording never replaces an earlier one (``env0_ep0000-1.rrd``, ...).
 
 The viewer is the ``rerun`` binary shipped in the rerun-sdk wheel (``rerun_cli/rerun``, overridable
-with ``RERUN_CLI_PATH``), run as a subprocess. Without ``DISPLAY``/``WAYLAND_DISPLAY`` (Linux) it runs
-``rerun --web-viewer --bind 127.0.0.1 FILE``: a web viewer on ``--web-port`` (default 9090) that streams
-the file over gRPC on ``--grpc-port`` (default 9876). Both are bound to localhost; from another
-machine forward both ports, e.g. ``ssh -L 9090:localhost:9090 -L 9876:localhost:9876 HOST``.
+with ``RERUN_CLI_PATH``), run as a child process that ends with ``imap-replay`` (Ctrl-C or SIGTERM).
+Without ``DISPLAY``/``WAYLAND_DISPLAY`` (Linux) it runs ``rerun --serve-web --bind 127.0.0.1 FILE``:
+the web viewer on ``--web-port`` (default 9090) and a gRPC server on ``--grpc-port`` (default 9876)
+that serves the file, both bound to localhost; from another machine forward both ports, e.g.
+``ssh -L 9090:localhost:9090 -L 9876:localhost:9876 HOST``. (``--serve-web`` idles at no CPU;
+``--web-viewer`` polls a core in Rerun 0.41.)
+
+A recording cut short (a killed run) still opens: ``--check`` reports how far it reads, and the
+viewer is given its readable part (a repaired copy in a temporary directory).
 """
 
 from __future__ import annotations
@@ -61,25 +71,83 @@ def has_display() -> bool:
     return True
 
 
+_RRD_MAGIC = b"RRF2"
+_HEADER = 12  # magic, version, options
+_FOOTER_KIND = 0  # message kind of the footer (the manifest written at a clean end)
+
+
+def readable_prefix(path: str | Path) -> tuple[int, int, bool]:
+    """How much of an ``.rrd`` file is whole messages: ``(readable_bytes, file_bytes, complete)``.
+
+    The file is a 12-byte header followed by messages ``[kind u64][length u64][payload]``; a cleanly
+    closed file ends with a footer message. A recording cut short (the process was killed) ends
+    inside a message or without a footer; its first ``readable_bytes`` still read.
+
+    Raises:
+        ValueError: not a Rerun recording (no ``RRF2`` header).
+    """
+    import struct
+
+    size = Path(path).stat().st_size
+    with open(path, "rb") as f:
+        if f.read(4) != _RRD_MAGIC:
+            raise ValueError(f"{path} is not a readable Rerun recording (no RRF2 header)")
+        off = _HEADER
+        while off + 16 <= size:
+            f.seek(off)
+            kind, length = struct.unpack("<QQ", f.read(16))
+            if off + 16 + length > size:
+                break
+            off += 16 + length
+            if kind == _FOOTER_KIND:
+                return off, size, True
+    return off, size, False
+
+
+def repaired_copy(path: str | Path, directory: str | Path) -> Path:
+    """The readable part of a cut recording, written to ``directory`` (the original is not touched)."""
+    good, _, _ = readable_prefix(path)
+    out = Path(directory) / Path(path).name
+    with open(path, "rb") as src, open(out, "wb") as dst:
+        dst.write(src.read(good))
+    return out
+
+
 def summarize_rrd(path: str | Path) -> dict:
-    """Load a recording and count what it holds.
+    """Load a recording and count what it holds; a recording cut short is read as far as it goes.
 
     Returns:
         ``{"path", "recordings": [(application_id, recording_id)], "entities": {entity_path:
         {"rows": rows (static rows included), "static": bool, "components": {component: non-null rows}}},
-        "timelines": sorted names, "steps": (first, last) of the ``step`` timeline or None}``.
+        "timelines": sorted names, "steps": (first, last) of the ``step`` timeline or None,
+        "complete": whether the file was closed cleanly, "readable_bytes", "file_bytes"}``.
 
     Raises:
         FileNotFoundError: no such file.
         ValueError: the file is not a readable Rerun recording.
     """
+    import tempfile
+    import warnings
+
     from rerun.chunk import RrdReader
 
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"no such recording: {path.resolve()}")
+    good, size, complete = readable_prefix(path)
+    if good <= _HEADER:
+        raise ValueError(f"{path} is not a readable Rerun recording: it holds no complete message "
+                         f"({size} bytes; cut before anything was flushed?)")
+    tmp = None
+    caught = warnings.catch_warnings()
+    caught.__enter__()
     try:
-        reader = RrdReader(path)
+        src = path
+        if not complete and good < size:
+            tmp = tempfile.TemporaryDirectory()
+            src = repaired_copy(path, tmp.name)
+        warnings.filterwarnings("ignore", message=".*no footer.*")  # a cut file: Rerun's legacy read path
+        reader = RrdReader(src)
         stores = reader.recordings()
         if not stores:
             raise ValueError("it holds no recording store")
@@ -108,12 +176,19 @@ def summarize_rrd(path: str | Path) -> dict:
         raise
     except Exception as err:  # rerun raises its own error types for corrupt / foreign files
         raise ValueError(f"{path} is not a readable Rerun recording: {err}") from err
+    finally:
+        caught.__exit__(None, None, None)
+        if tmp is not None:
+            tmp.cleanup()
     return {
         "path": path,
         "recordings": [(s.application_id, s.recording_id) for s in stores],
         "entities": dict(sorted(entities.items())),
         "timelines": sorted(timelines),
         "steps": (min(steps), max(steps)) if steps else None,
+        "complete": complete,
+        "readable_bytes": good,
+        "file_bytes": size,
     }
 
 
@@ -126,6 +201,10 @@ def format_summary(summary: dict) -> str:
     st = summary["steps"]
     lines.append(f"  timelines: {', '.join(summary['timelines']) or '-'}"
                  + (f"; steps {st[0]}..{st[1]}" if st else ""))
+    if not summary.get("complete", True):
+        lines.append(f"  CUT SHORT: not closed cleanly; reads to byte {summary['readable_bytes']} of "
+                     f"{summary['file_bytes']}" + (f", step {st[1]}" if st else "")
+                     + " (the viewer is given this readable part)")
     lines.append(f"  {len(summary['entities'])} entities:")
     w = max((len(p) for p in summary["entities"]), default=0)
     for p, e in summary["entities"].items():
@@ -147,18 +226,110 @@ def find_latest(runs_dir: str | Path) -> Path:
     return max(files, key=lambda p: p.stat().st_mtime)
 
 
-def viewer_command(path: str | Path, web: bool, web_port: int = 9090, grpc_port: int = 9876,
+def viewer_command(path: str | Path | None, web: bool, web_port: int = 9090, grpc_port: int = 9876,
                    bind: str = "127.0.0.1") -> list[str]:
-    """The ``rerun`` command line that shows ``path`` (native window, or a web viewer bound to ``bind``)."""
+    """The ``rerun`` command line: a native window showing ``path``, or (``web``) the web viewer
+    bound to ``bind``, serving no file itself: ``rerun --serve-web FILE`` keeps ~0.6 of a core busy
+    while idle in Rerun 0.41 (so does ``--web-viewer``), ``rerun --serve-web`` alone idles at 0;
+    the file is served by :class:`RecordingServer` and opened by URL (:func:`web_url`)."""
     cmd = [str(rerun_binary())]
     if web:
-        cmd += ["--web-viewer", "--bind", bind, "--web-viewer-port", str(web_port), "--port", str(grpc_port)]
+        return cmd + ["--serve-web", "--bind", bind, "--web-viewer-port", str(web_port), "--port", str(grpc_port)]
     return cmd + [str(path)]
 
 
-def web_url(web_port: int = 9090, grpc_port: int = 9876, host: str = "127.0.0.1") -> str:
-    """The browser address of the web viewer started by :func:`viewer_command` (``web=True``)."""
-    return f"http://{host}:{web_port}/?url=" + quote(f"rerun+http://{host}:{grpc_port}/proxy", safe="")
+def web_url(web_port: int = 9090, recording_url: str | None = None, host: str = "127.0.0.1",
+            grpc_port: int = 9876) -> str:
+    """The browser address of the web viewer of :func:`viewer_command` (``web=True``), opening
+    ``recording_url`` (an ``http://`` address of an ``.rrd``; default: the viewer's own gRPC proxy)."""
+    src = recording_url if recording_url is not None else f"rerun+http://{host}:{grpc_port}/proxy"
+    return f"http://{host}:{web_port}/?url=" + quote(src, safe="")
+
+
+class RecordingServer:
+    """Serves one ``.rrd`` file over HTTP (with CORS, for the web viewer on another port) from a
+    daemon thread; idles at no CPU.
+
+    Examples:
+        >>> with RecordingServer("runs/x/env0_ep0000.rrd", port=0) as url:   # doctest: +SKIP
+        ...     print(url)
+        http://127.0.0.1:40123/env0_ep0000.rrd
+    """
+
+    def __init__(self, path: str | Path, bind: str = "127.0.0.1", port: int = 9877, host: str | None = None):
+        import functools
+        import http.server
+        import threading
+
+        self.path = Path(path).resolve()
+        name = self.path.name
+
+        class Handler(http.server.SimpleHTTPRequestHandler):
+            def end_headers(self):
+                self.send_header("Access-Control-Allow-Origin", "*")
+                super().end_headers()
+
+            def do_GET(self):  # only the recording
+                if self.path.split("?")[0].lstrip("/") != name:
+                    self.send_error(404, "only the recording is served here")
+                    return
+                super().do_GET()
+
+            def log_message(self, *args):
+                pass
+
+        try:
+            self.httpd = http.server.ThreadingHTTPServer(
+                (bind, int(port)), functools.partial(Handler, directory=str(self.path.parent)))
+        except OSError as err:
+            raise SystemExit(f"imap-replay: cannot serve the recording on {bind}:{port} ({err}); "
+                             f"pick another --file-port") from None
+        self.port = self.httpd.server_address[1]
+        self.url = f"http://{host or bind}:{self.port}/{quote(name)}"
+        self._thread = threading.Thread(target=self.httpd.serve_forever, daemon=True)
+        self._thread.start()
+
+    def close(self) -> None:
+        self.httpd.shutdown()
+        self.httpd.server_close()
+
+    def __enter__(self) -> str:
+        return self.url
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def run_viewer(cmd: list[str]) -> int:
+    """Run the viewer as a child in its own process group and end it with this process: on Ctrl-C,
+    on SIGTERM (``kill``, a job scheduler) and on SIGHUP alike, so no server is left holding its
+    ports. Returns its exit code (130 after Ctrl-C, 143 after SIGTERM)."""
+    import signal
+
+    proc = subprocess.Popen(cmd, start_new_session=True)
+    got: list[int] = []
+
+    def stop(signum, _frame):
+        got.append(signum)
+        raise KeyboardInterrupt
+
+    previous = {s: signal.signal(s, stop) for s in (signal.SIGTERM, signal.SIGHUP)}
+    try:
+        return proc.wait()
+    except KeyboardInterrupt:
+        return 128 + (got[0] if got else signal.SIGINT)
+    finally:
+        for s, h in previous.items():
+            signal.signal(s, h)
+        if proc.poll() is None:
+            try:
+                os.killpg(proc.pid, signal.SIGTERM)
+                proc.wait(timeout=5)
+            except ProcessLookupError:
+                pass
+            except subprocess.TimeoutExpired:
+                os.killpg(proc.pid, signal.SIGKILL)
+                proc.wait()
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -169,11 +340,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("file", nargs="?", help="the .rrd recording to open")
     p.add_argument("--latest", action="store_true", help="open the newest .rrd under --runs-dir")
     p.add_argument("--runs-dir", default="runs", help="where --latest looks (recursively; default: runs)")
-    p.add_argument("--checkpoint", help="record a new episode with this training checkpoint's policy "
-                   "(or 'random'), then open it")
+    p.add_argument("--policy", "--checkpoint", dest="checkpoint",
+                   help="record a new episode with this policy, then open it: what imap-eval takes (random, "
+                        "frontier, autoscan, a shipped checkpoint name such as interact_nav, a checkpoint file "
+                        "or a run directory)")
     p.add_argument("--scene", default="kitchen_eval_00", help="scene of the recorded episode (default kitchen_eval_00)")
     p.add_argument("--seed", type=int, default=0, help="episode seed of the recorded episode")
-    p.add_argument("--steps", type=int, default=None, help="episode length (default: the checkpoint's max_steps)")
+    p.add_argument("--steps", type=int, default=None, help="episode length (default: the checkpoint's max_steps, else 400)")
     p.add_argument("--out", default=None, help="where the new recording goes (default runs/replays/<scene>)")
     p.add_argument("--check", "--print-only", dest="check", action="store_true",
                    help="only load the file and print its entity paths and row counts (no viewer)")
@@ -182,7 +355,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="serve the web viewer even if a display is available")
     g.add_argument("--native", dest="web", action="store_false", help="open the native viewer even without a display")
     p.add_argument("--web-port", type=int, default=9090, help="HTTP port of the web viewer (default 9090)")
-    p.add_argument("--grpc-port", type=int, default=9876, help="gRPC port the web viewer streams from (default 9876)")
+    p.add_argument("--grpc-port", type=int, default=9876, help="gRPC port of the web viewer's server (default 9876)")
+    p.add_argument("--file-port", type=int, default=9877, help="HTTP port the recording is served on (default 9877)")
     p.add_argument("--bind", default="127.0.0.1",
                    help="address the web viewer binds to (default 127.0.0.1; 0.0.0.0 exposes it to the network)")
     return p
@@ -191,16 +365,19 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if sum(map(bool, (args.latest, args.file, args.checkpoint))) != 1:
-        raise SystemExit("imap-replay: give exactly one of a .rrd file, --latest or --checkpoint (see imap-replay --help)")
+        raise SystemExit("imap-replay: give exactly one of a .rrd file, --latest or --policy (see imap-replay --help)")
     if args.checkpoint:
+        from imap.eval.policies import resolve_policy
         from imap.rl.record import record_episode
         from imap.sim.scenes import resolve_scenes
 
         try:
             resolve_scenes(args.scene)
-            out = Path(args.out or Path(args.runs_dir) / "replays" / args.scene)
-            ckpt = None if args.checkpoint == "random" else args.checkpoint
-            args.file = str(record_episode(ckpt, args.scene, out, seed=args.seed, steps=args.steps))
+            if args.steps is not None and args.steps < 1:
+                raise ValueError(f"--steps must be >= 1, got {args.steps}")
+            spec = resolve_policy(args.checkpoint)  # the names and run dirs imap-eval takes; errors before any work
+            out = Path(args.out or Path(args.runs_dir) / "replays" / args.scene / spec.label.replace("/", "_"))
+            args.file = str(record_episode(args.checkpoint, args.scene, out, seed=args.seed, steps=args.steps))
         except (FileNotFoundError, ValueError) as err:
             raise SystemExit(f"imap-replay: {err}") from None
         print(f"imap-replay: recorded {args.file}", flush=True)
@@ -214,23 +391,36 @@ def main(argv: list[str] | None = None) -> int:
     if args.check:
         print(format_summary(summary))
         return 0
+    import tempfile
+
+    tmp = None
+    if not summary["complete"] and summary["readable_bytes"] < summary["file_bytes"]:
+        tmp = tempfile.TemporaryDirectory(prefix="imap-replay-")
+        print(f"imap-replay: {path} was cut short; opening its readable part (to step "
+              f"{summary['steps'][1] if summary['steps'] else '?'})", flush=True)
+        path = repaired_copy(path, tmp.name)
 
     web = (not has_display()) if args.web is None else args.web
     cmd = viewer_command(path, web=web, web_port=args.web_port, grpc_port=args.grpc_port, bind=args.bind)
-    if web:
-        host = "127.0.0.1" if args.bind in ("0.0.0.0", "::") else args.bind
-        why = "" if args.web else " (no DISPLAY/WAYLAND_DISPLAY: no window can open)"
-        print(f"imap-replay: serving {path} in the Rerun web viewer{why}.\n"
-              f"  Open:  {web_url(args.web_port, args.grpc_port, host)}\n"
-              f"  Remote machine? forward both ports: ssh -L {args.web_port}:localhost:{args.web_port} "
-              f"-L {args.grpc_port}:localhost:{args.grpc_port} <host>\n"
-              f"  Ctrl-C stops the server.", flush=True)
-    else:
-        print(f"imap-replay: opening {path} in the Rerun viewer", flush=True)
+    server = None
     try:
-        return subprocess.call(cmd)
-    except KeyboardInterrupt:
-        return 130
+        if web:
+            host = "127.0.0.1" if args.bind in ("0.0.0.0", "::") else args.bind
+            server = RecordingServer(path, args.bind, args.file_port, host=host)
+            why = "" if args.web else " (no DISPLAY/WAYLAND_DISPLAY: no window can open)"
+            print(f"imap-replay: serving {path} in the Rerun web viewer{why}.\n"
+                  f"  Open:  {web_url(args.web_port, server.url, host)}\n"
+                  f"  Remote machine? forward the ports: ssh -L {args.web_port}:localhost:{args.web_port} "
+                  f"-L {server.port}:localhost:{server.port} <host>\n"
+                  f"  Ctrl-C (or SIGTERM) stops the server.", flush=True)
+        else:
+            print(f"imap-replay: opening {path} in the Rerun viewer", flush=True)
+        return run_viewer(cmd)
+    finally:
+        if server is not None:
+            server.close()
+        if tmp is not None:
+            tmp.cleanup()
 
 
 if __name__ == "__main__":

@@ -160,6 +160,7 @@ class TsdfIntegrator:
                     store.integrate(keys_t[lo:hi], self._depth_img, color_img, K, extrinsic, c.depth_max_m)
                 finally:
                     self._depth_flat[pix] = 0.0
+                submap.updates += 1
             t4 = time.perf_counter()
             if bookkeeping:
                 per_block = store.finish(keys_t, old_w, old_tw, found)

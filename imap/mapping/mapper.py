@@ -176,7 +176,7 @@ class PanopticMapper:
 
     # ------------------------------------------------------------------ meshes
     def extract_meshes(self, color: str = "fused", in_world: bool = True,
-                       kinds: tuple[str, ...] = ("object", "part", "background"),
+                       kinds: tuple[str, ...] = ("object", "part", "background"), ids=None,
                        ) -> dict[int, o3d.geometry.TriangleMesh]:
         """Marching-cubes mesh per submap (empty submaps skipped).
 
@@ -184,11 +184,13 @@ class PanopticMapper:
             color: ``"fused"`` (fused RGB) or ``"palette"`` (one colour per id).
             in_world: vertices in the world frame (else each submap's own frame).
             kinds: which submap kinds to mesh.
+            ids: only these ids (default: all).
         """
         out = {}
         thr = self.config.mesh_weight_threshold
+        wanted = None if ids is None else {int(i) for i in ids}
         for sm in self.submaps:  # one marching-cubes pass per block store and version, split per submap
-            if sm.kind not in kinds or sm.num_blocks == 0:
+            if sm.kind not in kinds or sm.num_blocks == 0 or (wanted is not None and sm.id not in wanted):
                 continue
             mesh = sm.extract_mesh(thr, color=color, in_world=in_world)
             if len(mesh.triangles):

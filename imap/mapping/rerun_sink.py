@@ -2,32 +2,44 @@
 submap meshes and mapping metrics (rerun-sdk 0.41, one private :class:`rerun.RecordingStream` per
 episode: no global Rerun state is touched).
 
-Entities (timeline ``step``, a sequence; the world frame is z up, metres):
+Entities (timeline ``step``, a sequence; the world frame is z up, metres). ``<name>`` is the object's
+name (``Plate_1``; ``/`` in part names becomes ``.``: ``cabinet_3.door0``), or its id when no name
+was given:
 
-==================================  =================================================================
-``world``                           static ``ViewCoordinates`` (right-handed, z up) and the
-                                    ``AnnotationContext`` (id -> name, colour) used by the instance image
-``world/camera``                    ``Transform3D`` (camera -> world) every step; ``Pinhole`` (RDF =
-                                    OpenCV) whenever ``K`` or the resolution changes
-``world/camera/rgb``                ``EncodedImage`` (JPEG) or ``Image``, every ``image_every`` steps
-``world/camera/depth``              ``DepthImage``, every ``image_every`` steps: uint16 millimetres
-                                    (``meter=1000``, default, 2.6x smaller files) or float32 metres
-                                    (``meter=1``, ``depth_format="float32"``)
-``world/camera/instance``           ``SegmentationImage`` (object ids), every ``image_every`` steps
-``world/trajectory``                ``LineStrips3D``: the agent's positions so far (one strip), every
-                                    ``trajectory_every`` steps and at the end of the episode
-``world/objects/<id>``              ``Transform3D`` (object -> world) whenever the pose changes, and a
-                                    ``Mesh3D`` of the submap (in the object's frame, so a carried
-                                    object's mesh moves with it), at most every ``mesh_every`` steps
-``world/ground_truth/<id>``         optional ground-truth meshes (:meth:`RerunSink.log_ground_truth`)
-``world/held_object``               ``Points3D`` at the carried object (label ``"<id> <name>"``);
-                                    cleared when nothing is held
-``metrics/observed_voxels/<id>``    ``Scalars``: observed voxels of each submap, every ``scalar_every`` steps
-``metrics/held_object``             ``Scalars``: id of the carried object (0 = none), every ``scalar_every`` steps
-``events``                          ``TextLog``: take / put-down events
-==================================  =================================================================
+=========================================  ==========================================================
+``world``                                  static ``ViewCoordinates`` (right-handed, z up) and the
+                                           ``AnnotationContext`` (id -> name, colour) of the instance image
+``world/camera``                           ``Transform3D`` (camera -> world) every step; ``Pinhole`` (RDF =
+                                           OpenCV, drawn as the camera frustum) when ``K`` changes
+``world/camera/rgb``                       ``EncodedImage`` (JPEG) or ``Image``, every ``image_every`` steps
+``world/camera/depth``                     depth every ``image_every`` steps: ``EncodedDepthImage`` (16-bit
+                                           PNG of centimetres, ``meter=100``, the default: 1.6 kB a frame at
+                                           80x80), or ``DepthImage`` uint16 millimetres / float32 metres
+``world/camera/instance``                  ``SegmentationImage`` (object ids; uint8 while every id < 256)
+``world/trajectory``                       ``LineStrips3D``: the agent's positions so far, every
+                                           ``trajectory_every`` steps and at the end of the episode
+``world/objects/<name>``                   movable objects: ``Transform3D`` (object -> world) when the pose
+                                           changes and the submap's ``Mesh3D`` (object frame, vertex
+                                           normals, fused colours), logged when it changed
+``world/objects/<name>/label``             ``Points3D`` at the mesh's centre labelled with the name
+``world/background/<name>``                room, furniture, doors and drawers: the same, dimmed, at the
+                                           background cadence
+``world/ground_truth/<name>``              optional ground-truth meshes (:meth:`RerunSink.log_ground_truth`)
+``world/held_object``                      ``Points3D`` at the carried object, labelled with its name
+``metrics/observed_voxels/objects/<name>`` ``Scalars`` of each movable object's observed voxels
+``metrics/observed_voxels/total/<kind>``   ``Scalars``: the sum over ``objects``, ``parts`` and ``background``
+``metrics/held_object``                    ``Scalars``: id of the carried object (0 = none)
+``events``                                 ``TextLog``: "took Plate_1", "put down Plate_1"
+=========================================  ==========================================================
 
-The file also holds a default blueprint (3D map | camera images | metrics plots).
+Compactness: scalars are buffered and written as one column chunk per entity with
+``rr.send_columns`` at every flush; the recording is flushed every ``flush_every`` steps (so a
+recording cut short, e.g. by a killed process, opens up to its last flush) and the chunk batcher is
+configured so that chunks hold up to ``flush_every`` rows, as ``rerun rrd optimize`` would merge them.
+
+The file also holds a default blueprint (:func:`default_blueprint`): the 3D map (meshes, trajectory,
+camera frustum; not the depth cloud), the camera images, the per-object voxel plot, the totals and
+the events.
 
 Read a recording back with :class:`rerun.chunk.RrdReader` (``rerun.dataframe`` is gone in 0.41)::
 
@@ -38,20 +50,21 @@ Read a recording back with :class:`rerun.chunk.RrdReader` (``rerun.dataframe`` i
 or with ``imap-replay --check <file.rrd>`` / ``rerun rrd stats <file.rrd>``.
 
 Examples:
-    >>> sink = RerunSink("runs/demo/maps", image_every=2, mesh_every=10)     # doctest: +SKIP
-    >>> sink.begin_episode(0)                                               # doctest: +SKIP
-    >>> sink.log_step(0, rgb, depth_m, instance, K, T_world_cam)            # doctest: +SKIP
-    >>> sink.log_meshes(0, {3: (V, F, None)}, {3: T_world_obj3})            # doctest: +SKIP
-    >>> sink.end_episode()                                                  # doctest: +SKIP
+    >>> sink = RerunSink("runs/demo/maps", image_every=2, mesh_every=10)            # doctest: +SKIP
+    >>> sink.begin_episode(0, names={3: "Mug_1"}, kinds={3: "object"})             # doctest: +SKIP
+    >>> sink.log_step(0, rgb, depth_m, instance, K, T_world_cam)                   # doctest: +SKIP
+    >>> sink.log_meshes(0, {3: (V, F, None)}, {3: T_world_obj3})                   # doctest: +SKIP
+    >>> sink.end_episode()                                                         # doctest: +SKIP
     PosixPath('runs/demo/maps/0000.rrd')
 """
 
 from __future__ import annotations
 
 import colorsys
+import datetime
+import io
 import re
 import uuid
-import zlib
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -68,24 +81,38 @@ ENTITY_RGB = "world/camera/rgb"
 ENTITY_DEPTH = "world/camera/depth"
 ENTITY_INSTANCE = "world/camera/instance"
 ENTITY_TRAJECTORY = "world/trajectory"
-ENTITY_OBJECTS = "world/objects"  # children: world/objects/<id>
-ENTITY_GROUND_TRUTH = "world/ground_truth"  # children: world/ground_truth/<id>
+ENTITY_OBJECTS = "world/objects"  # children: world/objects/<name>
+ENTITY_BACKGROUND = "world/background"  # children: world/background/<name>
+ENTITY_GROUND_TRUTH = "world/ground_truth"  # children: world/ground_truth/<name>
 ENTITY_HELD = "world/held_object"
-ENTITY_OBSERVED_VOXELS = "metrics/observed_voxels"  # children: metrics/observed_voxels/<id>
+ENTITY_OBSERVED_VOXELS = "metrics/observed_voxels"  # children: objects/<name>, total/<kind>
+ENTITY_OBJECT_VOXELS = ENTITY_OBSERVED_VOXELS + "/objects"
+ENTITY_TOTAL_VOXELS = ENTITY_OBSERVED_VOXELS + "/total"
 ENTITY_HELD_ID = "metrics/held_object"
 ENTITY_EVENTS = "events"
 
-#: every entity path the sink may write (``<id>`` stands for an object id)
+#: every entity path the sink may write (``<name>`` stands for an object's name, ``<kind>`` for
+#: ``objects``, ``parts`` or ``background``)
 ENTITIES = (
     ENTITY_WORLD, ENTITY_CAMERA, ENTITY_RGB, ENTITY_DEPTH, ENTITY_INSTANCE, ENTITY_TRAJECTORY,
-    ENTITY_OBJECTS + "/<id>", ENTITY_GROUND_TRUTH + "/<id>", ENTITY_HELD, ENTITY_OBSERVED_VOXELS + "/<id>",
+    ENTITY_OBJECTS + "/<name>", ENTITY_OBJECTS + "/<name>/label", ENTITY_BACKGROUND + "/<name>",
+    ENTITY_GROUND_TRUTH + "/<name>", ENTITY_HELD, ENTITY_OBJECT_VOXELS + "/<name>", ENTITY_TOTAL_VOXELS + "/<kind>",
     ENTITY_HELD_ID, ENTITY_EVENTS,
 )
 
+#: submap kinds -> the total series they add to
+_TOTALS = {"object": "objects", "part": "parts", "background": "background"}
+DEPTH_FORMATS = ("png", "uint16_mm", "float32")
 
-def object_entity(obj_id: int) -> str:
-    """Entity path of object ``obj_id``'s submap: ``world/objects/<id>``."""
-    return f"{ENTITY_OBJECTS}/{int(obj_id)}"
+
+def path_name(name: str) -> str:
+    """An object name as one entity-path part: ``cabinet_3/door0`` -> ``cabinet_3.door0``."""
+    return re.sub(r"[^A-Za-z0-9_.\-]+", "_", str(name).replace("/", ".")) or "_"
+
+
+def object_entity(obj_id: int, name: str | None = None, root: str = ENTITY_OBJECTS) -> str:
+    """Entity path of an object's submap: ``world/objects/<name>`` (``<id>`` without a name)."""
+    return f"{root}/{path_name(name) if name else int(obj_id)}"
 
 
 def id_color(obj_id: int) -> tuple[int, int, int]:
@@ -145,24 +172,98 @@ def _episode_filename(episode_id: str | int) -> str:
     return name + ".rrd"
 
 
-def default_blueprint() -> rrb.Blueprint:
-    """3D map on the left; rgb / depth / instance in the middle; metrics plots on the right."""
+def unused_path(path: str | Path) -> Path:
+    """``path`` if no file is there, else the first free ``<stem>-1.rrd``, ``<stem>-2.rrd``, ..."""
+    path = Path(path)
+    if not path.exists():
+        return path
+    k = 1
+    while (cand := path.with_name(f"{path.stem}-{k}{path.suffix}")).exists():
+        k += 1
+    return cand
+
+
+def png16(image: np.ndarray) -> bytes:
+    """A lossless 16-bit grayscale PNG of a (H, W) uint16 image (Pillow)."""
+    from PIL import Image
+
+    buf = io.BytesIO()
+    Image.fromarray(np.ascontiguousarray(image, dtype=np.uint16)).save(buf, format="PNG", compress_level=6)
+    return buf.getvalue()
+
+
+def vertex_normals(V: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """(N, 3) float32 unit, area-weighted vertex normals of the triangle mesh ``(V, F)``."""
+    V64 = V.astype(np.float64)
+    fn = np.cross(V64[F[:, 1]] - V64[F[:, 0]], V64[F[:, 2]] - V64[F[:, 0]])
+    n = np.stack([np.bincount(F.ravel(), weights=np.repeat(fn[:, k], 3), minlength=V.shape[0]) for k in range(3)], 1)
+    return (n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)).astype(np.float32)
+
+
+def cluster_mesh(mesh: Mapping[str, np.ndarray], cell: float) -> dict[str, np.ndarray]:
+    """Vertex clustering: merge the vertices of ``mesh`` (``vertices``, ``triangles``, optional
+    ``colors``) that fall into one ``cell``-sized grid cell, drop the triangles that collapse, and
+    recompute the normals. A 5 cm room meshed at 10 cm keeps its shape with ~4x fewer triangles:
+    recordings show the room and furniture as context, not at full resolution."""
+    V, F = np.asarray(mesh["vertices"], np.float32), np.asarray(mesh["triangles"], np.int64)
+    q = np.floor(V / cell).astype(np.int64)
+    q -= q.min(axis=0)
+    ext = q.max(axis=0) + 1
+    _, first, inv = np.unique((q[:, 0] * ext[1] + q[:, 1]) * ext[2] + q[:, 2], return_index=True, return_inverse=True)
+    n = first.shape[0]
+    count = np.bincount(inv, minlength=n).astype(np.float64)
+    Vc = np.stack([np.bincount(inv, weights=V[:, k], minlength=n) for k in range(3)], 1) / count[:, None]
+    Fc = inv[F]
+    keep = (Fc[:, 0] != Fc[:, 1]) & (Fc[:, 1] != Fc[:, 2]) & (Fc[:, 0] != Fc[:, 2])
+    Fc = Fc[keep]
+    if Fc.shape[0]:  # one copy of triangles that became duplicates (any orientation)
+        s = np.sort(Fc, axis=1)
+        _, idx = np.unique((s[:, 0] * n + s[:, 1]) * n + s[:, 2], return_index=True)
+        Fc = Fc[np.sort(idx)]
+    out = {"vertices": Vc.astype(np.float32), "triangles": Fc.astype(np.uint32),
+           "normals": vertex_normals(Vc, Fc)}
+    if mesh.get("colors") is not None:
+        C = np.asarray(mesh["colors"], np.float64)
+        out["colors"] = (np.stack([np.bincount(inv, weights=C[:, k], minlength=n) for k in range(3)], 1)
+                         / count[:, None] + 0.5).astype(np.uint8)
+    return out
+
+
+def default_blueprint(bounds: tuple[np.ndarray, np.ndarray] | None = None) -> rrb.Blueprint:
+    """The map on the left (object meshes, the dimmed room and furniture, trajectory, camera frustum;
+    the depth and instance images are left out of it); rgb / depth / instance in the middle; the
+    per-object voxel plot, the totals and the events on the right. ``bounds`` (world min and max
+    corners of the scene) places the 3D view's eye above a corner of it."""
+    eye = None
+    if bounds is not None:
+        lo, hi = (np.asarray(b, np.float64) for b in bounds)
+        c = (lo + hi) / 2
+        size = float(np.max(hi - lo))
+        eye = rrb.EyeControls3D(position=[lo[0] - 0.1 * size, lo[1] - 0.3 * size, hi[2] + 0.75 * size],
+                                look_target=[c[0], c[1], lo[2]], eye_up=[0.0, 0.0, 1.0])
     return rrb.Blueprint(
         rrb.Horizontal(
-            rrb.Spatial3DView(name="map", origin=ENTITY_WORLD),
+            rrb.Spatial3DView(name="map", origin=ENTITY_WORLD, eye_controls=eye,
+                              contents=["+ $origin/**", f"- {ENTITY_DEPTH}", f"- {ENTITY_INSTANCE}",
+                                        f"- {ENTITY_GROUND_TRUTH}/**"]),
             rrb.Vertical(
                 rrb.Spatial2DView(name="rgb", origin=ENTITY_CAMERA, contents=["$origin/rgb"]),
                 rrb.Spatial2DView(name="depth", origin=ENTITY_CAMERA, contents=["$origin/depth"]),
                 rrb.Spatial2DView(name="instance", origin=ENTITY_CAMERA, contents=["$origin/instance"]),
             ),
             rrb.Vertical(
-                rrb.TimeSeriesView(name="observed voxels", origin=ENTITY_OBSERVED_VOXELS),
-                rrb.TimeSeriesView(name="held object", origin=ENTITY_HELD_ID),
+                rrb.TimeSeriesView(name="observed voxels per object", origin=ENTITY_OBJECT_VOXELS,
+                                   plot_legend=rrb.PlotLegend(rrb.components.Corner2D.LeftTop)),
+                rrb.TimeSeriesView(name="observed voxels, totals", origin=ENTITY_TOTAL_VOXELS,
+                                   plot_legend=rrb.PlotLegend(rrb.components.Corner2D.LeftTop)),
                 rrb.TextLogView(name="events", origin=ENTITY_EVENTS),
+                row_shares=[3, 1.2, 1],
             ),
-            column_shares=[3, 1, 1.5],
+            column_shares=[3, 1, 1.6],
         ),
-        collapse_panels=True,
+        rrb.BlueprintPanel(state="collapsed"),
+        rrb.SelectionPanel(state="collapsed"),
+        rrb.TimePanel(state="expanded", timeline=TIMELINE, play_state="following"),
     )
 
 
@@ -182,39 +283,51 @@ class RerunSink:
         log_depth / log_instance: log the depth / instance images (with the rgb ones).
         trajectory_every: re-log the trajectory strip every this many steps (and at the episode end).
         scalar_every: log the metric scalars every this many steps.
-        mesh_colors: ``"submap"``: one colour per submap (the instance image's colour, smallest files);
-            ``"vertex"``: the meshes' vertex colours where given (else the submap colour).
+        mesh_colors: ``"vertex"``: the meshes' vertex colours where given (the fused colour), else
+            the submap colour; ``"submap"``: one colour per submap (the instance image's colour).
         image_plane_distance: drawn size of the camera frustum (metres).
         blueprint: store :func:`default_blueprint` in each file.
-        depth_format: ``"uint16_mm"`` (millimetres, ``meter=1000``) or ``"float32"`` (metres, ``meter=1``).
+        depth_format: ``"png"`` (16-bit PNG of centimetres, ``EncodedDepthImage``),
+            ``"uint16_mm"`` (raw ``DepthImage``, ``meter=1000``) or ``"float32"`` (metres, ``meter=1``).
         log_time: also stamp rows with the wall-clock ``log_time`` timeline (~5 % larger files).
-        skip_unchanged_meshes: don't re-log a submap mesh identical to its last logged one (CRC check).
+        skip_unchanged_meshes: don't re-log a submap mesh identical to its last logged one.
+        flush_every: write everything buffered every this many steps (0: only at the end): a
+            recording cut short reads up to its last flush, and chunks hold up to this many rows.
+        background_dim: how much the background meshes' colours are pulled towards grey (0..1).
+        overwrite: replace an existing file; by default a new episode never overwrites an earlier
+            recording but goes to ``<name>-1.rrd``, ``<name>-2.rrd``, ...
 
     Attributes:
         counts: what the current episode logged so far (``"rgb"``, ``"depth"``, ``"instance"``,
             ``"mesh_logs"`` (throttled :meth:`log_meshes` calls that logged), ``"mesh"`` (meshes written),
-            ``"mesh_unchanged"``, ``"pose"``, ``"trajectory"``, ``"held"``, ``"observed_voxels"``).
+            ``"mesh_unchanged"``, ``"pose"``, ``"trajectory"``, ``"held"``, ``"observed_voxels"``,
+            ``"flushes"``).
     """
 
     def __init__(self, path: str | Path, recording_name: str = "imap", image_every: int = 1, mesh_every: int = 10,
-                 jpeg_quality: int | None = 75, log_depth: bool = True, log_instance: bool = True,
-                 trajectory_every: int = 10, scalar_every: int = 1, mesh_colors: str = "submap",
-                 image_plane_distance: float = 0.3, blueprint: bool = True, depth_format: str = "uint16_mm",
-                 log_time: bool = False, skip_unchanged_meshes: bool = True):
+                 jpeg_quality: int | None = 70, log_depth: bool = True, log_instance: bool = True,
+                 trajectory_every: int = 10, scalar_every: int = 1, mesh_colors: str = "vertex",
+                 image_plane_distance: float = 0.3, blueprint: bool = True, depth_format: str = "png",
+                 log_time: bool = False, skip_unchanged_meshes: bool = True, flush_every: int = 50,
+                 background_dim: float = 0.55, overwrite: bool = False):
         for name, v in (("image_every", image_every), ("mesh_every", mesh_every),
-                        ("trajectory_every", trajectory_every), ("scalar_every", scalar_every)):
+                        ("trajectory_every", trajectory_every), ("scalar_every", scalar_every),
+                        ("flush_every", flush_every)):
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0:
                 raise ValueError(f"{name} must be an integer >= 0, got {v!r}")
         if jpeg_quality is not None and not 1 <= int(jpeg_quality) <= 100:
             raise ValueError(f"jpeg_quality must be in 1..100 or None (raw RGB), got {jpeg_quality!r}")
-        if depth_format not in ("float32", "uint16_mm"):
-            raise ValueError(f"depth_format must be 'float32' or 'uint16_mm', got {depth_format!r}")
+        if depth_format not in DEPTH_FORMATS:
+            raise ValueError(f"depth_format must be one of {', '.join(map(repr, DEPTH_FORMATS))}, got {depth_format!r}")
         if mesh_colors not in ("submap", "vertex"):
             raise ValueError(f"mesh_colors must be 'submap' or 'vertex', got {mesh_colors!r}")
+        if not 0.0 <= float(background_dim) <= 1.0:
+            raise ValueError(f"background_dim must be in [0, 1], got {background_dim!r}")
         self.path = Path(path)
         self.recording_name = str(recording_name)
         self.image_every, self.mesh_every = int(image_every), int(mesh_every)
         self.trajectory_every, self.scalar_every = int(trajectory_every), int(scalar_every)
+        self.flush_every = int(flush_every)
         self.jpeg_quality = None if jpeg_quality is None else int(jpeg_quality)
         self.log_depth, self.log_instance = bool(log_depth), bool(log_instance)
         self.mesh_colors = mesh_colors
@@ -223,6 +336,8 @@ class RerunSink:
         self.depth_format = depth_format
         self.log_time = bool(log_time)
         self.skip_unchanged_meshes = bool(skip_unchanged_meshes)
+        self.background_dim = float(background_dim)
+        self.overwrite = bool(overwrite)
         self._rec: rr.RecordingStream | None = None
         self._file: Path | None = None
         self._n_episodes = 0
@@ -236,11 +351,16 @@ class RerunSink:
         self._traj: list[np.ndarray] = []
         self._traj_logged_len = 0
         self._names: dict[int, str] = {}
+        self._kinds: dict[int, str] = {}
         self._annotated: set[int] = set()
-        self._obj_pose: dict[tuple[str, int], np.ndarray] = {}  # last logged pose per (root, id)
+        self._entity: dict[int, str] = {}  # id -> entity of its submap (fixed once logged)
+        self._obj_pose: dict[str, np.ndarray] = {}  # entity -> last logged pose
         self._mesh_sig: dict[str, tuple] = {}  # entity -> signature of the last logged mesh
+        self._series: dict[str, tuple[list[int], list[float]]] = {}  # scalar entity -> buffered (steps, values)
+        self._styled: set[str] = set()
         self._held = 0
         self._step: int | None = None
+        self._last_flush = 0
         self.counts: dict[str, int] = {}  # what was logged this episode: "rgb", "mesh", "trajectory", ...
 
     @property
@@ -253,10 +373,19 @@ class RerunSink:
         """The ``.rrd`` file of the current (or last) episode."""
         return self._file
 
-    def begin_episode(self, episode_id: str | int, path: str | Path | None = None) -> Path:
+    def begin_episode(self, episode_id: str | int, path: str | Path | None = None,
+                      names: Mapping[int, str] | None = None, kinds: Mapping[int, str] | None = None,
+                      bounds: tuple[Any, Any] | None = None) -> Path:
         """Start a new recording (ending the current one, if any); returns its file path.
 
-        ``path`` overrides the file; by default it is ``<dir>/<episode_id>.rrd`` (see the class doc).
+        Args:
+            episode_id: names the file (``<dir>/<episode_id>.rrd``, see the class doc).
+            path: the file instead.
+            names: ``{id: name}`` of the scene's objects (entity paths, labels, legends, events).
+            kinds: ``{id: "object" | "part" | "background"}``: movable objects go under
+                ``world/objects``, the rest under ``world/background``; only objects get a per-object
+                voxel series (every kind adds to its total).
+            bounds: ``(min, max)`` world corners of the scene (the blueprint's 3D eye).
         """
         if self._rec is not None:
             self.end_episode()
@@ -266,18 +395,37 @@ class RerunSink:
             file = self.path
         else:
             file = self.path / _episode_filename(episode_id)
+        if not self.overwrite:
+            file = unused_path(file)
         file.parent.mkdir(parents=True, exist_ok=True)
         self._reset_state()
+        self._update_names(names)
+        self._kinds = {int(k): str(v) for k, v in (kinds or {}).items()}
+        # Chunks grow to flush_every rows (explicit flushes) instead of the default 200 ms ticks: fewer,
+        # larger chunks, as `rerun rrd optimize` makes them.
+        batcher = rr.ChunkBatcherConfig(flush_tick=datetime.timedelta(seconds=3600), flush_num_bytes=8 << 20,
+                                        flush_num_rows=1 << 30)
         rec = rr.RecordingStream(self.recording_name, recording_id=str(uuid.uuid4()), make_default=False,
-                                 make_thread_default=False)
+                                 make_thread_default=False, batcher_config=batcher)
         rec.set_log_time_enabled(self.log_time)
-        rec.save(file, default_blueprint=default_blueprint() if self.blueprint else None)
+        rec.save(file, default_blueprint=default_blueprint(bounds) if self.blueprint else None)
         rec.send_recording_name(f"{self.recording_name} episode {episode_id}")
         rec.log(ENTITY_WORLD, rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
         self._rec, self._file = rec, file
         self._n_episodes += 1
         self.episode_id = episode_id
+        if self._names:
+            self._annotate(self._names.keys())
+        rec.flush()  # the file opens from the start
         return file
+
+    def flush(self) -> None:
+        """Write everything buffered (scalar columns, pending chunks) to the file."""
+        if self._rec is None:
+            return
+        self._flush_series()
+        self._rec.flush()
+        self._count("flushes")
 
     def end_episode(self) -> Path | None:
         """Write the final trajectory, flush and close the file; returns its path (None if no episode)."""
@@ -287,7 +435,7 @@ class RerunSink:
         if self._step is not None and len(self._traj) > self._traj_logged_len:
             rec.set_time(TIMELINE, sequence=self._step)
             self._log_trajectory()
-        rec.flush()
+        self.flush()
         rec.disconnect()
         self._rec = None
         del rec
@@ -333,6 +481,20 @@ class RerunSink:
     def _name(self, obj_id: int) -> str:
         return self._names.get(int(obj_id), "")
 
+    def _label(self, obj_id: int) -> str:
+        return self._name(obj_id) or str(int(obj_id))
+
+    def _kind(self, obj_id: int) -> str:
+        return self._kinds.get(int(obj_id), "object")
+
+    def entity(self, obj_id: int) -> str:
+        """Entity path of ``obj_id``'s submap in this episode (by name and kind; fixed once logged)."""
+        e = self._entity.get(int(obj_id))
+        if e is None:
+            root = ENTITY_OBJECTS if self._kind(obj_id) == "object" else ENTITY_BACKGROUND
+            e = self._entity[int(obj_id)] = object_entity(obj_id, self._name(obj_id), root)
+        return e
+
     def _update_names(self, names: Mapping[int, str] | None) -> None:
         if names:
             for k, v in names.items():
@@ -347,25 +509,54 @@ class RerunSink:
             return
         self._annotated |= new
         classes = [(0, "none", (0, 0, 0))]
-        classes += [(i, f"{i} {self._name(i)}".strip(), id_color(i)) for i in sorted(self._annotated)]
+        classes += [(i, self._label(i), id_color(i)) for i in sorted(self._annotated)]
         self._rec.log(ENTITY_WORLD, rr.AnnotationContext(classes), static=True)
 
     def _log_trajectory(self) -> None:
         pts = np.asarray(self._traj, dtype=np.float32)
-        self._rec.log(ENTITY_TRAJECTORY, rr.LineStrips3D([pts], colors=[(255, 200, 0)], radii=[0.01]))
+        self._rec.log(ENTITY_TRAJECTORY, rr.LineStrips3D([pts], colors=[(255, 200, 0)], radii=[0.015]))
         self._traj_logged_len = len(self._traj)
         self._count("trajectory")
 
-    def _log_pose(self, obj_id: int, T: np.ndarray, root: str = ENTITY_OBJECTS, force: bool = False) -> None:
+    def _log_pose(self, entity: str, T: np.ndarray, force: bool = False) -> None:
         T = np.asarray(T, dtype=np.float64).reshape(4, 4)
-        key = (root, int(obj_id))
-        last = self._obj_pose.get(key)
-        if not force and last is not None and np.allclose(last, T, atol=1e-5):
+        last = self._obj_pose.get(entity)
+        if not force and last is not None and float(np.abs(last - T).max()) <= 1e-5:
             return
-        self._obj_pose[key] = T.copy()
-        self._rec.log(f"{root}/{int(obj_id)}",
-                      rr.Transform3D(translation=T[:3, 3].astype(np.float32), mat3x3=T[:3, :3].astype(np.float32)))
+        self._obj_pose[entity] = T.copy()
+        self._rec.log(entity, rr.Transform3D(translation=T[:3, 3].astype(np.float32), mat3x3=T[:3, :3].astype(np.float32)))
         self._count("pose")
+
+    def _update_poses(self, poses: dict[int, np.ndarray]) -> None:
+        """Re-log the poses of submaps that have an entity, where they moved."""
+        for i, e in self._entity.items():
+            if e in self._obj_pose and i in poses:
+                self._log_pose(e, poses[i])
+
+    def _scalar(self, entity: str, step: int, value: float, name: str | None = None,
+                color: tuple[int, int, int] | None = None) -> None:
+        """Buffer one scalar (written as a column at the next flush); styles the series once."""
+        if entity not in self._styled:
+            self._styled.add(entity)
+            kw = {}
+            if name is not None:
+                kw["names"] = [name]
+            if color is not None:
+                kw["colors"] = [color]
+            if kw:
+                self._rec.log(entity, rr.SeriesLines(**kw), static=True)
+        steps, values = self._series.setdefault(entity, ([], []))
+        steps.append(int(step))
+        values.append(float(value))
+
+    def _flush_series(self) -> None:
+        for entity, (steps, values) in self._series.items():
+            if steps:
+                rr.send_columns(entity, indexes=[rr.TimeColumn(TIMELINE, sequence=np.asarray(steps, np.int64))],
+                                columns=rr.Scalars.columns(scalars=np.asarray(values, np.float64)),
+                                recording=self._rec)
+                steps.clear()
+                values.clear()
 
     # ------------------------------------------------------------------ per step
     def log_step(self, step: int, rgb: Any, depth_m: Any, instance: Any, K: Any, T_world_cam: Any,
@@ -381,7 +572,7 @@ class RerunSink:
             K: (3, 3) OpenCV intrinsics.
             T_world_cam: (4, 4) camera -> world, OpenCV camera axes (x right, y down, z forward).
             held_object: id of the carried object, 0 = none.
-            observed_voxels: ``{id: voxel count}`` -> ``metrics/observed_voxels/<id>``.
+            observed_voxels: ``{id: voxel count}``: movable objects' series and the per-kind totals.
             object_names: ``{id: name}`` for labels (remembered for the rest of the episode).
             T_world_obj: optional object poses (dict id -> (4,4), or the env's (max_ids, 4, 4) array):
                 updates the pose of objects that have a logged mesh, and places the held-object marker.
@@ -412,17 +603,22 @@ class RerunSink:
             self._count("rgb")
             if self.log_depth:
                 d = _hw(depth_m, "depth_m").astype(np.float32, copy=False)
-                if self.depth_format == "uint16_mm":
-                    mm = np.clip(np.rint(d * 1000.0), 0, 65535).astype(np.uint16)
-                    rec.log(ENTITY_DEPTH, rr.DepthImage(mm, meter=1000.0))
-                else:
+                if self.depth_format == "float32":
                     rec.log(ENTITY_DEPTH, rr.DepthImage(d, meter=1.0))
+                else:
+                    if self.depth_format == "png":
+                        cm = np.clip(np.rint(d * 100.0), 0, 65535).astype(np.uint16)
+                        rec.log(ENTITY_DEPTH, rr.EncodedDepthImage(png16(cm), media_type="image/png", meter=100.0))
+                    else:
+                        mm = np.clip(np.rint(d * 1000.0), 0, 65535).astype(np.uint16)
+                        rec.log(ENTITY_DEPTH, rr.DepthImage(mm, meter=1000.0))
                 self._count("depth")
             if self.log_instance:
                 inst = _hw(instance, "instance")
                 ids = np.unique(inst)
                 self._annotate(ids)
-                dtype = np.uint16 if ids.size and ids.max() < 65536 and ids.min() >= 0 else np.uint32
+                lo, hi = (int(ids.min()), int(ids.max())) if ids.size else (0, 0)
+                dtype = np.uint8 if 0 <= lo and hi < 256 else np.uint16 if 0 <= lo and hi < 65536 else np.uint32
                 rec.log(ENTITY_INSTANCE, rr.SegmentationImage(inst.astype(dtype, copy=False)))
                 self._count("instance")
 
@@ -434,61 +630,93 @@ class RerunSink:
 
         # object poses from the env (only objects that have a submap entity)
         poses = _poses(T_world_obj)
-        for i, Ti in poses.items():
-            if (ENTITY_OBJECTS, i) in self._obj_pose:
-                self._log_pose(i, Ti)
+        self._update_poses(poses)
 
         # held object
         held = int(held_object)
         if held != self._held:
-            what = (f"took {held} {self._name(held)}".rstrip() if held else
-                    f"put down {self._held} {self._name(self._held)}".rstrip())
+            what = f"took {self._label(held)}" if held else f"put down {self._label(self._held)}"
             rec.log(ENTITY_EVENTS, rr.TextLog(what, level="INFO"))
             if held == 0:
                 rec.log(ENTITY_HELD, rr.Clear(recursive=False))
         if held:
             if held in poses:
                 hp = poses[held][:3, 3]
-            elif (ENTITY_OBJECTS, held) in self._obj_pose:
-                hp = self._obj_pose[(ENTITY_OBJECTS, held)][:3, 3]
+            elif self.entity(held) in self._obj_pose:
+                hp = self._obj_pose[self.entity(held)][:3, 3]
             else:  # unknown: just in front of the camera
                 hp = T[:3, 3] + 0.3 * T[:3, 2]
             rec.log(ENTITY_HELD, rr.Points3D([hp], radii=[0.04], colors=[id_color(held)],
-                                             labels=[f"{held} {self._name(held)}".strip()], show_labels=True))
+                                             labels=[self._label(held)], show_labels=True))
             self._count("held")
         self._held = held
 
-        # scalars
+        # scalars: buffered, written as columns at each flush
         if self._due("scalars", step, self.scalar_every):
-            rec.log(ENTITY_HELD_ID, rr.Scalars(float(held)))
+            self._scalar(ENTITY_HELD_ID, step, float(held), name="held object id")
             if observed_voxels:
+                totals = {"objects": 0.0, "parts": 0.0, "background": 0.0}
                 for i, n in observed_voxels.items():
-                    rec.log(f"{ENTITY_OBSERVED_VOXELS}/{int(i)}", rr.Scalars(float(n)))
+                    kind = self._kind(i)
+                    totals[_TOTALS.get(kind, "objects")] += float(n)
+                    if kind == "object":
+                        self._scalar(object_entity(i, self._name(i), ENTITY_OBJECT_VOXELS), step, n,
+                                     name=self._label(i), color=id_color(i))
+                for k, v in totals.items():
+                    self._scalar(f"{ENTITY_TOTAL_VOXELS}/{k}", step, v, name=k)
                 self._count("observed_voxels", len(observed_voxels))
 
+        if self.flush_every and step - self._last_flush >= self.flush_every:
+            self._last_flush = step
+            self.flush()
+
     # ------------------------------------------------------------------ meshes
-    def _log_mesh(self, entity: str, obj_id: int, mesh: Any, alpha: int = 255) -> bool:
-        """Log one mesh; returns False if it was skipped (unchanged since its last log)."""
-        V, F, C = (tuple(mesh) + (None,))[:3]
+    def _log_mesh(self, entity: str, obj_id: int, mesh: Any, alpha: int = 255, background: bool = False) -> bool:
+        """Log one mesh; returns False if it was skipped (unchanged since its last log).
+
+        ``mesh``: ``(V, F[, C[, N]])`` or a dict with ``vertices``, ``triangles`` and optional ``colors``
+        (uint8) and ``normals``.
+        """
+        if isinstance(mesh, Mapping):
+            V, F, C, N = mesh["vertices"], mesh.get("triangles"), mesh.get("colors"), mesh.get("normals")
+        else:
+            V, F, C, N = (tuple(mesh) + (None, None))[:4]
         V = np.ascontiguousarray(_np(V), dtype=np.float32).reshape(-1, 3)
         F = None if F is None else np.ascontiguousarray(_np(F), dtype=np.uint32).reshape(-1, 3)
+        N = None if N is None else np.ascontiguousarray(_np(N), dtype=np.float32).reshape(-1, 3)
         use_colors = self.mesh_colors == "vertex" and C is not None and alpha == 255
-        C = np.ascontiguousarray(_np(C), dtype=np.uint8) if use_colors else None
-        sig = (V.shape, None if F is None else F.shape, zlib.crc32(V), 0 if F is None else zlib.crc32(F),
-               0 if C is None else zlib.crc32(C))
+        C = np.ascontiguousarray(_np(C), dtype=np.uint8).reshape(len(V), -1)[:, :3] if use_colors else None
+        sig = (V.shape, None if F is None else F.shape, hash(V.tobytes()), 0 if F is None else hash(F.tobytes()))
         if self.skip_unchanged_meshes and self._mesh_sig.get(entity) == sig:
             return False
         self._mesh_sig[entity] = sig
         if len(V) == 0 or (F is not None and len(F) == 0):
             self._rec.log(entity, rr.Clear(recursive=False))  # empty submap: nothing to draw
-            self._obj_pose.pop((entity.rsplit("/", 1)[0], int(obj_id)), None)  # re-log its pose next time
+            self._obj_pose.pop(entity, None)  # re-log its pose next time
             return True
         kw: dict[str, Any] = {}
-        if C is not None:
-            kw["vertex_colors"] = C.reshape(len(V), -1)
+        if N is not None:
+            kw["vertex_normals"] = N
+        if background:
+            grey = np.array([150, 150, 150], np.float32)
+            base = C.astype(np.float32) if C is not None else np.array(id_color(obj_id), np.float32)[None]
+            dim = (base * (1 - self.background_dim) + grey * self.background_dim).astype(np.uint8)
+            if C is not None:
+                kw["vertex_colors"] = dim
+            else:
+                kw["albedo_factor"] = (*dim[0].tolist(), 255)
+            # one-sided: surfaces face the free space they were seen from, so from outside the room
+            # the walls and ceiling turn away and the view looks in (a dollhouse)
+            kw["face_rendering"] = "Front"
+        elif C is not None:
+            kw["vertex_colors"] = C
         else:
             kw["albedo_factor"] = (*id_color(obj_id), alpha) if alpha == 255 else (200, 200, 200, alpha)
         self._rec.log(entity, rr.Mesh3D(vertex_positions=V, triangle_indices=F, **kw))
+        if not background and alpha == 255:  # the name where the object is
+            centre = (V.min(axis=0) + V.max(axis=0)) / 2
+            self._rec.log(f"{entity}/label", rr.Points3D([centre], radii=[0.003], colors=[id_color(obj_id)],
+                                                       labels=[self._label(obj_id)], show_labels=True))
         return True
 
     def log_meshes(self, step: int, meshes: Mapping[int, Any], T_world_obj: Any,
@@ -500,43 +728,43 @@ class RerunSink:
 
         Args:
             step: the step index.
-            meshes: ``{id: (V (N,3) float32, F (M,3) int, colors (N,3) uint8 or None)}`` in the object's frame.
+            meshes: ``{id: mesh}`` in the object's frame, each ``(V (N,3) float32, F (M,3) int, colors
+                (N,3) uint8 or None[, normals (N,3)])`` or a dict (see :meth:`_log_mesh`).
             T_world_obj: ``{id: (4,4)}`` object -> world (or the env's (max_ids, 4, 4) array).
             names: optional ``{id: name}`` labels.
+            force: log now regardless of ``mesh_every``.
         """
         rec = self._ensure(step)
         self._update_names(names)
         poses = _poses(T_world_obj)
-        missing = [i for i in meshes if int(i) not in poses and (ENTITY_OBJECTS, int(i)) not in self._obj_pose]
+        missing = [i for i in meshes if int(i) not in poses and self.entity(int(i)) not in self._obj_pose]
         if missing:
             raise ValueError(f"log_meshes: no pose in T_world_obj for object ids {missing}")
         for i in meshes:
             if int(i) in poses:
-                self._log_pose(int(i), poses[int(i)])
-        for i, Ti in poses.items():  # poses of objects logged earlier but absent from this call's meshes
-            if int(i) not in meshes and (ENTITY_OBJECTS, int(i)) in self._obj_pose:
-                self._log_pose(int(i), Ti)
+                self._log_pose(self.entity(int(i)), poses[int(i)])
+        self._update_poses(poses)  # objects logged earlier but absent from this call's meshes
         if not meshes or not (force or self._due("mesh", int(step), self.mesh_every)):
             return False
         if force:
             self._last["mesh"] = int(step)
         self._annotate(meshes.keys())
-        n = sum(self._log_mesh(object_entity(int(i)), int(i), mesh) for i, mesh in meshes.items())
+        n = sum(self._log_mesh(self.entity(int(i)), int(i), mesh, background=self._kind(int(i)) != "object")
+                for i, mesh in meshes.items())
         self._count("mesh_logs")
         self._count("mesh", n)
         self._count("mesh_unchanged", len(meshes) - n)
+        del rec
         return True
 
     def log_poses(self, step: int, T_world_obj: Any) -> None:
         """Update the poses of objects that have a logged submap (cheap; for steps between mesh logs)."""
         self._ensure(step)
-        for i, Ti in _poses(T_world_obj).items():
-            if (ENTITY_OBJECTS, i) in self._obj_pose:
-                self._log_pose(i, Ti)
+        self._update_poses(_poses(T_world_obj))
 
     def log_ground_truth(self, step: int, meshes: Mapping[int, Any], T_world_obj: Any,
                          names: Mapping[int, str] | None = None, alpha: int = 90) -> None:
-        """Ground-truth object meshes (same format as :meth:`log_meshes`) under ``world/ground_truth/<id>``,
+        """Ground-truth object meshes (same format as :meth:`log_meshes`) under ``world/ground_truth/<name>``,
         translucent grey; not throttled (log them once, or when objects moved)."""
         self._ensure(step)
         self._update_names(names)
@@ -544,6 +772,93 @@ class RerunSink:
         for i, mesh in meshes.items():
             if int(i) not in poses:
                 raise ValueError(f"log_ground_truth: no pose in T_world_obj for object id {i}")
-            self._log_pose(int(i), poses[int(i)], root=ENTITY_GROUND_TRUTH)
-            self._log_mesh(f"{ENTITY_GROUND_TRUTH}/{int(i)}", int(i), mesh, alpha=alpha)
+            entity = object_entity(int(i), self._name(int(i)), ENTITY_GROUND_TRUTH)
+            self._log_pose(entity, poses[int(i)])
+            self._log_mesh(entity, int(i), mesh, alpha=alpha)
         self._count("ground_truth", len(meshes))
+
+
+class MapRecorder:
+    """What one env's mapping episodes write to a :class:`RerunSink`: every frame, the meshes of the
+    submaps that changed and the voxel counts, with the scene's names and kinds.
+
+    Meshes are logged at a bounded rate: movable objects' submaps every ``mesh_every`` steps, doors,
+    drawers, furniture and the room every ``background_mesh_every`` steps, and each only when its
+    observed voxels grew by ``mesh_growth`` (a fraction) since its last log; at the end of the
+    episode every submap integrated since its last log, so the final map is complete. Marching cubes
+    runs once per block store and version. Background meshes are simplified by vertex clustering
+    (:func:`cluster_mesh`, ``background_mesh_cell`` x their voxel size).
+
+    Args:
+        directory: where the episodes' ``.rrd`` files go.
+        mesh_every: steps between object mesh logs (0: only at the end).
+        background_mesh_every: steps between background mesh logs (0: only at the end).
+        mesh_growth: re-log a mesh during the episode only after its observed voxels grew by this
+            fraction (0: whenever it was integrated).
+        background_mesh_cell: clustering cell of background meshes in voxels (<= 1: full resolution).
+        **sink_options: :class:`RerunSink` options.
+    """
+
+    def __init__(self, directory: str | Path, mesh_every: int = 10, background_mesh_every: int = 200,
+                 mesh_growth: float = 0.25, background_mesh_cell: float = 3.0, **sink_options) -> None:
+        for name, v in (("mesh_every", mesh_every), ("background_mesh_every", background_mesh_every)):
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0:
+                raise ValueError(f"{name} must be an integer >= 0, got {v!r}")
+        if not float(mesh_growth) >= 0:
+            raise ValueError(f"mesh_growth must be >= 0, got {mesh_growth!r}")
+        self.mesh_every, self.background_mesh_every = int(mesh_every), int(background_mesh_every)
+        self.mesh_growth, self.background_mesh_cell = float(mesh_growth), float(background_mesh_cell)
+        self.sink = RerunSink(directory, mesh_every=0, **sink_options)
+        self._logged: dict[int, tuple] = {}  # id -> (submap, updates, observed voxels) at its last mesh log
+
+    def begin(self, episode: str, names: Mapping[int, str], kinds: Mapping[int, str],
+              bounds: tuple[Any, Any] | None = None) -> Path:
+        """Start recording an episode of a scene with these ``{id: name}`` and ``{id: kind}``."""
+        self._logged.clear()
+        return self.sink.begin_episode(episode, names=names, kinds=kinds, bounds=bounds)
+
+    def _changed(self, mapper, kinds: tuple[str, ...], final: bool = False) -> list:
+        out = []
+        for sm in mapper.submaps:
+            if sm.kind not in kinds or sm.updates == 0:
+                continue
+            last = self._logged.get(sm.id)
+            if last is None or last[0] is not sm:
+                out.append(sm)
+            elif last[1] != sm.updates and (final or sm.observed_voxels >= (1 + self.mesh_growth) * last[2]
+                                            or (sm.observed_voxels == last[2] == 0)):
+                out.append(sm)
+        return out
+
+    def _log_meshes(self, step: int, mapper, submaps: list, T_world_obj: np.ndarray) -> None:
+        thr = mapper.config.mesh_weight_threshold
+        meshes = {}
+        for sm in submaps:
+            m = sm.mesh_arrays(thr)
+            if m is not None and sm.kind != "object" and self.background_mesh_cell > 1:
+                m = cluster_mesh(m, self.background_mesh_cell * sm.voxel_size)
+            self._logged[sm.id] = (sm, sm.updates, sm.observed_voxels)
+            meshes[sm.id] = m if m is not None else (np.empty((0, 3), np.float32), np.empty((0, 3), np.uint32))
+        if meshes:
+            poses = {i: (T_world_obj[i] if i < len(T_world_obj) else mapper.submaps[i].T_world_submap) for i in meshes}
+            self.sink.log_meshes(step, meshes, poses, force=True)
+
+    def step(self, step: int, mapper, rgb, depth_m, instance, K, T_world_cam, held_object: int,
+             observed_voxels: Mapping[int, int], T_world_obj: np.ndarray) -> None:
+        """Log one step of the episode (after ``mapper`` integrated its frame)."""
+        self.sink.log_step(step, rgb, depth_m, instance, K, T_world_cam, held_object=held_object,
+                           observed_voxels=observed_voxels, T_world_obj=T_world_obj)
+        kinds: tuple[str, ...] = ()
+        if self.mesh_every and step % self.mesh_every == 0:
+            kinds += ("object",)
+        if self.background_mesh_every and step % self.background_mesh_every == 0:
+            kinds += ("part", "background")
+        if kinds:
+            self._log_meshes(step, mapper, self._changed(mapper, kinds), T_world_obj)
+
+    def end(self, mapper=None, T_world_obj: np.ndarray | None = None) -> Path | None:
+        """Log the final meshes of every changed submap (with ``mapper``) and close the episode's file."""
+        if mapper is not None and self.sink.active and self.sink._step is not None and T_world_obj is not None:
+            self._log_meshes(self.sink._step, mapper,
+                             self._changed(mapper, ("object", "part", "background"), final=True), T_world_obj)
+        return self.sink.end_episode()

@@ -450,6 +450,36 @@ class BlockStore:
         got = cached[1].get(int(slot))
         return np.empty((0, 3), np.float32) if got is None else got
 
+    def slot_mesh(self, slot: int, weight_threshold: float) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """``(V, F, C)`` of ``slot``'s part of :meth:`store_mesh`: stored vertex positions (N, 3) float32,
+        triangles (M, 3) int64 into ``V`` and colours (N, 3) float32 in [0, 1] (None without colour).
+
+        A triangle belongs to the slot of its first vertex (as :meth:`Submap.extract_mesh` always did);
+        the whole mesh is split once per store version.
+        """
+        key = ("slot_mesh", float(weight_threshold))
+        cached = self._extracted.get(key)
+        if cached is None or cached[0] != self.version:
+            mesh = self.store_mesh(weight_threshold)
+            per: dict[int, tuple] = {}
+            if mesh.vertex.positions.shape[0]:
+                V = mesh.vertex.positions.numpy()
+                F = mesh.triangle.indices.numpy()
+                C = mesh.vertex.colors.numpy() if "colors" in mesh.vertex else None
+                vslot = self.slot_of(np.floor(V / self.block_size).astype(np.int64))
+                remap = np.full(V.shape[0], -1, np.int64)
+                for s, idx in _groups(vslot[F[:, 0]]):
+                    tri = F[idx]
+                    used = np.unique(tri)
+                    remap[used] = np.arange(used.shape[0])
+                    per[s] = (V[used], remap[tri], None if C is None else C[used])
+            cached = (self.version, per)
+            self._extracted[key] = cached
+        got = cached[1].get(int(slot))
+        if got is None:
+            return np.empty((0, 3), np.float32), np.empty((0, 3), np.int64), None
+        return got
+
     def store_mesh(self, weight_threshold: float) -> o3d.t.geometry.TriangleMesh:
         """Open3D's marching-cubes mesh of the whole grid, extracted once per store version."""
         key = ("mesh", float(weight_threshold))

@@ -94,6 +94,7 @@ class Submap:
         self.T_world_submap = np.eye(4)
         self.observed_voxels = 0
         self.num_blocks = 0
+        self.updates = 0  # frames integrated into this submap (its TSDF changed)
         self.change_state = ChangeState.NEW
         self.created_frame = -1
         self.last_seen_frame = -1
@@ -190,31 +191,55 @@ class Submap:
         legacy = o3d.geometry.TriangleMesh()
         if self.num_blocks == 0:
             return legacy
-        mesh = store_mesh if store_mesh is not None else self.store.store_mesh(weight_threshold)
-        if mesh.vertex.positions.shape[0] == 0:
-            return legacy
-        V = mesh.vertex.positions.numpy()
-        F = mesh.triangle.indices.numpy()
-        keep = self._in_slot(V)
-        tri = F[keep[F[:, 0]]]
+        if store_mesh is None:  # the store's mesh, split per slot once per store version
+            V, tri, colors = self.store.slot_mesh(self.slot, weight_threshold)
+        else:
+            if store_mesh.vertex.positions.shape[0] == 0:
+                return legacy
+            V = store_mesh.vertex.positions.numpy()
+            F = store_mesh.triangle.indices.numpy()
+            keep = self._in_slot(V)
+            tri = F[keep[F[:, 0]]]
+            used = np.unique(tri)
+            remap = np.full(V.shape[0], -1, np.int64)
+            remap[used] = np.arange(used.shape[0])
+            V, tri = V[used], remap[tri]
+            colors = store_mesh.vertex.colors.numpy()[used] if "colors" in store_mesh.vertex else None
         if tri.shape[0] == 0:
             return legacy
-        used = np.unique(tri)
-        remap = np.full(V.shape[0], -1, np.int64)
-        remap[used] = np.arange(used.shape[0])
-        Vs = V[used].astype(np.float64) - self.offset_m
+        Vs = V.astype(np.float64) - self.offset_m
         if in_world:
             Vs = Vs @ self.T_world_submap[:3, :3].T + self.T_world_submap[:3, 3]
         legacy.vertices = o3d.utility.Vector3dVector(Vs)
-        legacy.triangles = o3d.utility.Vector3iVector(remap[tri].astype(np.int32))
-        if color == "fused" and self.integrate_color and "colors" in mesh.vertex:
-            C = np.clip(mesh.vertex.colors.numpy()[used].astype(np.float64), 0.0, 1.0)
+        legacy.triangles = o3d.utility.Vector3iVector(tri.astype(np.int32))
+        if color == "fused" and self.integrate_color and colors is not None:
+            C = np.clip(colors.astype(np.float64), 0.0, 1.0)
         else:
             rgb = palette_rgb if palette_rgb is not None else palette_color(self.id)
             C = np.tile(np.asarray(rgb, np.float64), (Vs.shape[0], 1))
         legacy.vertex_colors = o3d.utility.Vector3dVector(C)
         legacy.compute_vertex_normals()
         return legacy
+
+    def mesh_arrays(self, weight_threshold: float = 0.5) -> dict[str, np.ndarray] | None:
+        """The submap's marching-cubes mesh as compact arrays in the submap frame (for recordings):
+        ``{"vertices": (N, 3) float32, "triangles": (M, 3) uint32, "normals": (N, 3) float32 (unit,
+        area-weighted), "colors": (N, 3) uint8 fused colour or absent}``; None when empty."""
+        if self.num_blocks == 0:
+            return None
+        V, tri, colors = self.store.slot_mesh(self.slot, weight_threshold)
+        if tri.shape[0] == 0:
+            return None
+        V = (V.astype(np.float64) - self.offset_m).astype(np.float32)
+        a, b, c = V[tri[:, 0]], V[tri[:, 1]], V[tri[:, 2]]
+        fn = np.cross(b - a, c - a)  # area-weighted face normals
+        n = np.stack([np.bincount(tri.ravel(), weights=np.repeat(fn[:, k], 3), minlength=V.shape[0])
+                      for k in range(3)], axis=1)
+        n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+        out = {"vertices": V, "triangles": tri.astype(np.uint32), "normals": n.astype(np.float32)}
+        if colors is not None:
+            out["colors"] = (np.clip(colors, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
+        return out
 
     def change_points(self, max_points: int, rng: np.random.Generator) -> np.ndarray:
         """A cached random subset (<= ``max_points``) of observed points, refreshed when the count grew."""

@@ -1,54 +1,31 @@
-"""Record a mapping episode of a trained policy (or of the random policy) as a Rerun file."""
+"""Record a mapping episode of any ``imap-eval`` policy (a shipped checkpoint name, a checkpoint
+file, a run directory, or a built-in: ``random``, ``frontier``, ``autoscan``) as a Rerun file."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
-import torch
-from torchrl.envs import TransformedEnv
-from torchrl.envs.utils import ExplorationType, set_exploration_type
-
-from imap.envs import KitchenEnv
-from imap.transforms import PanopticMapping, make_transforms
-
 
 def record_episode(checkpoint: str | Path | None, scene: str, out_dir: str | Path, seed: int = 0,
                    steps: int | None = None, mesh_every: int = 10) -> Path:
-    """Run one episode on ``scene`` with the checkpoint's policy (``None``: uniformly random
-    actions), mapping every frame, and write ``<out_dir>/env0_ep0000.rrd``; returns its path."""
-    from omegaconf import OmegaConf
+    """Run one episode on ``scene`` with a policy, mapping every frame, and write its recording into
+    ``out_dir``; returns the path (a new file: an earlier recording there is never overwritten).
 
-    from imap.rl.envs import world_options
-    from imap.rl.trainer import build_modules
+    The policy is resolved as ``imap-eval`` resolves it (:func:`imap.eval.policies.resolve_policy`;
+    ``None`` is ``random``) and the episode is run by :func:`imap.eval.runner.run_job`, so it is
+    episode 0 of ``imap-eval``'s episodes for this ``seed`` and scene. A checkpoint maps with the
+    mapping options it was trained with; ``steps`` defaults to its episode length (400 otherwise).
+    """
+    from imap.eval.policies import load_checkpoint, resolve_policy
+    from imap.eval.runner import Job, run_job
 
-    modules, cfg = None, None
-    if checkpoint is not None:
-        path = Path(checkpoint)
-        if not path.is_file():
-            raise FileNotFoundError(f"no such checkpoint: {path.resolve()}")
-        ckpt = torch.load(path, weights_only=False, map_location="cpu")
-        if "modules" not in ckpt or "config" not in ckpt:
-            raise ValueError(f"{path} is not an imap training checkpoint (no 'modules'/'config')")
-        cfg = OmegaConf.create(ckpt["config"])
-        modules = build_modules(cfg)
-        modules.load_state_dict(ckpt["modules"])
-        env_cfg = world_options(cfg.env)
-        reward = OmegaConf.to_container(cfg.reward)
-        map_cfg = {k: v for k, v in OmegaConf.to_container(cfg.mapping).items()
-                   if k not in ("enabled", "completeness_every")}
-    else:
-        env_cfg, reward, map_cfg = {}, {"alpha": 1.0, "beta": 0.2}, {}
-    env_cfg["scenes"] = scene
-    if steps is not None:
-        env_cfg["max_steps"] = int(steps)
-    out_dir = Path(out_dir)
-    mapping = PanopticMapping(map_cfg, record_dir=out_dir, mesh_every=mesh_every)
-    base = KitchenEnv(env_cfg, num_envs=1, seed=seed)
-    env = TransformedEnv(base, make_transforms(reward, observation=False, mapping=mapping))
-    try:
-        with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
-            env.rollout(base.cfg.max_steps, modules.policy if modules is not None else None, break_when_any_done=True)
-        paths = mapping.close_recordings()
-    finally:
-        env.close()
-    return paths[-1]
+    spec = resolve_policy("random" if checkpoint is None else str(checkpoint))
+    mapping_options, max_steps = {}, 400
+    if spec.kind == "checkpoint":
+        cfg = load_checkpoint(spec.path)["config"]
+        mapping_options = {k: v for k, v in dict(cfg.get("mapping") or {}).items()
+                           if k not in ("enabled", "completeness_every")}
+        max_steps = int(dict(cfg.get("env") or {}).get("max_steps", max_steps))
+    job = Job(spec, scene, episodes=1, steps=int(steps or max_steps), seed=int(seed), mapping=True,
+              record_dir=str(out_dir), mesh_every=int(mesh_every), mapping_options=mapping_options)
+    return Path(run_job(job)["recordings"][-1])

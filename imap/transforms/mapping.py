@@ -67,7 +67,8 @@ class PanopticMapping(Transform):
         completeness_every: evaluate completeness against ground-truth meshes every this many
             steps (0: never; it costs a few ms per visible object).
         record_dir: write one Rerun recording per episode there (``None``: no recording).
-        mesh_every: steps between mesh logs in the recording.
+        mesh_every: steps between mesh logs in the recording (only submaps that changed are
+            re-meshed; the room and furniture every 5 x ``mesh_every`` steps; all at the episode end).
 
     Examples:
         >>> from torchrl.envs import TransformedEnv                                       # doctest: +SKIP
@@ -95,6 +96,7 @@ class PanopticMapping(Transform):
         self._last_total: list[int] = []
         self._monitors: list[CompletenessMonitor] = []  # per env: completeness of changed submaps only
         self._states: list[tuple] = []  # per env: (kitchen, ObjectStates of its ids)
+        self._last_T_obj: list = []  # per env: object poses of the last mapped frame (final meshes)
 
     # ------------------------------------------------------------------ helpers
     def _base(self):
@@ -114,21 +116,27 @@ class PanopticMapping(Transform):
             self._last_total.append(0)
             self._monitors.append(CompletenessMonitor(n_samples=1000))
             self._states.append((None, None))
+            self._last_T_obj.append(None)
 
     def _start_episode(self, i: int) -> None:
+        if self.record_dir is not None:  # --- recording (imap.mapping.rerun_sink.MapRecorder) ---
+            from imap.mapping.rerun_sink import MapRecorder
+
+            if self._sinks[i] is not None:  # the last episode's final meshes, before its map is reset
+                self._sinks[i].end(self._mappers[i], self._last_T_obj[i])
+            else:
+                self._sinks[i] = MapRecorder(self.record_dir, mesh_every=self.mesh_every)
         self._mappers[i].reset()
         self._steps[i] = 0
         self._completeness[i][:] = np.nan
         self._monitors[i].reset()
         if self.record_dir is not None:
-            from imap.mapping.rerun_sink import RerunSink
-
-            if self._sinks[i] is not None:
-                self._sinks[i].end_episode()
-            else:
-                self._sinks[i] = RerunSink(self.record_dir, mesh_every=self.mesh_every)
             self._episodes[i] += 1
-            self._sinks[i].begin_episode(f"env{i}_ep{self._episodes[i]:04d}")
+            kitchen = self._base().kitchens[i]
+            infos = kitchen.infos[1:]
+            (sx, sy), h = kitchen.spec.size, kitchen.spec.wall_height
+            self._sinks[i].begin(f"env{i}_ep{self._episodes[i]:04d}", names={f.id: f.name for f in infos},
+                                 kinds={f.id: _KIND[f.kind] for f in infos}, bounds=((0.0, 0.0, 0.0), (sx, sy, h)))
 
     def _map(self, td: TensorDictBase, only: list[bool] | None = None) -> TensorDictBase:
         """Integrate each env's frame (only the envs flagged in ``only``, if given: the others keep
@@ -171,17 +179,10 @@ class PanopticMapping(Transform):
                     if info.kind in ("object", "part") and mapper.observed_voxels(info.id) > 0:
                         self._completeness[i][info.id] = self._monitors[i].update(
                             mapper, info.id, info.mesh_vertices, info.mesh_triangles, T_obj[i, info.id])
-            sink = self._sinks[i] if self.record_dir is not None else None
-            if sink is not None:
-                sink.log_step(self._steps[i], rgb[i], depth[i, 0], inst[i, 0], K[i], T_cam[i],
-                              held_object=int(held[i]), observed_voxels={k: v for k, v in enumerate(observed[i]) if v},
-                              T_world_obj=T_obj[i])
-                if self._steps[i] % self.mesh_every == 0:
-                    meshes = {}
-                    for oid, m in mapper.extract_meshes(in_world=False, kinds=("object", "part")).items():
-                        meshes[oid] = (np.asarray(m.vertices, np.float32), np.asarray(m.triangles, np.int32),
-                                       (np.asarray(m.vertex_colors) * 255).astype(np.uint8) if m.has_vertex_colors() else None)
-                    sink.log_meshes(self._steps[i], meshes, {oid: T_obj[i, oid] for oid in meshes})
+            if self.record_dir is not None:  # --- recording: frames, changed meshes, voxel counts ---
+                self._last_T_obj[i] = T_obj[i]
+                self._sinks[i].step(self._steps[i], mapper, rgb[i], depth[i, 0], inst[i, 0], K[i], T_cam[i],
+                                    int(held[i]), {k: v for k, v in enumerate(observed[i].tolist()) if v}, T_obj[i])
         shape = td.batch_size
         td.set(OBSERVED_VOXELS, torch.from_numpy(observed).reshape(*shape, max_ids))
         td.set(COMPLETENESS, torch.from_numpy(np.stack([self._completeness[i] for i in range(n)])).reshape(*shape, max_ids))
@@ -228,11 +229,11 @@ class PanopticMapping(Transform):
         return self._mappers[env_index].export_ply(directory)
 
     def close_recordings(self) -> list[Path]:
-        """Finish every open recording; returns their paths."""
+        """Finish every open recording (with the final meshes of its map); returns their paths."""
         out = []
-        for s in self._sinks:
+        for i, s in enumerate(self._sinks):
             if s is not None:
-                p = s.end_episode()
+                p = s.end(self._mappers[i], self._last_T_obj[i])
                 if p is not None:
                     out.append(p)
         return out
