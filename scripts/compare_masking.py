@@ -92,13 +92,15 @@ def plot(runs: dict[str, list[dict[str, float]]], path: Path, title: str) -> Non
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from imap.eval.plots import policy_color  # one colour per policy in every imap figure
+
     fig, axes = plt.subplots(1, len(CURVES), figsize=(4.2 * len(CURVES), 3.6), constrained_layout=True)
     for ax, (key, name) in zip(axes, CURVES):
         for config, rows in runs.items():
             pts = [(r["frames"], r[key]) for r in rows
                    if not math.isnan(r.get(key, math.nan)) and (key == "feasible_mass" or r.get("episodes", 0) > 0)]
             if pts:
-                ax.plot(*zip(*pts), marker=".", label=LABELS.get(config, config))
+                ax.plot(*zip(*pts), marker=".", label=LABELS.get(config, config), color=policy_color(config))
         ax.set_xlabel("frames")
         ax.set_title(name)
         ax.grid(alpha=0.3)

@@ -339,3 +339,86 @@ def test_objectstate_and_frame_validation():
     with pytest.raises(ValueError, match="rgb"):
         Frame(np.zeros((4, 4, 4), np.uint8), np.zeros((4, 4), np.float32), np.zeros((4, 4), np.int32),
               np.eye(3), np.eye(4))
+
+
+# ---------------------------------------------------------------------- speed paths (issue 11)
+def _two_boxes_mapper():
+    from imap.bench.mapping import PrimitiveScene
+
+    scene = PrimitiveScene(floor_half=1.0)
+    a = scene.add_box([0.08, 0.06, 0.05], [0.0, 0.0, 0.05])
+    b = scene.add_box([0.05, 0.05, 0.1], [0.3, 0.2, 0.1])
+    mapper = PanopticMapper(MappingConfig())
+    for k in range(6):
+        ang = k * 0.5
+        frame = scene.render(eye=[0.9 * np.cos(ang), 0.9 * np.sin(ang), 0.6], target=[0.1, 0.1, 0.05])
+        mapper.integrate(frame, scene.objects())
+    return scene, mapper, (a, b)
+
+
+def test_store_caches_match_a_fresh_scan():
+    """The per-slot block index (kept up to date by the integration), the iso-surface points and the
+    mesh split per slot give what scanning the store from scratch gives."""
+    scene, mapper, ids = _two_boxes_mapper()
+    for sm in mapper.submaps:
+        store = sm.store
+        buf, keys = store.slot_blocks(sm.slot)
+        all_buf = store.active()
+        all_keys = store.hashmap.key_tensor().numpy()[all_buf].astype(np.int64)
+        mine = store.slot_of(all_keys) == sm.slot
+        assert sorted(buf.tolist()) == sorted(all_buf[mine].tolist()) and len(buf) == sm.num_blocks
+        pcd = store.grid.extract_point_cloud(0.5).point.positions.numpy()
+        ref = pcd[sm._in_slot(pcd)] - sm.offset_m
+        got = sm.surface_points(0.5)
+        assert np.array_equal(np.sort(got, axis=0), np.sort(ref.astype(np.float32), axis=0))
+        legacy = sm.extract_mesh(in_world=False)
+        m = sm.mesh_arrays()
+        if m is None:
+            assert len(legacy.triangles) == 0
+            continue
+        assert len(m["triangles"]) == len(legacy.triangles) and m["vertices"].dtype == np.float32
+        np.testing.assert_allclose(np.asarray(legacy.vertices), m["vertices"], atol=1e-5)
+        np.testing.assert_allclose(np.linalg.norm(m["normals"], axis=1), 1.0, atol=1e-4)
+        assert np.abs(np.einsum("ij,ij->i", np.asarray(legacy.vertex_normals), m["normals"]) - 1).max() < 1e-3
+    # a store version bump invalidates the caches
+    store = mapper.submaps[ids[0]].store
+    v = store.version
+    frame = scene.render(eye=[0.0, -0.9, 0.5], target=[0.0, 0.0, 0.05])
+    mapper.integrate(frame, scene.objects())
+    assert store.version > v
+
+
+def test_completeness_monitor_equals_evaluating_every_time():
+    from imap.mapping.metrics import CompletenessMonitor, GroundTruthCache, evaluate_object
+
+    scene, mapper, ids = _two_boxes_mapper()
+    mon = CompletenessMonitor(n_samples=500)
+    for i in ids:
+        V, F = scene.meshes[i]
+        T = scene.objects()[i].T_world_obj
+        want = evaluate_object(mapper, i, V, F, T, n_samples=500)["completeness"]
+        assert mon.update(mapper, i, V, F, T) == want > 0
+        assert mon.update(mapper, i, V, F, T) == want  # reused
+    assert mon.evaluated == 2
+    cached = GroundTruthCache()
+    V, F = scene.meshes[ids[0]]
+    T = scene.objects()[ids[0]].T_world_obj
+    assert evaluate_object(mapper, ids[0], V, F, T, cache=cached) == evaluate_object(mapper, ids[0], V, F, T)
+    # a changed relative pose is evaluated again (world mode: the object moved)
+    T2 = T.copy()
+    T2[0, 3] += 0.05
+    assert mon.update(mapper, ids[0], V, F, T2) == evaluate_object(mapper, ids[0], V, F, T2, n_samples=500)["completeness"]
+    assert mon.evaluated == 3
+
+
+def test_object_states_and_background_every():
+    from imap.mapping import ObjectStates
+
+    states = ObjectStates({2: "object", 4: "background"})
+    T = np.tile(np.eye(4), (5, 1, 1))
+    T[2, :3, 3] = (1, 2, 3)
+    assert states.update(T)[2].T_world_obj[:3, 3].tolist() == [1, 2, 3] and states.get(9) is None
+    with pytest.raises(ValueError, match="ObjectStates.update"):
+        states.update(np.zeros((3, 4, 4)))
+    with pytest.raises(ValueError, match="background_every"):
+        MappingConfig(background_every=-1)

@@ -107,9 +107,33 @@ def test_recording_and_ply_export(tmp_path):
     assert {"world/camera", "world/camera/rgb", "world/camera/depth", "world/camera/instance",
             "world/trajectory"} <= names
     assert any(n.startswith("world/objects/") for n in names)
+    infos = {i.name for i in env.base_env.kitchens[0].infos[1:]}
+    drawn = {n.split("/")[2] for n in names if n.startswith(("world/objects/", "world/background/"))}
+    assert drawn and drawn <= {n.replace("/", ".") for n in infos}  # entities are named, not numbered
+    assert any(n.startswith("world/background/") for n in names)  # the room and furniture are meshed
     plys = env.transform.export_ply(tmp_path / "ply")
     assert plys and all(p.suffix == ".ply" and p.stat().st_size > 0 for p in plys)
     env.close()
+
+
+def test_reward_only_mapping_gives_the_same_gain():
+    """Training maps with REWARD_ONLY (no background, free space, change detection or colour): the
+    voxel gain and the object and part counts are those of the full mapper."""
+    from imap.mapping import REWARD_ONLY
+
+    out = {}
+    for name, cfg in (("full", {}), ("reward", REWARD_ONLY)):
+        env = TransformedEnv(KitchenEnv(TINY, num_envs=None, seed=3), PanopticMapping(cfg))
+        td = env.rollout(12, _look_around)
+        infos = env.base_env.kitchens[0].infos[1:]
+        fg = [i.id for i in infos if i.kind in ("object", "part")]
+        bg = [i.id for i in infos if i.kind not in ("object", "part")]
+        out[name] = (td["next", VOXEL_GAIN], td["next", OBSERVED_VOXELS])
+        env.close()
+    (g_full, o_full), (g_r, o_r) = out["full"], out["reward"]
+    assert torch.equal(g_full, g_r) and g_full.sum() > 0 and fg and bg
+    assert torch.equal(o_full[..., fg], o_r[..., fg])
+    assert o_full[..., bg].sum() > 0 and o_r[..., bg].sum() == 0  # the background is not mapped
 
 
 def test_forward_on_stored_data_is_refused():
@@ -143,7 +167,13 @@ def test_replay_records_a_checkpoint_episode(tmp_path):
     assert len(files) == 1
     summary = summarize_rrd(files[0])
     assert summary["steps"] is not None and summary["steps"][1] >= 12
-    with pytest.raises(SystemExit, match="no such checkpoint"):
+    # imap-eval's names: a built-in (and a second recording does not replace the first)
+    assert main(["--policy", "frontier", "--scene", "tiny_kitchen", "--steps", "8", "--out", str(out / "f"),
+                 "--check"]) == 0
+    assert main(["--policy", "frontier", "--scene", "tiny_kitchen", "--steps", "8", "--out", str(out / "f"),
+                 "--check"]) == 0
+    assert sorted(p.name for p in (out / "f").glob("*.rrd")) == ["env0_ep0000-1.rrd", "env0_ep0000.rrd"]
+    with pytest.raises(SystemExit, match="unknown policy .*no such file or run directory"):
         main(["--checkpoint", str(tmp_path / "missing.pt"), "--scene", "tiny_kitchen", "--check"])
     with pytest.raises(SystemExit, match="unknown scene"):
         main(["--checkpoint", "random", "--scene", "nowhere", "--check"])

@@ -80,32 +80,39 @@ def test_synthetic_recording_entities_and_throttling(tmp_path):
     sink, path = write_synthetic(tmp_path)
     assert path == tmp_path / "0003.rrd" and path.is_file() and not sink.active
     s = summarize_rrd(path)
+    assert s["complete"]
     ents = set(s["entities"])
+    apple, mug = sink.entity(1), sink.entity(2)
+    assert (apple, mug) == ("world/objects/Apple_1", "world/objects/Mug_1")  # names, not ids
     expected = {rs.ENTITY_WORLD, rs.ENTITY_CAMERA, rs.ENTITY_RGB, rs.ENTITY_DEPTH, rs.ENTITY_INSTANCE,
-                rs.ENTITY_TRAJECTORY, rs.object_entity(1), rs.object_entity(2), rs.ENTITY_HELD,
-                f"{rs.ENTITY_OBSERVED_VOXELS}/1", f"{rs.ENTITY_OBSERVED_VOXELS}/2", rs.ENTITY_HELD_ID, rs.ENTITY_EVENTS}
+                rs.ENTITY_TRAJECTORY, apple, mug, apple + "/label", rs.ENTITY_HELD,
+                f"{rs.ENTITY_OBJECT_VOXELS}/Apple_1", f"{rs.ENTITY_OBJECT_VOXELS}/Mug_1",
+                f"{rs.ENTITY_TOTAL_VOXELS}/objects", rs.ENTITY_HELD_ID, rs.ENTITY_EVENTS}
     assert {"/" + e for e in expected} <= ents, sorted(ents)
     assert s["steps"] == (0, N_STEPS - 1) and "step" in s["timelines"]
     assert len(s["recordings"]) == 1
 
     n_images = len(range(0, N_STEPS, 3))
     assert comp(s, rs.ENTITY_RGB, "EncodedImage:blob") == n_images == sink.counts["rgb"]
-    assert comp(s, rs.ENTITY_DEPTH, "DepthImage:buffer") == n_images
+    assert comp(s, rs.ENTITY_DEPTH, "EncodedDepthImage:blob") == n_images  # 16-bit PNG by default
     assert comp(s, rs.ENTITY_INSTANCE, "SegmentationImage:buffer") == n_images
     assert comp(s, rs.ENTITY_CAMERA, "Transform3D:translation") == N_STEPS  # the pose is logged every step
     assert comp(s, rs.ENTITY_CAMERA, "Pinhole:image_from_camera") == 1  # K never changed
     mesh_steps = len(range(0, N_STEPS, 5))
-    assert comp(s, rs.object_entity(1), "Mesh3D:vertex_positions") == mesh_steps
-    assert comp(s, rs.object_entity(2), "Mesh3D:vertex_positions") == 1  # unchanged mesh is not re-logged
+    assert comp(s, apple, "Mesh3D:vertex_positions") == mesh_steps
+    assert comp(s, mug, "Mesh3D:vertex_positions") == 1  # unchanged mesh is not re-logged
     assert sink.counts["mesh_logs"] == mesh_steps and sink.counts["mesh_unchanged"] == mesh_steps - 1
     # object 1 never moves; object 2 moves while carried and once when put down
-    assert comp(s, rs.object_entity(1), "Transform3D:translation") == 1
-    assert comp(s, rs.object_entity(2), "Transform3D:translation") == 1 + len(HELD) + 1
+    assert comp(s, apple, "Transform3D:translation") == 1
+    assert comp(s, mug, "Transform3D:translation") == 1 + len(HELD) + 1
     assert comp(s, rs.ENTITY_HELD, "Points3D:positions") == len(HELD)
     assert comp(s, rs.ENTITY_EVENTS, "TextLog:text") == 2  # took, put down
     assert comp(s, rs.ENTITY_TRAJECTORY, "LineStrips3D:strips") == len(range(0, N_STEPS, 4))  # step 24 was the last
-    assert comp(s, f"{rs.ENTITY_OBSERVED_VOXELS}/2", "Scalars:scalars") == N_STEPS
+    # scalars: one column chunk per entity and flush, every step's value
+    assert comp(s, f"{rs.ENTITY_OBJECT_VOXELS}/Mug_1", "Scalars:scalars") == N_STEPS
+    assert comp(s, f"{rs.ENTITY_OBJECT_VOXELS}/Mug_1", "SeriesLines:names") == 1
     assert comp(s, rs.ENTITY_HELD_ID, "Scalars:scalars") == N_STEPS
+    assert s["entities"]["/" + f"{rs.ENTITY_OBJECT_VOXELS}/Mug_1"]["rows"] <= N_STEPS + 1
 
 
 def test_recorded_values_read_back(tmp_path):
@@ -121,11 +128,72 @@ def test_recorded_values_read_back(tmp_path):
     cam = [rb for rb in chunks["/" + rs.ENTITY_CAMERA] if "Transform3D:translation" in rb.schema.names][0]
     trans = np.array([v[0] for v in cam.column("Transform3D:translation").to_pylist()])
     np.testing.assert_allclose(trans, [cam_pose(i)[:3, 3] for i in range(N_STEPS)], atol=1e-6)
-    depth = [rb for rb in chunks["/" + rs.ENTITY_DEPTH] if "DepthImage:meter" in rb.schema.names][0]
-    assert depth.column("DepthImage:meter").to_pylist()[0] == [1000.0]  # uint16 millimetres by default
+    depth = [rb for rb in chunks["/" + rs.ENTITY_DEPTH] if "EncodedDepthImage:meter" in rb.schema.names][0]
+    assert depth.column("EncodedDepthImage:meter").to_pylist()[0] == [100.0]  # centimetres
+    from PIL import Image  # the PNG holds the depth in centimetres, 16 bit
+
+    png = Image.open(io.BytesIO(bytes(depth.column("EncodedDepthImage:blob").to_pylist()[0][0])))
+    d = np.asarray(png)
+    assert d.shape == (H, W) and d.dtype in (np.uint16, np.int32) and d[:4].max() == 0 and 50 <= d[4:].min()
     strips = [rb for rb in chunks["/" + rs.ENTITY_TRAJECTORY] if "LineStrips3D:strips" in rb.schema.names][0]
     last = strips.column("LineStrips3D:strips").to_pylist()[-1][0]
     assert len(last) == N_STEPS  # one point per step (the camera moved every step)
+    vox = [rb for rb in chunks["/" + f"{rs.ENTITY_OBJECT_VOXELS}/Mug_1"] if "Scalars:scalars" in rb.schema.names]
+    values = [v[0] for rb in vox for v in rb.column("Scalars:scalars").to_pylist()]
+    assert values == [5.0 * i for i in range(N_STEPS)]
+
+
+def test_cut_recording_reads_to_its_last_flush(tmp_path, capsys):
+    """A recording whose process died (no footer, a message cut in half) reads up to its last flush."""
+    sink = RerunSink(tmp_path, image_every=1, mesh_every=5, flush_every=10)
+    sink.begin_episode("cut", names={1: "Apple_1"}, kinds={1: "object"})
+    for step in range(35):
+        sink.log_step(step, np.zeros((H, W, 3), np.uint8), np.ones((H, W), np.float32), np.ones((H, W), np.int32),
+                      K, cam_pose(step), observed_voxels={1: step})
+    full = tmp_path / "cut.rrd"
+    data = full.read_bytes()  # what the killed process had written: flushed up to step 30, no footer
+    sink.end_episode()
+    cut = tmp_path / "died.rrd"
+    cut.write_bytes(data + sink.file.read_bytes()[len(data):len(data) + 40])  # and half a message after it
+    good, size, complete = replay.readable_prefix(cut)
+    assert not complete and good == len(data) < size
+    s = summarize_rrd(cut)
+    assert not s["complete"] and s["steps"][1] == 30
+    assert comp(s, f"{rs.ENTITY_OBJECT_VOXELS}/Apple_1", "Scalars:scalars") == 31  # steps 0..30: flushed after step 30
+    assert main(["--check", str(cut)]) == 0
+    assert "CUT SHORT" in capsys.readouterr().out
+    assert summarize_rrd(full)["complete"] and summarize_rrd(full)["steps"][1] == 34
+    (tmp_path / "fixed").mkdir()
+    repaired = replay.repaired_copy(cut, tmp_path / "fixed")
+    assert repaired.stat().st_size == good and cut.stat().st_size == size  # the original is untouched
+
+
+def test_new_recordings_never_overwrite_old_ones(tmp_path):
+    paths = []
+    for _ in range(3):
+        sink = RerunSink(tmp_path)
+        paths.append(sink.begin_episode("env0_ep0000"))
+        sink.log_step(0, np.zeros((H, W, 3), np.uint8), np.ones((H, W)), np.zeros((H, W), np.int32), K, cam_pose(0))
+        sink.end_episode()
+    assert [p.name for p in paths] == ["env0_ep0000.rrd", "env0_ep0000-1.rrd", "env0_ep0000-2.rrd"]
+    again = RerunSink(tmp_path, overwrite=True)
+    assert again.begin_episode("env0_ep0000") == paths[0]
+    again.close()
+
+
+def test_cluster_mesh_simplifies_and_keeps_the_shape():
+    import open3d as o3d
+
+    m = o3d.geometry.TriangleMesh.create_sphere(0.5, resolution=60)
+    mesh = {"vertices": np.asarray(m.vertices, np.float32), "triangles": np.asarray(m.triangles, np.uint32),
+            "colors": np.full((len(m.vertices), 3), 200, np.uint8)}
+    out = rs.cluster_mesh(mesh, 0.1)
+    assert 0 < len(out["triangles"]) < len(mesh["triangles"]) / 4
+    r = np.linalg.norm(out["vertices"], axis=1)
+    assert np.abs(r - 0.5).max() < 0.1  # still a sphere
+    np.testing.assert_allclose(np.linalg.norm(out["normals"], axis=1), 1.0, atol=1e-5)
+    assert (np.einsum("ij,ij->i", out["normals"], out["vertices"]) > 0).mean() > 0.95  # outward, as the input
+    assert out["colors"].dtype == np.uint8 and (out["colors"] == 200).all()
 
 
 def test_options_episodes_and_errors(tmp_path):
@@ -199,8 +267,8 @@ def test_real_kitchen_frames(tmp_path, kitchen_frames):
     assert comp(s, rs.ENTITY_RGB, "EncodedImage:blob") == len(range(0, n, 2))
     assert comp(s, rs.ENTITY_CAMERA, "Transform3D:translation") == n
     for i in gt:
-        assert comp(s, rs.object_entity(i), "Mesh3D:vertex_positions") == len(range(0, n, 5))
-        assert comp(s, f"{rs.ENTITY_OBSERVED_VOXELS}/{i}", "Scalars:scalars") == n
+        assert comp(s, rs.object_entity(i, names[i]), "Mesh3D:vertex_positions") == len(range(0, n, 5))
+        assert comp(s, rs.object_entity(i, names[i], rs.ENTITY_OBJECT_VOXELS), "Scalars:scalars") == n
     # the JPEG decodes to the camera's resolution
     from PIL import Image
 
@@ -234,22 +302,77 @@ def test_replay_errors(tmp_path):
     (tmp_path / "junk.rrd").write_bytes(b"not a recording")
     with pytest.raises(SystemExit, match="not a readable Rerun recording"):
         main(["--check", str(tmp_path / "junk.rrd")])
-    with pytest.raises(SystemExit, match="give exactly one of a .rrd file, --latest or --checkpoint"):
+    with pytest.raises(SystemExit, match="give exactly one of a .rrd file, --latest or --policy"):
         main([])
 
 
 def test_replay_headless_uses_web_viewer(tmp_path, monkeypatch, capsys):
-    """Without a display the viewer command is the localhost web viewer (subprocess is stubbed: nothing runs)."""
+    """Without a display the viewer is `rerun --serve-web` (idle at no CPU) and the file is served over
+    HTTP by imap-replay (run_viewer is stubbed: no viewer runs)."""
+    import urllib.request
+
     _, path = write_synthetic(tmp_path)
     calls = []
-    monkeypatch.setattr(subprocess, "call", lambda cmd, *a, **k: calls.append(cmd) or 0)
+
+    def fake_viewer(cmd):  # while "the viewer runs", the recording is served with CORS
+        calls.append(cmd)
+        if "--serve-web" not in cmd:
+            return 0
+        url = capsys.readouterr().out.split("url=")[1].split()[0]
+        from urllib.parse import unquote
+
+        with urllib.request.urlopen(unquote(url), timeout=10) as r:
+            assert r.headers["Access-Control-Allow-Origin"] == "*" and r.read() == path.read_bytes()
+        return 0
+
+    monkeypatch.setattr(replay, "run_viewer", fake_viewer)
     monkeypatch.delenv("DISPLAY", raising=False)
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
     monkeypatch.setattr(replay.sys, "platform", "linux")
-    assert main([str(path)]) == 0
+    assert main([str(path), "--file-port", "0"]) == 0
     cmd = calls[-1]
     assert cmd[0] == str(replay.rerun_binary()) and os.path.exists(cmd[0])
-    assert "--web-viewer" in cmd and cmd[cmd.index("--bind") + 1] == "127.0.0.1" and cmd[-1] == str(path)
-    assert "http://127.0.0.1:9090/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A9876%2Fproxy" in capsys.readouterr().out
+    assert "--serve-web" in cmd and "--web-viewer" not in cmd and str(path) not in cmd
+    assert cmd[cmd.index("--bind") + 1] == "127.0.0.1"
     monkeypatch.setenv("DISPLAY", ":0")
-    assert main([str(path)]) == 0 and "--web-viewer" not in calls[-1]
+    assert main([str(path)]) == 0 and "--serve-web" not in calls[-1] and calls[-1][-1] == str(path)
+
+
+@pytest.mark.parametrize("sig", ["SIGTERM", "SIGINT"])
+def test_replay_ends_its_viewer_on_sigterm_as_on_ctrl_c(tmp_path, sig):
+    """imap-replay killed with SIGTERM (or Ctrl-C) leaves no viewer behind: a stand-in viewer
+    (RERUN_CLI_PATH, a script that writes its pid and sleeps) must be gone afterwards."""
+    import signal
+    import sys
+
+    _, path = write_synthetic(tmp_path)
+    pid_file = tmp_path / "viewer.pid"
+    fake = tmp_path / "rerun"
+    fake.write_text(f"#!/bin/sh\necho $$ > {pid_file}\nexec sleep 600\n")
+    fake.chmod(0o755)
+    env = {**os.environ, "RERUN_CLI_PATH": str(fake), "PYTHONPATH": os.pathsep.join(sys.path)}
+    env.pop("DISPLAY", None)
+    env.pop("WAYLAND_DISPLAY", None)
+    proc = subprocess.Popen([sys.executable, "-m", "imap.cli.replay", str(path), "--file-port", "0"], env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    try:
+        for _ in range(200):
+            if pid_file.exists() and pid_file.read_text().strip():
+                break
+            time.sleep(0.1)
+        viewer = int(pid_file.read_text())
+        os.kill(viewer, 0)  # running
+        proc.send_signal(getattr(signal, sig))
+        proc.wait(timeout=20)
+        for _ in range(50):
+            try:
+                os.kill(viewer, 0)
+            except ProcessLookupError:
+                break
+            time.sleep(0.1)
+        else:
+            pytest.fail("the viewer outlived imap-replay")
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 128 + getattr(signal, sig)

@@ -89,7 +89,7 @@ def run_job(job: Job, progress=None) -> dict:
         if job.record_dir is not None:
             record = Path(job.record_dir)
         mapping = PanopticMapping(dict(job.mapping_options), completeness_every=int(job.completeness_every),
-                                  record_dir=record, mesh_every=int(job.mesh_every))
+                                  record_dir=record, mesh_every=int(job.mesh_every), record_label=job.policy.label)
         transforms.insert(0, mapping)
     env = TransformedEnv(base, Compose(*transforms))
     E, T = int(job.episodes), int(job.steps)

@@ -183,6 +183,17 @@ def unused_path(path: str | Path) -> Path:
     return cand
 
 
+def policy_rgb(label: str | None) -> tuple[int, int, int]:
+    """The colour of policy ``label`` in every imap figure (:func:`imap.eval.plots.policy_color`) as
+    uint8 RGB; amber for policies without a fixed colour."""
+    from matplotlib.colors import to_rgb
+
+    from imap.eval.plots import policy_color
+
+    c = policy_color(label) if label else None
+    return (255, 200, 0) if c is None else tuple(int(round(255 * v)) for v in to_rgb(c))
+
+
 def png16(image: np.ndarray) -> bytes:
     """A lossless 16-bit grayscale PNG of a (H, W) uint16 image (Pillow)."""
     from PIL import Image
@@ -296,6 +307,7 @@ class RerunSink:
         background_dim: how much the background meshes' colours are pulled towards grey (0..1).
         overwrite: replace an existing file; by default a new episode never overwrites an earlier
             recording but goes to ``<name>-1.rrd``, ``<name>-2.rrd``, ...
+        trajectory_color: RGB of the trajectory (:func:`policy_rgb` gives a policy's colour).
 
     Attributes:
         counts: what the current episode logged so far (``"rgb"``, ``"depth"``, ``"instance"``,
@@ -309,7 +321,8 @@ class RerunSink:
                  trajectory_every: int = 10, scalar_every: int = 1, mesh_colors: str = "vertex",
                  image_plane_distance: float = 0.3, blueprint: bool = True, depth_format: str = "png",
                  log_time: bool = False, skip_unchanged_meshes: bool = True, flush_every: int = 50,
-                 background_dim: float = 0.55, overwrite: bool = False):
+                 background_dim: float = 0.55, overwrite: bool = False,
+                 trajectory_color: tuple[int, int, int] = (255, 200, 0)):
         for name, v in (("image_every", image_every), ("mesh_every", mesh_every),
                         ("trajectory_every", trajectory_every), ("scalar_every", scalar_every),
                         ("flush_every", flush_every)):
@@ -338,6 +351,7 @@ class RerunSink:
         self.skip_unchanged_meshes = bool(skip_unchanged_meshes)
         self.background_dim = float(background_dim)
         self.overwrite = bool(overwrite)
+        self.trajectory_color = tuple(int(c) for c in trajectory_color)
         self._rec: rr.RecordingStream | None = None
         self._file: Path | None = None
         self._n_episodes = 0
@@ -514,7 +528,7 @@ class RerunSink:
 
     def _log_trajectory(self) -> None:
         pts = np.asarray(self._traj, dtype=np.float32)
-        self._rec.log(ENTITY_TRAJECTORY, rr.LineStrips3D([pts], colors=[(255, 200, 0)], radii=[0.015]))
+        self._rec.log(ENTITY_TRAJECTORY, rr.LineStrips3D([pts], colors=[self.trajectory_color], radii=[0.015]))
         self._traj_logged_len = len(self._traj)
         self._count("trajectory")
 

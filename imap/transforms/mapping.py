@@ -67,6 +67,7 @@ class PanopticMapping(Transform):
         completeness_every: evaluate completeness against ground-truth meshes every this many
             steps (0: never; it costs a few ms per visible object).
         record_dir: write one Rerun recording per episode there (``None``: no recording).
+        record_label: the policy being recorded (its colour in imap's figures colours the trajectory).
         mesh_every: steps between mesh logs in the recording (only submaps that changed are
             re-meshed; the room and furniture every 5 x ``mesh_every`` steps; all at the episode end).
 
@@ -78,7 +79,7 @@ class PanopticMapping(Transform):
     """
 
     def __init__(self, config: MappingConfig | Mapping[str, Any] | None = None, completeness_every: int = 0,
-                 record_dir: str | Path | None = None, mesh_every: int = 10):
+                 record_dir: str | Path | None = None, mesh_every: int = 10, record_label: str | None = None):
         super().__init__(in_keys=[keys.RGB, keys.DEPTH, keys.INSTANCE, keys.K, keys.T_WORLD_CAM, keys.T_WORLD_OBJ],
                          out_keys=[OBSERVED_VOXELS, COMPLETENESS, MAP_OBSERVED_VOXELS, VOXEL_GAIN])
         self.map_config = mapping_config(config)
@@ -87,6 +88,7 @@ class PanopticMapping(Transform):
         self.completeness_every = completeness_every
         self.record_dir = None if record_dir is None else Path(record_dir)
         self.mesh_every = int(mesh_every)
+        self.record_label = record_label
         self._mappers: list[PanopticMapper] = []
         self._steps: list[int] = []
         self._completeness: list[np.ndarray] = []
@@ -125,7 +127,10 @@ class PanopticMapping(Transform):
             if self._sinks[i] is not None:  # the last episode's final meshes, before its map is reset
                 self._sinks[i].end(self._mappers[i], self._last_T_obj[i])
             else:
-                self._sinks[i] = MapRecorder(self.record_dir, mesh_every=self.mesh_every)
+                from imap.mapping.rerun_sink import policy_rgb
+
+                self._sinks[i] = MapRecorder(self.record_dir, mesh_every=self.mesh_every,
+                                             trajectory_color=policy_rgb(self.record_label))
         self._mappers[i].reset()
         self._steps[i] = 0
         self._completeness[i][:] = np.nan
