@@ -37,7 +37,7 @@ def _job(name: str, record_dir=None):
 
     options, episodes, steps = EPISODES[name]
     return Job(resolve_policy("frontier"), "tiny_kitchen", episodes, steps, seed=7, mapping=True,
-               completeness_every=20, keep_points=("*objects",), mapping_options=dict(options),
+               completeness_every=20, keep_points=("*objects",), config={"mapping": {"mapper": dict(options)}},
                record_dir=None if record_dir is None else str(record_dir))
 
 

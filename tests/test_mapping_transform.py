@@ -10,7 +10,7 @@ from torchrl.envs.utils import check_env_specs
 
 from imap.envs import KitchenEnv
 from imap.transforms import InteractionNavigationReward, PanopticMapping
-from imap.transforms.mapping import COMPLETENESS, MAP_OBSERVED_VOXELS, OBSERVED_VOXELS, VOXEL_GAIN
+from imap.keys import COMPLETENESS, MAP_OBSERVED_VOXELS, OBSERVED_VOXELS, VOXEL_GAIN
 
 TINY = {"scenes": "tiny_kitchen", "max_steps": 30}
 
@@ -59,8 +59,9 @@ def test_specs_and_keys(env2):
 
 
 def test_reset_clears_the_map(env2):
-    td = env2.rollout(8)
-    assert td["next", MAP_OBSERVED_VOXELS][:, -1].sum() > 0 or True
+    td = env2.rollout(8, _look_around)  # looks at the counters: both maps hold object or part voxels
+    assert (td["next", MAP_OBSERVED_VOXELS][:, -1, 0] > 0).all()
+    assert env2.transform.mappers[0].frame_index > 1
     out = env2.reset()
     mapper = env2.transform.mappers[0]
     assert mapper.frame_index == 1  # only the reset frame is in the new map
@@ -167,13 +168,11 @@ def test_replay_records_a_checkpoint_episode(tmp_path):
     assert len(files) == 1
     summary = summarize_rrd(files[0])
     assert summary["steps"] is not None and summary["steps"][1] >= 12
-    # imap-eval's names: a built-in (and a second recording does not replace the first)
-    assert main(["--policy", "frontier", "--scene", "tiny_kitchen", "--steps", "8", "--out", str(out / "f"),
+    # a second recording does not replace the first
+    assert main(["--checkpoint", str(ckpt), "--scene", "tiny_kitchen", "--steps", "6", "--out", str(out),
                  "--check"]) == 0
-    assert main(["--policy", "frontier", "--scene", "tiny_kitchen", "--steps", "8", "--out", str(out / "f"),
-                 "--check"]) == 0
-    assert sorted(p.name for p in (out / "f").glob("*.rrd")) == ["env0_ep0000-1.rrd", "env0_ep0000.rrd"]
-    with pytest.raises(SystemExit, match="unknown policy .*no such file or run directory"):
+    assert sorted(p.name for p in out.glob("*.rrd")) == ["env0_ep0000-1.rrd", "env0_ep0000.rrd"]
+    with pytest.raises(SystemExit, match="no such checkpoint"):
         main(["--checkpoint", str(tmp_path / "missing.pt"), "--scene", "tiny_kitchen", "--check"])
     with pytest.raises(SystemExit, match="unknown scene"):
         main(["--checkpoint", "random", "--scene", "nowhere", "--check"])

@@ -37,9 +37,11 @@ import numpy as np
 import torch
 
 from imap import keys
+from imap.rl.checkpoint import (CHECKPOINT_DIR, checkpoint_file, load_checkpoint, load_policy, policy_config,  # noqa: F401
+                                 shipped_checkpoints)  # (CHECKPOINT_DIR, shipped_checkpoints: re-exported)
+from imap.policy_base import HEADINGS, EvalPolicy, GridWalkingPolicy, RandomPolicy
 
 BUILTINS = ("random", "frontier", "autoscan")
-CHECKPOINT_DIR = Path(__file__).resolve().parent.parent / "checkpoints"
 
 
 # --------------------------------------------------------------------------- specs
@@ -65,47 +67,21 @@ class PolicySpec:
     meta: dict = field(default_factory=dict)
 
 
-def shipped_checkpoints() -> dict[str, Path]:
-    """The policies shipped with imap: ``{name: path}`` of ``imap/checkpoints/*.pt``."""
-    return {p.stem: p for p in sorted(CHECKPOINT_DIR.glob("*.pt"))}
-
-
 def _checkpoint_file(spec: str) -> Path:
-    shipped = shipped_checkpoints()
-    if spec in shipped:
-        return shipped[spec]
-    p = Path(spec)
-    if p.is_dir():
-        for cand in (p / "checkpoints" / "best.pt", p / "checkpoints" / "latest.pt", p / "best.pt", p / "latest.pt"):
-            if cand.is_file():
-                return cand
-        raise FileNotFoundError(f"run directory {p} has no checkpoints/best.pt or checkpoints/latest.pt")
-    if p.is_file():
-        return p
-    raise FileNotFoundError(
-        f"unknown policy {spec!r}: not a built-in ({', '.join(BUILTINS)}), not a shipped checkpoint "
-        f"({', '.join(shipped) or 'none in ' + str(CHECKPOINT_DIR)}), and no such file or run directory")
-
-
-def load_checkpoint(path: str | Path) -> dict:
-    """Load a training checkpoint or an exported policy; checks it has ``modules`` and ``config``."""
-    path = Path(path)
     try:
-        ckpt = torch.load(path, weights_only=False, map_location="cpu")
-    except Exception as err:  # a truncated or foreign file
-        raise ValueError(f"{path} is not a readable PyTorch checkpoint ({type(err).__name__}: {err})") from None
-    if not isinstance(ckpt, dict) or "modules" not in ckpt or "config" not in ckpt:
-        raise ValueError(f"{path} is not an imap policy checkpoint (it needs 'modules' and 'config' entries)")
-    return ckpt
+        return checkpoint_file(spec)
+    except FileNotFoundError as err:
+        if Path(spec).exists():  # a run directory without checkpoints
+            raise
+        raise FileNotFoundError(f"unknown policy {spec!r}: not a built-in ({', '.join(BUILTINS)}), "
+                                f"{str(err).split(': ', 1)[1]}") from None
 
 
 def policy_env_options(config: dict) -> dict:
     """The env options a checkpoint was trained with, minus where and how long it runs."""
-    from imap.rl.envs import world_options
+    from imap.factory import world_options
 
-    from imap.sim.world import LEGACY_OPTIONS
-
-    opts = {**LEGACY_OPTIONS, **world_options(config["env"])}
+    opts = world_options(config["env"])
     for k in ("scenes", "max_steps"):
         opts.pop(k, None)
     return opts
@@ -121,8 +97,8 @@ def resolve_policy(spec: str, open_close: bool = False, deterministic: bool = Fa
     if spec in BUILTINS:
         return PolicySpec(spec, spec, env={"interaction": True, "open_close": bool(open_close)})
     path = _checkpoint_file(spec)
-    ckpt = load_checkpoint(path)
-    cfg = ckpt["config"]
+    ckpt = load_checkpoint(path, policy=True)
+    cfg = policy_config(ckpt)
     label = spec if spec in shipped_checkpoints() else str(cfg.get("name", path.stem))
     meta = {"config": cfg.get("name"), "frames": int(ckpt.get("frames", 0)), "file": str(path),
             **dict(ckpt.get("meta", {}))}
@@ -143,47 +119,12 @@ def resolve_policies(specs, open_close: bool = False, deterministic: bool = Fals
 
 
 # --------------------------------------------------------------------------- policies
-class EvalPolicy:
-    """A policy over a batched :class:`~imap.envs.KitchenEnv` (possibly inside a ``TransformedEnv``)."""
-
-    def __init__(self, env, seed: int):
-        self.env = env
-        self.base = env.base_env if hasattr(env, "base_env") else env
-        self.n = self.base.n
-        self.actions = tuple(self.base.actions)
-
-    def reset(self) -> None:
-        """Called after ``env.reset()``: a new episode in every env."""
-
-    def act(self, td) -> torch.Tensor:
-        """Actions ``(n,)`` int64 for the observation TensorDict ``td`` (batch ``[n]``)."""
-        raise NotImplementedError
-
-
-class RandomPolicy(EvalPolicy):
-    """Uniform over all actions, from a local generator."""
-
-    def __init__(self, env, seed: int):
-        super().__init__(env, seed)
-        self.gen = torch.Generator().manual_seed(int(seed))
-
-    def act(self, td) -> torch.Tensor:
-        return torch.randint(0, len(self.actions), (self.n,), generator=self.gen, dtype=torch.int64)
-
-
 class CheckpointPolicy(EvalPolicy):
     """A trained actor: trunk + actor head → logits; sampled with a local generator (or argmax)."""
 
     def __init__(self, env, seed: int, path: str | Path, deterministic: bool = False):
         super().__init__(env, seed)
-        from omegaconf import OmegaConf
-
-        from imap.rl.trainer import build_modules
-
-        ckpt = load_checkpoint(path)
-        cfg = OmegaConf.create(ckpt["config"])
-        self.modules = build_modules(cfg)
-        self.modules.load_state_dict(ckpt["modules"])
+        self.modules, cfg = load_policy(path)
         n_out = self.modules.actor_head.module[-1].out_features
         if n_out != len(self.actions):
             raise ValueError(f"{path}: the policy has {n_out} actions but the env has {len(self.actions)} "
@@ -194,49 +135,14 @@ class CheckpointPolicy(EvalPolicy):
 
     @torch.no_grad()
     def act(self, td) -> torch.Tensor:
-        from imap.models.policy import LOGITS
-
         sub = td.select(keys.RGB, keys.AFFORDANCE).clone(False)
-        logits = self.modules.actor_head(self.modules.trunk(sub)).get(LOGITS)
+        logits = self.modules.actor_head(self.modules.trunk(sub)).get(keys.LOGITS)
         if self.masked:
             logits = logits.masked_fill(~td.get(keys.ACTION_MASK), float("-inf"))
         if self.deterministic:
             return logits.argmax(-1)
         probs = torch.softmax(logits, -1)
         return torch.multinomial(probs, 1, generator=self.gen).squeeze(-1)
-
-
-HEADINGS = ((1, 0), (0, 1), (-1, 0), (0, -1))  # grid steps along yaw 0, 90, 180, 270 degrees
-NAV_CELL = 0.25  # the navigation grid's cell (m)
-
-
-class GridWalkingPolicy(EvalPolicy):
-    """Base of the scripted policies that walk the navigation grid cell by cell along the four
-    headings of :data:`HEADINGS`: checks that the env's moves land on cell centres, and turns.
-
-    Attributes:
-        quarter: rotation steps per 90 degrees; ``n_yaw``: rotation steps per turn.
-        a: action index by name.
-    """
-
-    name = "this policy"
-
-    def __init__(self, env, seed: int):
-        super().__init__(env, seed)
-        cfg = self.base.cfg
-        if abs(90.0 / cfg.rotate_deg - round(90.0 / cfg.rotate_deg)) > 1e-9:
-            raise ValueError(f"{self.name} needs rotate_deg to divide 90 degrees, got {cfg.rotate_deg}")
-        if abs(cfg.move_step - NAV_CELL) > 1e-9:
-            raise ValueError(f"{self.name} moves cell by cell: it needs move_step = {NAV_CELL} (the grid cell), "
-                             f"got {cfg.move_step}")
-        self.quarter = int(round(90.0 / cfg.rotate_deg))
-        self.n_yaw = 4 * self.quarter
-        self.a = {name: i for i, name in enumerate(self.actions)}
-
-    def _turn_towards(self, heading: int, target: int) -> int:
-        """The rotation that reaches yaw step ``target`` from ``heading`` the short way."""
-        diff = (target - heading) % self.n_yaw
-        return self.a["rotate_left"] if diff <= self.n_yaw // 2 else self.a["rotate_right"]
 
 
 class _FrontierState:

@@ -1,31 +1,47 @@
-"""Record a mapping episode of any ``imap-eval`` policy (a shipped checkpoint name, a checkpoint
-file, a run directory, or a built-in: ``random``, ``frontier``, ``autoscan``) as a Rerun file."""
+"""Record a mapping episode of a trained policy (or of the random policy) as a Rerun file."""
 
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+import torch
+from torchrl.envs import Transform
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+from imap.factory import build_env, find_transform
+from imap.transforms import PanopticMapping
 
 
 def record_episode(checkpoint: str | Path | None, scene: str, out_dir: str | Path, seed: int = 0,
-                   steps: int | None = None, mesh_every: int = 10) -> Path:
-    """Run one episode on ``scene`` with a policy, mapping every frame, and write its recording into
-    ``out_dir``; returns the path (a new file: an earlier recording there is never overwritten).
+                   steps: int | None = None, mesh_every: int = 10, transforms: Sequence[Transform] = (),
+                   config: Mapping[str, Any] | None = None) -> Path:
+    """Run one episode on ``scene`` with the checkpoint's policy (a file, a run directory or a shipped
+    name, see :func:`imap.rl.checkpoint.load_policy`; ``None``: uniformly random actions), mapping
+    every frame, and write ``<out_dir>/env0_ep0000.rrd``; returns its path.
 
-    The policy is resolved as ``imap-eval`` resolves it (:func:`imap.eval.policies.resolve_policy`;
-    ``None`` is ``random``) and the episode is run by :func:`imap.eval.runner.run_job`, so it is
-    episode 0 of ``imap-eval``'s episodes for this ``seed`` and scene. A checkpoint maps with the
-    mapping options it was trained with; ``steps`` defaults to its episode length (400 otherwise).
+    The env is built by :func:`imap.factory.build_env` from the checkpoint's config (its env,
+    reward and mapping sections: the mapper's voxel sizes act from there); without a checkpoint,
+    from ``config`` (``None``: the defaults). ``transforms`` are appended after the standard chain
+    (e.g. a :class:`~imap.transforms.rosbag.RosbagRecorder` that exports the same episode).
     """
-    from imap.eval.policies import load_checkpoint, resolve_policy
-    from imap.eval.runner import Job, run_job
+    from imap.rl.checkpoint import load_policy
 
-    spec = resolve_policy("random" if checkpoint is None else str(checkpoint))
-    mapping_options, max_steps = {}, 400
-    if spec.kind == "checkpoint":
-        cfg = load_checkpoint(spec.path)["config"]
-        mapping_options = {k: v for k, v in dict(cfg.get("mapping") or {}).items()
-                           if k not in ("enabled", "completeness_every")}
-        max_steps = int(dict(cfg.get("env") or {}).get("max_steps", max_steps))
-    job = Job(spec, scene, episodes=1, steps=int(steps or max_steps), seed=int(seed), mapping=True,
-              record_dir=str(out_dir), mesh_every=int(mesh_every), mapping_options=mapping_options)
-    return Path(run_job(job)["recordings"][-1])
+    modules, cfg = None, config
+    if checkpoint is not None:
+        modules, cfg = load_policy(checkpoint)
+    where = {"scenes": scene, **({} if steps is None else {"max_steps": int(steps)})}
+    # mapping every frame whatever the config says (completeness is not scored in a recording);
+    # a policy samples its own (masked) actions, and random actions span the whole action set
+    env = build_env(cfg, num_envs=1, seed=seed, env=where, mapping={"enabled": True, "completeness_every": 0},
+                    masked_actions=False, record_dir=Path(out_dir), mesh_every=mesh_every)
+    for t in transforms:
+        env.append_transform(t)
+    base, mapping = env.base_env, find_transform(env, PanopticMapping)
+    try:
+        with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
+            env.rollout(base.cfg.max_steps, modules.policy if modules is not None else None, break_when_any_done=True)
+        paths = mapping.close_recordings()
+    finally:
+        env.close()
+    return paths[-1]

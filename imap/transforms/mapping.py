@@ -36,13 +36,9 @@ from torchrl.data import Composite, Unbounded
 from torchrl.envs.transforms import Transform
 
 from imap import keys
+from imap.keys import COMPLETENESS, MAP_OBSERVED_VOXELS, OBSERVED_VOXELS, VOXEL_GAIN
 from imap.mapping import Frame, MappingConfig, ObjectStates, PanopticMapper
 from imap.mapping.metrics import CompletenessMonitor
-
-OBSERVED_VOXELS = "observed_voxels"
-COMPLETENESS = "completeness"
-MAP_OBSERVED_VOXELS = "map_observed_voxels"
-VOXEL_GAIN = "voxel_gain"
 
 _KIND = {"object": "object", "part": "part", "fixture": "background", "structure": "background"}
 
@@ -67,9 +63,9 @@ class PanopticMapping(Transform):
         completeness_every: evaluate completeness against ground-truth meshes every this many
             steps (0: never; it costs a few ms per visible object).
         record_dir: write one Rerun recording per episode there (``None``: no recording).
-        record_label: the policy being recorded (its colour in imap's figures colours the trajectory).
         mesh_every: steps between mesh logs in the recording (only submaps that changed are
-            re-meshed; the room and furniture every 5 x ``mesh_every`` steps; all at the episode end).
+            re-meshed; the room and furniture every 200 steps; all at the episode end).
+        record_label: the policy being recorded (its colour in imap's figures colours the trajectory).
 
     Examples:
         >>> from torchrl.envs import TransformedEnv                                       # doctest: +SKIP
@@ -122,13 +118,11 @@ class PanopticMapping(Transform):
 
     def _start_episode(self, i: int) -> None:
         if self.record_dir is not None:  # --- recording (imap.mapping.rerun_sink.MapRecorder) ---
-            from imap.mapping.rerun_sink import MapRecorder
+            from imap.mapping.rerun_sink import MapRecorder, policy_rgb
 
             if self._sinks[i] is not None:  # the last episode's final meshes, before its map is reset
                 self._sinks[i].end(self._mappers[i], self._last_T_obj[i])
             else:
-                from imap.mapping.rerun_sink import policy_rgb
-
                 self._sinks[i] = MapRecorder(self.record_dir, mesh_every=self.mesh_every,
                                              trajectory_color=policy_rgb(self.record_label))
         self._mappers[i].reset()
@@ -145,7 +139,7 @@ class PanopticMapping(Transform):
 
     def _map(self, td: TensorDictBase, only: list[bool] | None = None) -> TensorDictBase:
         """Integrate each env's frame (only the envs flagged in ``only``, if given: the others keep
-        their last outputs, with no gain)."""
+        their last outputs, with no gain), then score and record it; write the outputs."""
         base = self._base()
         flat = td.reshape(-1) if td.batch_dims else td.unsqueeze(0)
         n = flat.shape[0]
@@ -165,35 +159,47 @@ class PanopticMapping(Transform):
             if only is not None and not only[i]:
                 observed[i], totals[i, 0] = self._last_observed[i], self._last_total[i]
                 continue
-            kitchen = base.kitchens[i]
-            if self._states[i][0] is not kitchen:  # ids and kinds per kitchen, poses per step
-                self._states[i] = (kitchen, ObjectStates({info.id: _KIND[info.kind] for info in kitchen.infos[1:]}))
-            objects = self._states[i][1].update(T_obj[i])
+            kitchen = base.kitchens[i]  # the ground truth: each id's kind, pose and mesh
             frame = Frame(np.ascontiguousarray(rgb[i].transpose(1, 2, 0)), depth[i, 0], inst[i, 0], K[i], T_cam[i])
-            mapper = self._mappers[i]
-            result = mapper.integrate(frame, objects)
-            for oid, r in result["objects"].items():
-                if oid < max_ids:
-                    observed[i, oid] = r["observed_voxels"]
-            totals[i, 0] = result["observed_voxels"]
-            gains[i, 0] = result["new_voxels"]
-            self._last_observed[i], self._last_total[i] = observed[i].copy(), int(totals[i, 0])
-            self._steps[i] += 1
+            totals[i, 0], gains[i, 0] = self._integrate(i, kitchen, frame, T_obj[i], observed[i])
             if self.completeness_every and self._steps[i] % self.completeness_every == 0:
-                for info in kitchen.infos[1:]:
-                    if info.kind in ("object", "part") and mapper.observed_voxels(info.id) > 0:
-                        self._completeness[i][info.id] = self._monitors[i].update(
-                            mapper, info.id, info.mesh_vertices, info.mesh_triangles, T_obj[i, info.id])
-            if self.record_dir is not None:  # --- recording: frames, changed meshes, voxel counts ---
-                self._last_T_obj[i] = T_obj[i]
-                self._sinks[i].step(self._steps[i], mapper, rgb[i], depth[i, 0], inst[i, 0], K[i], T_cam[i],
-                                    int(held[i]), {k: v for k, v in enumerate(observed[i].tolist()) if v}, T_obj[i])
+                self._score(i, kitchen, T_obj[i])
+            if self.record_dir is not None and self._sinks[i] is not None:
+                self._record(i, frame, rgb[i], int(held[i]), observed[i], T_obj[i])
         shape = td.batch_size
         td.set(OBSERVED_VOXELS, torch.from_numpy(observed).reshape(*shape, max_ids))
         td.set(COMPLETENESS, torch.from_numpy(np.stack([self._completeness[i] for i in range(n)])).reshape(*shape, max_ids))
         td.set(MAP_OBSERVED_VOXELS, torch.from_numpy(totals).reshape(*shape, 1))
         td.set(VOXEL_GAIN, torch.from_numpy(gains).reshape(*shape, 1))
         return td
+
+    def _integrate(self, i: int, kitchen, frame: Frame, T_world_obj: np.ndarray, observed: np.ndarray) -> tuple[int, float]:
+        """Fuse env ``i``'s frame; fills ``observed`` (per id) and returns (total observed, new voxels)."""
+        if self._states[i][0] is not kitchen:  # ids and kinds per kitchen, poses per step
+            self._states[i] = (kitchen, ObjectStates({info.id: _KIND[info.kind] for info in kitchen.infos[1:]}))
+        result = self._mappers[i].integrate(frame, self._states[i][1].update(T_world_obj))
+        for oid, r in result["objects"].items():
+            if oid < observed.shape[0]:
+                observed[oid] = r["observed_voxels"]
+        self._last_observed[i], self._last_total[i] = observed.copy(), int(result["observed_voxels"])
+        self._steps[i] += 1
+        return int(result["observed_voxels"]), float(result["new_voxels"])
+
+    def _score(self, i: int, kitchen, T_world_obj: np.ndarray) -> None:
+        """Completeness of every observed object and part of env ``i`` against its ground-truth mesh
+        (recomputed only for submaps that changed since their last evaluation: the same numbers)."""
+        mapper = self._mappers[i]
+        for info in kitchen.infos[1:]:
+            if info.kind in ("object", "part") and mapper.observed_voxels(info.id) > 0:
+                self._completeness[i][info.id] = self._monitors[i].update(
+                    mapper, info.id, info.mesh_vertices, info.mesh_triangles, T_world_obj[info.id])
+
+    def _record(self, i: int, frame: Frame, rgb: np.ndarray, held: int, observed: np.ndarray,
+                T_world_obj: np.ndarray) -> None:
+        """Log env ``i``'s step to its recording (frames, the meshes of changed submaps, voxel counts)."""
+        self._last_T_obj[i] = T_world_obj
+        self._sinks[i].step(self._steps[i], self._mappers[i], rgb, frame.depth_m, frame.instance, frame.K,
+                            frame.T_world_cam, held, {k: v for k, v in enumerate(observed.tolist()) if v}, T_world_obj)
 
     # ------------------------------------------------------------------ Transform hooks
     def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
