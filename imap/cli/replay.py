@@ -9,8 +9,9 @@ Usage::
     imap-replay --web FILE                        # force the web viewer (http://127.0.0.1:9090)
     imap-replay --policy interact_nav --scene kitchen_eval_00   # record a new episode, then open it
 
-``--policy`` (alias ``--checkpoint``) takes what ``imap-eval`` takes: ``random``, ``frontier``,
-``autoscan``, a shipped checkpoint name (``interact_nav``, ...), a checkpoint file or a run directory.
+``--policy`` (alias ``--checkpoint``) takes ``random`` or a checkpoint as ``imap-eval`` names it: a
+shipped name (``interact_nav``, ...), a checkpoint file or a run directory (``imap-eval voxels``
+records the scripted ``frontier`` and ``autoscan``).
 A new recording never replaces an earlier one (``env0_ep0000-1.rrd``, ...).
 
     imap-replay --checkpoint interact_nav --scene kitchen_eval_00 --steps 200 --bag OUT
@@ -354,9 +355,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--latest", action="store_true", help="open the newest .rrd under --runs-dir")
     p.add_argument("--runs-dir", default="runs", help="where --latest looks (recursively; default: runs)")
     p.add_argument("--policy", "--checkpoint", dest="checkpoint",
-                   help="record a new episode with this policy, then open it: what imap-eval takes (random, "
-                        "frontier, autoscan, a shipped checkpoint name such as interact_nav, a checkpoint file "
-                        "or a run directory)")
+                   help="record a new episode with this policy, then open it: random, a shipped checkpoint "
+                        "name such as interact_nav, a checkpoint file or a run directory")
     p.add_argument("--scene", default="kitchen_eval_00", help="scene of the recorded episode (default kitchen_eval_00)")
     p.add_argument("--seed", type=int, default=0, help="episode seed of the recorded episode")
     p.add_argument("--steps", type=int, default=None, help="episode length (default: the checkpoint's max_steps, else 400)")
