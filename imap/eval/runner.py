@@ -91,6 +91,8 @@ def run_job(job: Job, progress=None) -> dict:
                     mesh_every=int(job.mesh_every))
     base = env.base_env
     mapping = find_transform(env, PanopticMapping)
+    if mapping is not None:
+        mapping.record_label = job.policy.label  # the trajectory of a recording in the policy's colour
     E, T = int(job.episodes), int(job.steps)
     n_act = len(base.actions)
     out = {"object_coverage": np.zeros((E, T), np.float32), "position_coverage": np.zeros((E, T), np.float32),

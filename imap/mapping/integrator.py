@@ -96,12 +96,16 @@ class TsdfIntegrator:
             color_img = self._color_img
         depth_src = frame.depth_m.reshape(-1)
         world_mode = c.frame == "world"
+        background_due = c.background_every > 0 and data.index % c.background_every == 0
         new: dict[int, int] = {}
 
         # 1. Per submap: its pixels, their points in the submap frame and its extrinsic.
         jobs: dict = {}  # store -> [(submap, pix, points (3, n), camera centre, T_cam_submap)]
         for sid in data.tracked:
             submap = submaps[sid]
+            if submap.kind == "background" and not background_due:
+                new[sid] = 0
+                continue
             sl = data.segments[sid]
             pix = data.pix[sl]
             pts = data.pts_cam[:, sl]
@@ -156,11 +160,13 @@ class TsdfIntegrator:
                     store.integrate(keys_t[lo:hi], self._depth_img, color_img, K, extrinsic, c.depth_max_m)
                 finally:
                     self._depth_flat[pix] = 0.0
+                submap.updates += 1
             t4 = time.perf_counter()
             if bookkeeping:
-                per_block = store.finish(keys_t, old_w, old_tw)
+                per_block = store.finish(keys_t, old_w, old_tw, found)
                 counts = np.bincount(owner, weights=per_block, minlength=len(items)).astype(np.int64)
             else:
+                store.finish_plain(keys_t, found)
                 counts = np.zeros(len(items), np.int64)
             fresh = np.bincount(owner, weights=~found, minlength=len(items)).astype(np.int64)
             for (submap, *_), n, nb in zip(items, counts.tolist(), fresh.tolist()):

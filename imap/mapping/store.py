@@ -153,6 +153,15 @@ def blocks_near_surface_batched(
     return out, bounds
 
 
+def _groups(labels: np.ndarray) -> list[tuple[int, np.ndarray]]:
+    """``[(label, indices)]`` of an integer array, indices in input order within each label."""
+    if labels.shape[0] == 0:
+        return []
+    order = np.argsort(labels, kind="stable")
+    bounds = np.flatnonzero(np.diff(labels[order])) + 1
+    return [(int(labels[idx[0]]), idx) for idx in np.split(order, bounds)]
+
+
 class BlockStore:
     """A VoxelBlockGrid whose key space is divided into slots, one per submap.
 
@@ -202,6 +211,11 @@ class BlockStore:
             names, dtypes, channels, self.voxel_size, self.block_resolution, int(block_count), dev
         )
         self.hashmap = self.grid.hashmap()
+        self.version = 0
+        # slot -> chunks of (buffer indices, local keys), appended as blocks are activated; None after
+        # a rehash (buffer indices moved): rebuilt from the hash map on the next query
+        self._slots: dict[int, list[tuple[np.ndarray, np.ndarray]]] | None = {}
+        self._extracted: dict[tuple[str, float], tuple[int, dict]] = {}  # (what, threshold) -> (version, per slot)
         self._refresh_views()
         self.zero_free_slots()
         self._free = list(range(SLOT_GRID**3 - 1, -1, -1))
@@ -226,14 +240,22 @@ class BlockStore:
 
     def clear(self) -> None:
         """Remove every block and free every slot; keeps the allocated capacity for reuse."""
+        self.touch()
         active = self.active()
         if active.size:
             keys = self.hashmap.key_tensor().numpy()[active]
             self.hashmap.erase(o3c.Tensor.from_numpy(np.ascontiguousarray(keys)))
+        self._slots = {}
         self.zero_free_slots()
         self._free = list(range(SLOT_GRID**3 - 1, -1, -1))
 
     # --------------------------------------------------------------- buffers
+    def touch(self) -> None:
+        """Mark the store as changed: every mutation (activation, integration, bookkeeping, clear,
+        rehash) calls it, so the per-version caches of :meth:`slot_blocks`, :meth:`slot_points`
+        and :meth:`store_mesh` are never stale."""
+        self.version += 1
+
     def _refresh_views(self) -> None:
         """Numpy views (no copy) of the hash map's value buffers; redone after every rehash."""
         self.capacity = self.hashmap.capacity()
@@ -285,6 +307,8 @@ class BlockStore:
         """
         need = self.hashmap.size() + extra_blocks
         if need > self.capacity:
+            self.touch()
+            self._slots = None
             self.hashmap.reserve(max(2 * self.capacity, need))
             self._refresh_views()
             self.zero_free_slots()
@@ -308,22 +332,43 @@ class BlockStore:
         return keys_t, found, old_w, old_tw
 
     def begin_plain(self, keys: np.ndarray) -> tuple[o3c.Tensor, np.ndarray]:
-        """Like :meth:`begin` for an integration without bookkeeping: ``(keys_tensor, found)``."""
+        """Like :meth:`begin` for an integration without bookkeeping: ``(keys_tensor, found)``;
+        end it with :meth:`finish_plain`."""
         self.reserve(keys.shape[0])
         keys_t = o3c.Tensor.from_numpy(keys)
         return keys_t, self.hashmap.find(keys_t)[1].numpy()
 
+    def finish_plain(self, keys_t: o3c.Tensor, found: np.ndarray) -> None:
+        """End an integration begun with :meth:`begin_plain`: index the blocks it activated."""
+        if not found.all():
+            new = o3c.Tensor.from_numpy(np.ascontiguousarray(keys_t.numpy()[~found]))
+            self._index_new(new.numpy(), self.hashmap.find(new)[0].numpy())
+
+    def _index_new(self, keys: np.ndarray, buf: np.ndarray) -> None:
+        """Add newly activated blocks (stored ``keys`` (N, 3), buffer indices ``buf``) to the slot index."""
+        if self._slots is None or keys.shape[0] == 0:
+            return
+        keys = keys.astype(np.int64)
+        slots = self.slot_of(keys)
+        for s, idx in _groups(slots):
+            self._slots.setdefault(s, []).append((buf[idx], keys[idx] - self.slot_offset(s)))
+
     def integrate(self, keys_t: o3c.Tensor, depth: o3d.t.geometry.Image, color: o3d.t.geometry.Image | None,
                   K: o3c.Tensor, extrinsic: np.ndarray, depth_max: float) -> None:
         """One Open3D integration (one submap's masked depth) into the stored blocks ``keys_t``."""
+        self.touch()
         E = o3c.Tensor.from_numpy(np.ascontiguousarray(extrinsic, dtype=np.float64))
         if self.integrate_color and color is not None:
             self.grid.integrate(keys_t, depth, color, K, E, 1.0, depth_max, self.truncation_voxels)
         else:
             self.grid.integrate(keys_t, depth, K, E, 1.0, depth_max, self.truncation_voxels)
 
-    def finish(self, keys_t: o3c.Tensor, old_w: np.ndarray, old_tw: np.ndarray) -> np.ndarray:
+    def finish(self, keys_t: o3c.Tensor, old_w: np.ndarray, old_tw: np.ndarray,
+               found: np.ndarray | None = None) -> np.ndarray:
         """Post-process a frame: asymmetric truncation and observed flags; new observed voxels per block.
+
+        ``found`` (from :meth:`begin`) tells which blocks existed before the frame: the others are
+        added to the slot index (without it the index is rebuilt from the hash map on the next query).
 
         Open3D keeps running means (tsdf_new = (w * tsdf_old + m) / (w + 1), weight + 1), so the
         frame's own truncated sdf is recovered exactly as m = tsdf_new * w_new - tsdf_old * w_old.
@@ -338,8 +383,11 @@ class BlockStore:
         """
         if self.hashmap.capacity() != self.capacity:  # pragma: no cover - prevented by reserve()
             raise RuntimeError("Open3D grew the block hash map unexpectedly; new blocks may hold garbage")
+        self.touch()
         buf, _ = self.hashmap.find(keys_t)
         buf = buf.numpy()
+        if found is not None and not found.all():
+            self._index_new(keys_t.numpy()[~found], buf[~found])
         w = np.take(self.weight, buf, axis=0)
         measured = np.take(self.tsdf, buf, axis=0)
         measured *= w
@@ -365,13 +413,81 @@ class BlockStore:
 
     # --------------------------------------------------------------- queries
     def slot_blocks(self, slot: int) -> tuple[np.ndarray, np.ndarray]:
-        """(buffer indices, local (N, 3) int64 keys) of the blocks of ``slot``."""
-        buf = self.active()
-        if buf.size == 0:
-            return buf, np.empty((0, 3), np.int64)
-        keys = self.hashmap.key_tensor().numpy()[buf].astype(np.int64)
-        mine = self.slot_of(keys) == slot
-        return buf[mine], keys[mine] - self.slot_offset(slot)
+        """(buffer indices, local (N, 3) int64 keys) of the blocks of ``slot``, in activation order.
+
+        Served from an index that the integration keeps up to date (the map manager asks for many
+        submaps per frame; scanning the hash map for each was O(submaps x blocks)); a rehash
+        invalidates it and the next query rebuilds it in one pass.
+        """
+        if self._slots is None:
+            self._slots = {}
+            buf = self.active()
+            if buf.size:
+                self._index_new(self.hashmap.key_tensor().numpy()[buf], buf)
+        chunks = self._slots.get(int(slot))
+        if not chunks:
+            return np.empty(0, np.int64), np.empty((0, 3), np.int64)
+        if len(chunks) > 1:
+            chunks[:] = [(np.concatenate([c[0] for c in chunks]), np.concatenate([c[1] for c in chunks]))]
+        return chunks[0]
+
+    def _split_by_slot(self, positions: np.ndarray) -> dict[int, np.ndarray]:
+        """Row indices of stored ``positions`` (N, 3) per slot, each in input order."""
+        if positions.shape[0] == 0:
+            return {}
+        return dict(_groups(self.slot_of(np.floor(positions / self.block_size).astype(np.int64))))
+
+    def slot_points(self, slot: int, weight_threshold: float) -> np.ndarray:
+        """(N, 3) float32 stored positions of the iso-surface points of ``slot`` (Open3D's
+        ``extract_point_cloud`` of the whole grid, run once per store version and split by slot)."""
+        key = ("points", float(weight_threshold))
+        cached = self._extracted.get(key)
+        if cached is None or cached[0] != self.version:
+            pcd = self.grid.extract_point_cloud(float(weight_threshold))
+            p = pcd.point.positions.numpy() if pcd.point.positions.shape[0] else np.empty((0, 3), np.float32)
+            cached = (self.version, {s: p[idx] for s, idx in self._split_by_slot(p).items()})
+            self._extracted[key] = cached
+        got = cached[1].get(int(slot))
+        return np.empty((0, 3), np.float32) if got is None else got
+
+    def slot_mesh(self, slot: int, weight_threshold: float) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """``(V, F, C)`` of ``slot``'s part of :meth:`store_mesh`: stored vertex positions (N, 3) float32,
+        triangles (M, 3) int64 into ``V`` and colours (N, 3) float32 in [0, 1] (None without colour).
+
+        A triangle belongs to the slot of its first vertex (as :meth:`Submap.extract_mesh` always did);
+        the whole mesh is split once per store version.
+        """
+        key = ("slot_mesh", float(weight_threshold))
+        cached = self._extracted.get(key)
+        if cached is None or cached[0] != self.version:
+            mesh = self.store_mesh(weight_threshold)
+            per: dict[int, tuple] = {}
+            if mesh.vertex.positions.shape[0]:
+                V = mesh.vertex.positions.numpy()
+                F = mesh.triangle.indices.numpy()
+                C = mesh.vertex.colors.numpy() if "colors" in mesh.vertex else None
+                vslot = self.slot_of(np.floor(V / self.block_size).astype(np.int64))
+                remap = np.full(V.shape[0], -1, np.int64)
+                for s, idx in _groups(vslot[F[:, 0]]):
+                    tri = F[idx]
+                    used = np.unique(tri)
+                    remap[used] = np.arange(used.shape[0])
+                    per[s] = (V[used], remap[tri], None if C is None else C[used])
+            cached = (self.version, per)
+            self._extracted[key] = cached
+        got = cached[1].get(int(slot))
+        if got is None:
+            return np.empty((0, 3), np.float32), np.empty((0, 3), np.int64), None
+        return got
+
+    def store_mesh(self, weight_threshold: float) -> o3d.t.geometry.TriangleMesh:
+        """Open3D's marching-cubes mesh of the whole grid, extracted once per store version."""
+        key = ("mesh", float(weight_threshold))
+        cached = self._extracted.get(key)
+        if cached is None or cached[0] != self.version:
+            cached = (self.version, self.grid.extract_triangle_mesh(float(weight_threshold)))
+            self._extracted[key] = cached
+        return cached[1]
 
     def voxel_positions(self, local_keys: np.ndarray, block_rows: np.ndarray, voxel_idx: np.ndarray) -> np.ndarray:
         """(N, 3) float32 submap-frame positions of voxels ``voxel_idx`` of blocks ``local_keys[block_rows]``."""

@@ -333,8 +333,11 @@ class Trainer:
 
         names = resolve_scenes(to_container(cfg.env)["scenes"])
         shares = [names[w::n_workers] if len(names) >= n_envs else names for w in range(n_workers)]
+        from imap.mapping import REWARD_ONLY  # workers map only what the reward reads (same voxel_gain)
+
         factories = [env_factory(cfg, num_envs=per, seed=base_seed + 7919 * i, env={"scenes": shares[i]},
-                                 exclude=TRAINING_EXCLUDE, partition_scenes=True) for i in range(n_workers)]
+                                 exclude=TRAINING_EXCLUDE, partition_scenes=True, mapper=REWARD_ONLY)
+                     for i in range(n_workers)]
         if n_workers == 1:
             return Collector(factories[0], self.modules.collect_policy,
                              frames_per_batch=frames_per_batch, total_frames=total_frames)
