@@ -22,7 +22,10 @@ from imap.mapping.quality_grid import (SEMANTIC_CATEGORIES, QualityGrid, Quality
                                        quality_map_config, quality_score, semantic_lut, view_bin)
 from imap.transforms.quality_map import QualityMap
 
-TINY = {"scenes": "tiny_kitchen", "max_steps": 40}
+# the tiny kitchen with the scene's own placement (a quarter of the objects inside closed furniture):
+# the geometry checks below were calibrated on it (with every object outside, objects on the table
+# hide more of its top from the camera)
+TINY = {"scenes": "tiny_kitchen", "max_steps": 40, "enclosed_fraction": None}
 MOVE, LEFT, LOOK_DOWN = 0, 1, 4
 CFG = QualityMapConfig()
 C = len(CFG.channel_names)
