@@ -1,4 +1,5 @@
-"""Pictures of observations: RGB, depth, instance and affordance panels (matplotlib, PNG)."""
+"""Pictures of observations: RGB, depth, instance and affordance panels (matplotlib, PNG); the
+one colour of each policy in every imap figure."""
 
 from __future__ import annotations
 
@@ -6,6 +7,21 @@ from pathlib import Path
 from typing import Sequence
 
 import numpy as np
+
+# One colour per policy in every imap figure (evaluation plots, learning curves): a policy keeps its
+# colour whichever others share the plot. Labels such as "interact_nav#2" or "interact_nav (seed 1)"
+# take their base name's colour; unknown labels take the remaining tab10 colours in order.
+POLICY_COLORS = {
+    "interact_nav": "tab:red", "nav": "tab:blue", "interact": "tab:green", "random": "tab:gray",
+    "frontier": "tab:orange", "autoscan": "tab:purple", "interact_nav_openclose": "tab:brown",
+    "interact_nav_voxel": "tab:pink", "interact_nav_masked": "tab:olive", "interact_nav_masked_vtrace": "tab:cyan",
+}
+
+
+def policy_color(label: str):
+    """The fixed colour of ``label`` (see :data:`POLICY_COLORS`), or ``None`` if it has none."""
+    base = str(label).split("#")[0].split(" (")[0]
+    return POLICY_COLORS.get(base)
 
 
 def instance_colors(instance: np.ndarray, seed: int = 0) -> np.ndarray:

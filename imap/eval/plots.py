@@ -10,21 +10,9 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-
-# One colour per policy in every imap figure (evaluation plots, learning curves): a policy keeps its
-# colour whichever others share the plot. Labels such as "interact_nav#2" or "interact_nav (seed 1)"
-# take their base name's colour; unknown labels take the remaining tab10 colours in order.
-POLICY_COLORS = {
-    "interact_nav": "tab:red", "nav": "tab:blue", "interact": "tab:green", "random": "tab:gray",
-    "frontier": "tab:orange", "autoscan": "tab:purple", "interact_nav_openclose": "tab:brown",
-    "interact_nav_voxel": "tab:pink", "interact_nav_masked": "tab:olive", "interact_nav_masked_vtrace": "tab:cyan",
-}
+from imap.viz import POLICY_COLORS, policy_color  # noqa: E402,F401 (one colour per policy; re-exported)
 
 
-def policy_color(label: str):
-    """The fixed colour of ``label`` (see :data:`POLICY_COLORS`), or ``None`` if it has none."""
-    base = str(label).split("#")[0].split(" (")[0]
-    return POLICY_COLORS.get(base)
 
 
 def _colors(labels) -> dict:

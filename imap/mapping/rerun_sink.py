@@ -184,11 +184,11 @@ def unused_path(path: str | Path) -> Path:
 
 
 def policy_rgb(label: str | None) -> tuple[int, int, int]:
-    """The colour of policy ``label`` in every imap figure (:func:`imap.eval.plots.policy_color`) as
+    """The colour of policy ``label`` in every imap figure (:func:`imap.viz.policy_color`) as
     uint8 RGB; amber for policies without a fixed colour."""
     from matplotlib.colors import to_rgb
 
-    from imap.eval.plots import policy_color
+    from imap.viz import policy_color
 
     c = policy_color(label) if label else None
     return (255, 200, 0) if c is None else tuple(int(round(255 * v)) for v in to_rgb(c))
