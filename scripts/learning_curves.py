@@ -36,6 +36,9 @@ def main(argv=None) -> int:
     ap.add_argument("runs", nargs="+", type=Path)
     ap.add_argument("--out", type=Path, default=Path("docs/images"))
     ap.add_argument("--prefix", default="learning_")
+    ap.add_argument("--together-ref", default=None, help="with --together: the paper's numbers of this config")
+    ap.add_argument("--together", metavar="NAME", default=None,
+                    help="draw every run in one figure <prefix><NAME>.png (e.g. ablations of one config)")
     args = ap.parse_args(argv)
     bad = [str(r) for r in args.runs if not (r / "metrics.csv").is_file() or not (r / "config.yaml").is_file()]
     if bad:
@@ -46,13 +49,15 @@ def main(argv=None) -> int:
     for run in args.runs:
         name, seed, rows = _read(run)
         label = f"{name} (seed {seed})"
+        if args.together:
+            name = args.together
         while label in groups[name]:
             label += "'"
         groups[name][label] = rows
     print("| config | run | frames | train OC | train PC | train return | eval OC | eval PC | eval return |")
     print("|---|---|---|---|---|---|---|---|---|")
     for name, runs in sorted(groups.items()):
-        ref = PAPER_COVERAGE.get(name)
+        ref = PAPER_COVERAGE.get(name) or (PAPER_COVERAGE.get(args.together_ref) if args.together_ref else None)
         path = plot_learning_curves(runs, args.out / f"{args.prefix}{name}.png", f"{name}: learning curves", ref)
         for label, rows in runs.items():
             f = lambda v, pct=True: "—" if v is None else (f"{100 * v:.1f} %" if pct else f"{v:.2f}")  # noqa: E731
