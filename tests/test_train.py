@@ -113,6 +113,15 @@ def test_real_ppo_run_updates_parameters(tmp_path):
             assert torch.isfinite(torch.tensor(float(r[k]))), (k, r[k])
     assert any(r["eval_return"] for r in rows) and run.best.exists()
     assert (run.root / "config.yaml").exists() and any((run.root / "tb").iterdir())
+    # the interaction diagnostics agree with each other and with the reward weights (alpha 1, beta 0.2)
+    for r in rows:
+        chosen, feasible = float(r["take_chosen"]), float(r["take_feasible"])
+        assert 0 <= chosen <= 1 and 0 <= feasible <= 1 and 1 <= int(r["threads"]) and float(r["cpu_others"]) >= 0
+        if r["take_chosen_if_feasible"]:
+            assert feasible > 0 and 0 <= float(r["take_chosen_if_feasible"]) <= 1
+        assert 0 <= float(r["reward_nav"]) <= 0.2 and 0 <= float(r["reward_int"]) <= 1
+    assert any(r["adv_take_if_feasible"] for r in rows), "no batch took where taking was feasible"
+    assert sum(float(r["reward_nav"]) > 0 for r in rows) > len(rows) / 2
 
 
 @pytest.mark.slow

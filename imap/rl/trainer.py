@@ -405,6 +405,7 @@ class Trainer:
         self.advantages(batch)
         data = batch.reshape(-1)
         logs: dict[str, float] = {}
+        self.last_advantage = data.get("advantage").detach().clone()  # (N,) before the update: action_stats
         if LOGITS in data.keys() and keys.ACTION_MASK in data.keys():
             # how much of the unmasked policy lies on feasible actions (with masking: ρ before truncation)
             logs["feasible_mass"] = float(feasible_mass(data.get(LOGITS), data.get(keys.ACTION_MASK)).mean())
@@ -428,8 +429,8 @@ class Trainer:
         if "take" not in names or keys.ACTION_MASK not in batch.keys():
             return out
         mask = batch.get(keys.ACTION_MASK).reshape(a.numel(), -1)
-        adv = batch.get("advantage", None)
-        adv = adv.reshape(-1) if adv is not None else None
+        adv = getattr(self, "last_advantage", None)  # of this batch, in the same (env, step) order
+        adv = adv.reshape(-1) if adv is not None and adv.numel() == a.numel() else None
         for n in ("take", "put"):
             i = names.index(n)
             chosen, feas = a == i, mask[:, i]
