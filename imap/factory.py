@@ -109,7 +109,7 @@ def sections(cfg: Mapping[str, Any] | None) -> dict:
 def build_env(cfg: Mapping[str, Any] | None = None, *, num_envs: int, seed: int, env: Mapping[str, Any] | None = None,
               mapping: Mapping[str, Any] | None = None, masked_actions: bool | None = None,
               exclude: tuple[str, ...] = (), record_dir: str | Path | None = None, mesh_every: int = 10,
-              partition_scenes: bool = False) -> TransformedEnv:
+              partition_scenes: bool = False, mapper: Mapping[str, Any] | None = None) -> TransformedEnv:
     """A KitchenEnv with imap's transforms, from the config ``cfg`` (see the module docstring).
 
     The chain (:func:`imap.transforms.make_transforms`, without the observation image: the policy
@@ -130,6 +130,8 @@ def build_env(cfg: Mapping[str, Any] | None = None, *, num_envs: int, seed: int,
         record_dir: write every episode's map there as a Rerun recording (mapping only).
         mesh_every: steps between the meshes of a recording.
         partition_scenes: give each kitchen its own share of the scenes (:class:`~imap.envs.KitchenEnv`).
+        mapper: mapper options of this entry point laid over the config's ``mapping.mapper`` (training
+            workers pass :data:`imap.mapping.REWARD_ONLY`: they map only what the reward reads).
 
     Raises:
         ValueError: for an unknown or invalid option in any section, before any scene is built.
@@ -152,7 +154,7 @@ def build_env(cfg: Mapping[str, Any] | None = None, *, num_envs: int, seed: int,
     # the transforms first: they check the reward and mapper sections before any kitchen exists
     panoptic = None
     if runs_mapping:
-        panoptic = PanopticMapping(map_opts["mapper"], completeness_every=map_opts["completeness_every"],
+        panoptic = PanopticMapping({**map_opts["mapper"], **_plain(mapper)}, completeness_every=map_opts["completeness_every"],
                                    record_dir=record_dir, mesh_every=mesh_every)
     chain = make_transforms(s["reward"], observation=False, mapping=panoptic, masked_actions=masked,
                             exclude=tuple(exclude))

@@ -59,10 +59,11 @@ from imap import keys
 from imap.config import ConfigError, to_container, validate
 from imap.factory import TRAINING_EXCLUDE, build_env, env_factory, world_options
 from imap.keys import HIDDEN, LOGITS, STATE_VALUE as VALUE_KEY
-from imap.models.policy import PolicyModules, make_policy
+from imap.models.policy import PolicyModules  # noqa: F401 (annotations)
 from imap.rl.checkpoint import (CheckpointError, check_same_network, config_changes, load_checkpoint, load_state,
                                  previous_path, rng_state, save_checkpoint, set_rng_state)
 from imap.rl.cpu import CpuMonitor, available_cpus
+from imap.rl.modules import build_modules, obs_shape as _obs_shape  # noqa: F401 (re-exported)
 from imap.rl.ppo import ppo_update
 from imap.rl.vtrace import feasible_mass, log_importance_ratio, vtrace_targets
 
@@ -221,27 +222,17 @@ def preflight(cfg) -> None:
     mask_correction(cfg)
     collector_backend(cfg)
     from imap.envs.kitchen_env import world_config
-    from imap.factory import mapping_options
     from imap.sim.scenes import resolve_scenes
+    from imap.factory import mapping_options
     from imap.transforms.mapping import mapping_config
 
     for section, check in (("env", lambda: world_config(world_options(cfg.env))),
                            ("train.eval_scenes", lambda: resolve_scenes(to_container(cfg.train)["eval_scenes"])),
-                           # the mapper's options live under mapping.mapper (imap.factory.mapping_options)
                            ("mapping", lambda: mapping_config(mapping_options(cfg.mapping)["mapper"]))):
         try:
             check()
         except (ValueError, TypeError) as err:
             raise ConfigError(f"config section {section}: {str(err).splitlines()[0]}") from None
-
-
-def _obs_shape(cfg) -> tuple[int, tuple[int, int], int]:
-    """(channels, (H, W), n_actions) of the training observation for ``cfg``."""
-    from imap.sim.world import WorldConfig
-    from imap.envs.kitchen_env import world_config
-
-    wc: WorldConfig = world_config(world_options(cfg.env))
-    return 3 + len(wc.affordances), (wc.camera.height, wc.camera.width), len(wc.actions)
 
 
 def mask_correction(cfg) -> str:
@@ -271,11 +262,6 @@ def collector_backend(cfg) -> str:
         if not float(cfg.collector.cpus_per_worker) > 0:
             raise ConfigError(f"collector.cpus_per_worker must be positive, got {cfg.collector.cpus_per_worker}")
     return backend
-
-
-def build_modules(cfg) -> PolicyModules:
-    c, hw, n = _obs_shape(cfg)
-    return make_policy(c, hw, n, to_container(cfg.model), obs_key=None)
 
 
 class Trainer:
@@ -365,8 +351,11 @@ class Trainer:
 
         names = resolve_scenes(to_container(cfg.env)["scenes"])
         shares = [names[w::n_workers] if len(names) >= n_envs else names for w in range(n_workers)]
+        from imap.mapping import REWARD_ONLY  # workers map only what the reward reads (same voxel_gain)
+
         factories = [env_factory(cfg, num_envs=per, seed=base_seed + 7919 * i, env={"scenes": shares[i]},
-                                 exclude=TRAINING_EXCLUDE, partition_scenes=True) for i in range(n_workers)]
+                                 exclude=TRAINING_EXCLUDE, partition_scenes=True, mapper=REWARD_ONLY)
+                     for i in range(n_workers)]
         if collector_backend(cfg) == "ray":
             # the same factories and policy as below, in Ray actors on any node; the learner stays here
             from imap.distributed import ImapRayCollector
@@ -441,6 +430,7 @@ class Trainer:
         self.advantages(batch)
         data = batch.reshape(-1)
         logs: dict[str, float] = {}
+        self.last_advantage = data.get("advantage").detach().clone()  # (N,) before the update: action_stats
         if LOGITS in data.keys() and keys.ACTION_MASK in data.keys():
             # how much of the unmasked policy lies on feasible actions (with masking: ρ before truncation)
             logs["feasible_mass"] = float(feasible_mass(data.get(LOGITS), data.get(keys.ACTION_MASK)).mean())
@@ -464,8 +454,8 @@ class Trainer:
         if "take" not in names or keys.ACTION_MASK not in batch.keys():
             return out
         mask = batch.get(keys.ACTION_MASK).reshape(a.numel(), -1)
-        adv = batch.get("advantage", None)
-        adv = adv.reshape(-1) if adv is not None else None
+        adv = getattr(self, "last_advantage", None)  # of this batch, in the same (env, step) order
+        adv = adv.reshape(-1) if adv is not None and adv.numel() == a.numel() else None
         for n in ("take", "put"):
             i = names.index(n)
             chosen, feas = a == i, mask[:, i]

@@ -37,8 +37,8 @@ from torchrl.envs.transforms import Transform
 
 from imap import keys
 from imap.keys import COMPLETENESS, MAP_OBSERVED_VOXELS, OBSERVED_VOXELS, VOXEL_GAIN
-from imap.mapping import Frame, MappingConfig, ObjectState, PanopticMapper
-from imap.mapping.metrics import evaluate_object
+from imap.mapping import Frame, MappingConfig, ObjectStates, PanopticMapper
+from imap.mapping.metrics import CompletenessMonitor
 
 _KIND = {"object": "object", "part": "part", "fixture": "background", "structure": "background"}
 
@@ -63,7 +63,9 @@ class PanopticMapping(Transform):
         completeness_every: evaluate completeness against ground-truth meshes every this many
             steps (0: never; it costs a few ms per visible object).
         record_dir: write one Rerun recording per episode there (``None``: no recording).
-        mesh_every: steps between mesh logs in the recording.
+        mesh_every: steps between mesh logs in the recording (only submaps that changed are
+            re-meshed; the room and furniture every 200 steps; all at the episode end).
+        record_label: the policy being recorded (its colour in imap's figures colours the trajectory).
 
     Examples:
         >>> from torchrl.envs import TransformedEnv                                       # doctest: +SKIP
@@ -73,7 +75,7 @@ class PanopticMapping(Transform):
     """
 
     def __init__(self, config: MappingConfig | Mapping[str, Any] | None = None, completeness_every: int = 0,
-                 record_dir: str | Path | None = None, mesh_every: int = 10):
+                 record_dir: str | Path | None = None, mesh_every: int = 10, record_label: str | None = None):
         super().__init__(in_keys=[keys.RGB, keys.DEPTH, keys.INSTANCE, keys.K, keys.T_WORLD_CAM, keys.T_WORLD_OBJ],
                          out_keys=[OBSERVED_VOXELS, COMPLETENESS, MAP_OBSERVED_VOXELS, VOXEL_GAIN])
         self.map_config = mapping_config(config)
@@ -82,6 +84,7 @@ class PanopticMapping(Transform):
         self.completeness_every = completeness_every
         self.record_dir = None if record_dir is None else Path(record_dir)
         self.mesh_every = int(mesh_every)
+        self.record_label = record_label
         self._mappers: list[PanopticMapper] = []
         self._steps: list[int] = []
         self._completeness: list[np.ndarray] = []
@@ -89,6 +92,9 @@ class PanopticMapping(Transform):
         self._episodes: list[int] = []
         self._last_observed: list[np.ndarray] = []
         self._last_total: list[int] = []
+        self._monitors: list[CompletenessMonitor] = []  # per env: completeness of changed submaps only
+        self._states: list[tuple] = []  # per env: (kitchen, ObjectStates of its ids)
+        self._last_T_obj: list = []  # per env: object poses of the last mapped frame (final meshes)
 
     # ------------------------------------------------------------------ helpers
     def _base(self):
@@ -106,20 +112,30 @@ class PanopticMapping(Transform):
             self._episodes.append(-1)
             self._last_observed.append(np.zeros(self._base().cfg.max_ids, dtype=np.int64))
             self._last_total.append(0)
+            self._monitors.append(CompletenessMonitor(n_samples=1000))
+            self._states.append((None, None))
+            self._last_T_obj.append(None)
 
     def _start_episode(self, i: int) -> None:
+        if self.record_dir is not None:  # --- recording (imap.mapping.rerun_sink.MapRecorder) ---
+            from imap.mapping.rerun_sink import MapRecorder, policy_rgb
+
+            if self._sinks[i] is not None:  # the last episode's final meshes, before its map is reset
+                self._sinks[i].end(self._mappers[i], self._last_T_obj[i])
+            else:
+                self._sinks[i] = MapRecorder(self.record_dir, mesh_every=self.mesh_every,
+                                             trajectory_color=policy_rgb(self.record_label))
         self._mappers[i].reset()
         self._steps[i] = 0
         self._completeness[i][:] = np.nan
+        self._monitors[i].reset()
         if self.record_dir is not None:
-            from imap.mapping.rerun_sink import RerunSink
-
-            if self._sinks[i] is not None:
-                self._sinks[i].end_episode()
-            else:
-                self._sinks[i] = RerunSink(self.record_dir, mesh_every=self.mesh_every)
             self._episodes[i] += 1
-            self._sinks[i].begin_episode(f"env{i}_ep{self._episodes[i]:04d}")
+            kitchen = self._base().kitchens[i]
+            infos = kitchen.infos[1:]
+            (sx, sy), h = kitchen.spec.size, kitchen.spec.wall_height
+            self._sinks[i].begin(f"env{i}_ep{self._episodes[i]:04d}", names={f.id: f.name for f in infos},
+                                 kinds={f.id: _KIND[f.kind] for f in infos}, bounds=((0.0, 0.0, 0.0), (sx, sy, h)))
 
     def _map(self, td: TensorDictBase, only: list[bool] | None = None) -> TensorDictBase:
         """Integrate each env's frame (only the envs flagged in ``only``, if given: the others keep
@@ -159,8 +175,9 @@ class PanopticMapping(Transform):
 
     def _integrate(self, i: int, kitchen, frame: Frame, T_world_obj: np.ndarray, observed: np.ndarray) -> tuple[int, float]:
         """Fuse env ``i``'s frame; fills ``observed`` (per id) and returns (total observed, new voxels)."""
-        objects = {info.id: ObjectState(T_world_obj[info.id], _KIND[info.kind]) for info in kitchen.infos[1:]}
-        result = self._mappers[i].integrate(frame, objects)
+        if self._states[i][0] is not kitchen:  # ids and kinds per kitchen, poses per step
+            self._states[i] = (kitchen, ObjectStates({info.id: _KIND[info.kind] for info in kitchen.infos[1:]}))
+        result = self._mappers[i].integrate(frame, self._states[i][1].update(T_world_obj))
         for oid, r in result["objects"].items():
             if oid < observed.shape[0]:
                 observed[oid] = r["observed_voxels"]
@@ -169,26 +186,20 @@ class PanopticMapping(Transform):
         return int(result["observed_voxels"]), float(result["new_voxels"])
 
     def _score(self, i: int, kitchen, T_world_obj: np.ndarray) -> None:
-        """Completeness of every observed object and part of env ``i`` against its ground-truth mesh."""
+        """Completeness of every observed object and part of env ``i`` against its ground-truth mesh
+        (recomputed only for submaps that changed since their last evaluation: the same numbers)."""
         mapper = self._mappers[i]
         for info in kitchen.infos[1:]:
             if info.kind in ("object", "part") and mapper.observed_voxels(info.id) > 0:
-                ev = evaluate_object(mapper, info.id, info.mesh_vertices, info.mesh_triangles, T_world_obj[info.id],
-                                     n_samples=1000)
-                self._completeness[i][info.id] = ev["completeness"]
+                self._completeness[i][info.id] = self._monitors[i].update(
+                    mapper, info.id, info.mesh_vertices, info.mesh_triangles, T_world_obj[info.id])
 
     def _record(self, i: int, frame: Frame, rgb: np.ndarray, held: int, observed: np.ndarray,
                 T_world_obj: np.ndarray) -> None:
-        """Log env ``i``'s step (and every ``mesh_every`` steps its object and part meshes) to its recording."""
-        sink, step = self._sinks[i], self._steps[i]
-        sink.log_step(step, rgb, frame.depth_m, frame.instance, frame.K, frame.T_world_cam, held_object=held,
-                      observed_voxels={k: v for k, v in enumerate(observed) if v}, T_world_obj=T_world_obj)
-        if step % self.mesh_every == 0:
-            meshes = {}
-            for oid, m in self._mappers[i].extract_meshes(in_world=False, kinds=("object", "part")).items():
-                meshes[oid] = (np.asarray(m.vertices, np.float32), np.asarray(m.triangles, np.int32),
-                               (np.asarray(m.vertex_colors) * 255).astype(np.uint8) if m.has_vertex_colors() else None)
-            sink.log_meshes(step, meshes, {oid: T_world_obj[oid] for oid in meshes})
+        """Log env ``i``'s step to its recording (frames, the meshes of changed submaps, voxel counts)."""
+        self._last_T_obj[i] = T_world_obj
+        self._sinks[i].step(self._steps[i], self._mappers[i], rgb, frame.depth_m, frame.instance, frame.K,
+                            frame.T_world_cam, held, {k: v for k, v in enumerate(observed.tolist()) if v}, T_world_obj)
 
     # ------------------------------------------------------------------ Transform hooks
     def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
@@ -229,11 +240,11 @@ class PanopticMapping(Transform):
         return self._mappers[env_index].export_ply(directory)
 
     def close_recordings(self) -> list[Path]:
-        """Finish every open recording; returns their paths."""
+        """Finish every open recording (with the final meshes of its map); returns their paths."""
         out = []
-        for s in self._sinks:
+        for i, s in enumerate(self._sinks):
             if s is not None:
-                p = s.end_episode()
+                p = s.end(self._mappers[i], self._last_T_obj[i])
                 if p is not None:
                     out.append(p)
         return out
