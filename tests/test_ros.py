@@ -363,7 +363,7 @@ def test_cli_refuses_before_any_work(tmp_path, monkeypatch, capsys):
             replay.main(base + extra)
         text = str(err.value.code)
         assert text.startswith("imap-replay: ") and msg in text and "\n" not in text, text
-    with pytest.raises(SystemExit, match="give --checkpoint"):
+    with pytest.raises(SystemExit, match="give --policy"):
         replay.main([str(tmp_path / "some.rrd"), "--bag", str(tmp_path / "b")])
     assert sorted(p.name for p in tmp_path.iterdir()) == ["afile", "taken"]
 

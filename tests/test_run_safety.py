@@ -204,7 +204,9 @@ def test_training_trains_and_anneals_the_learning_rate(run64):
 # --------------------------------------------------------------------------- 2, 3, 7: kill -9, a second process, Ctrl-C
 @pytest.mark.slow
 def test_kill_9_second_process_and_ctrl_c_lose_and_duplicate_nothing(tmp_path):
-    args = [sys.executable, "-m", "imap.cli.train", NAV, *TINY, "train.frames=96", "train.anneal_lr=true",
+    # 160 frames, killed before 96: the resumed run always has batches left when its Ctrl-C comes
+    # (a signal after the last batch would test the shutdown, not the interrupt)
+    args = [sys.executable, "-m", "imap.cli.train", NAV, *TINY, "train.frames=160", "train.anneal_lr=true",
             f"run_dir={tmp_path}", "--no-progress"]
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
 
@@ -257,7 +259,7 @@ def test_kill_9_second_process_and_ctrl_c_lose_and_duplicate_nothing(tmp_path):
     cmd = shlex.split(lines[0].split("Resume with: ", 1)[1])
     assert cmd[0] == "imap-train"
     train_main(cmd[1:] + ["train.epochs=1", "--no-progress"])
-    assert _frames(run) == list(range(16, 97, 16))
+    assert _frames(run) == list(range(16, 161, 16))
     _csv_and_tb_agree(run)
     times = [float(r["time_s"]) for r in _rows(run)]
     assert times == sorted(times), f"time_s restarted on resume: {times}"  # 3
