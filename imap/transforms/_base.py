@@ -7,6 +7,14 @@ from tensordict.utils import NestedKey
 from torchrl.envs.transforms import Transform
 
 
+def reset_mask(tensordict: TensorDictBase | None) -> list[bool] | None:
+    """Which envs a reset resets (TorchRL's ``"_reset"`` entry, flattened), ``None`` for all of them:
+    for transforms that keep per-env state (maps, recorders) and must restart only those envs."""
+    if tensordict is not None and "_reset" in tensordict.keys():
+        return tensordict.get("_reset").reshape(-1).tolist()
+    return None
+
+
 class StepTransform(Transform):
     """A transform computed from the keys of one TensorDict level by ``_transform_td(td, strict)``.
 

@@ -36,6 +36,7 @@ from torchrl.data import Composite, Unbounded
 from torchrl.envs.transforms import Transform
 
 from imap import keys
+from imap.transforms._base import reset_mask
 from imap.keys import COMPLETENESS, MAP_OBSERVED_VOXELS, OBSERVED_VOXELS, VOXEL_GAIN
 from imap.mapping import Frame, MappingConfig, ObjectStates, PanopticMapper
 from imap.mapping.metrics import CompletenessMonitor
@@ -208,9 +209,7 @@ class PanopticMapping(Transform):
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
         n = max(1, int(np.prod(tensordict_reset.batch_size)))
         self._ensure(n)
-        mask = None
-        if tensordict is not None and "_reset" in tensordict.keys():
-            mask = tensordict.get("_reset").reshape(-1).tolist()
+        mask = reset_mask(tensordict)
         for i in range(n):
             if mask is None or mask[i]:
                 self._start_episode(i)

@@ -20,6 +20,7 @@ from torchrl.data import Bounded, Composite
 from torchrl.envs.transforms import Transform
 
 from imap import keys
+from imap.transforms._base import reset_mask
 from imap.mapping.quality_grid import QualityGrid, QualityMapConfig, heading_of, quality_map_config, semantic_lut
 
 
@@ -148,9 +149,7 @@ class QualityMap(Transform):
         depth, inst, K, T, held = self._frames(tensordict_reset)
         n = T.shape[0]
         self._ensure(n)
-        mask = None
-        if tensordict is not None and "_reset" in tensordict.keys():
-            mask = tensordict.get("_reset").reshape(-1).tolist()
+        mask = reset_mask(tensordict)
         for i in range(n):
             # envs that are not reset keep their map; their frame was integrated at their last step
             if mask is None or mask[i] or self._grids[i].steps == 0:

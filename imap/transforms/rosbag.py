@@ -34,6 +34,7 @@ from tensordict import TensorDictBase
 from torchrl.envs.transforms import Transform
 
 from imap import keys
+from imap.transforms._base import reset_mask
 from imap.io.ros import EpisodeExporter, Label, RosExportConfig, check_output_path
 
 
@@ -153,9 +154,7 @@ class RosbagRecorder(Transform):
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
         n = max(1, int(np.prod(tensordict_reset.batch_size)))
         self._ensure(n)
-        mask = None
-        if tensordict is not None and "_reset" in tensordict.keys():
-            mask = tensordict.get("_reset").reshape(-1).tolist()
+        mask = reset_mask(tensordict)
         for i in range(n):
             if mask is None or mask[i]:
                 self._start(i)
