@@ -64,6 +64,20 @@ def test_same_seed_same_result_and_workers_agree(tmp_path):
     np.testing.assert_array_equal(two[0]["position_coverage"], a["position_coverage"])
 
 
+def test_default_workers_one_per_cpu_for_long_runs_one_process_for_short(monkeypatch):
+    from imap.eval import protocols
+
+    monkeypatch.setattr("imap.rl.cpu.available_cpus", lambda: 2)
+    pol = resolve_policy("random")
+    short = [Job(pol, "tiny_kitchen", 2, 25, seed=0) for _ in range(4)]
+    assert protocols.auto_workers(short) == 1  # 200 steps: starting workers costs more than it saves
+    long = [Job(pol, f"kitchen_eval_0{i}", 2, 400, seed=0) for i in range(5)]
+    assert protocols.auto_workers(long) == 2
+    assert protocols.auto_workers([Job(pol, "kitchen_eval_00", 10, 1024, seed=0)]) == 1  # one job: nothing to spread
+    monkeypatch.setattr("imap.rl.cpu.available_cpus", lambda: 16)
+    assert protocols.auto_workers(long) == 5  # at most one per job
+
+
 def test_frontier_explores_and_interacts_better_than_random():
     pol = {p: run_job(Job(resolve_policy(p), "kitchen_eval_00", 2, 150, seed=0)) for p in ("random", "frontier")}
     for k in ("position_coverage", "object_coverage"):

@@ -58,8 +58,10 @@ def main(argv=None) -> None:
     p.add_argument("--scenes", nargs="+", default=None, help="scenes or splits (default: the protocol's)")
     p.add_argument("--episodes", type=int, default=None, help="episodes per scene (default: the protocol's)")
     p.add_argument("--steps", type=int, default=None, help="steps per episode (default: the protocol's)")
-    p.add_argument("--workers", type=int, default=1,
-                   help="processes to run (policy, scene) jobs in (with --ray and no address: the local cluster's CPUs)")
+    p.add_argument("--workers", type=int, default=None,
+                   help="processes to run (policy, scene) jobs in, at most one per job (default: the CPUs this "
+                        "process may use, or 1 for a run too short to pay for starting workers; with --ray and no "
+                        "address: the local cluster's CPUs)")
     p.add_argument("--ray", nargs="?", const="local", default=None, metavar="ADDRESS",
                    help="run the jobs as Ray tasks: on a private local cluster (no ADDRESS), or on the cluster at "
                         "ADDRESS (auto: the one `ray start` made on this machine; host:port); needs the dist extra. "
@@ -130,7 +132,8 @@ def _run(args, DEFAULTS, PROTOCOLS):
         config = to_container(load_config(args.config))
     out = _prepare_out(args)
     s = EvalSettings(args.protocol, policies, out, seed=args.seed, scenes=scenes,
-                     episodes=args.episodes or d["episodes"], steps=args.steps or d["steps"], workers=args.workers,
+                     episodes=args.episodes or d["episodes"], steps=args.steps or d["steps"],
+                     workers=args.workers,
                      completeness_every=(args.completeness_every if args.completeness_every is not None
                                          else d.get("completeness_every", 0)),
                      record=not args.no_record, categories=list(args.categories), progress=not args.no_progress,

@@ -53,7 +53,7 @@ class EvalSettings:
         scenes: scene names (a split is resolved by the CLI).
         episodes: episodes per scene (run side by side in one env batch).
         steps: steps per episode.
-        workers: processes to run jobs in (1: this process).
+        workers: processes to run jobs in (1: this process; ``None``: :func:`auto_workers`).
         completeness_every: steps between completeness evaluations (voxels, occlusion).
         record: write a Rerun recording of every episode (voxels, occlusion).
         categories: restrict the voxels protocol to these object categories (empty: every movable object).
@@ -76,7 +76,7 @@ class EvalSettings:
     scenes: list[str] = field(default_factory=list)
     episodes: int = 10
     steps: int = 1024
-    workers: int = 1
+    workers: int | None = None
     completeness_every: int = 20
     record: bool = True
     categories: list[str] = field(default_factory=list)
@@ -138,11 +138,30 @@ def _run_on_ray(jobs: list[Job], workers: int, address: str, bar) -> list[dict]:
         return results
 
 
-def run_jobs(jobs: list[Job], workers: int = 1, progress: bool = True, desc: str = "eval",
+# A worker process costs ~5-8 s before its first step (spawn, imports, shader compilation): below
+# this many env steps in all (~15 s of one core), one process finishes first.
+AUTO_MIN_STEPS = 3000
+
+
+def auto_workers(jobs: list[Job]) -> int:
+    """Worker processes for ``jobs`` when none are asked for: one per CPU this process may use, at
+    most one per job, and 1 for runs shorter than :data:`AUTO_MIN_STEPS` env steps."""
+    from imap.rl.cpu import available_cpus
+
+    if sum(j.total_steps for j in jobs) < AUTO_MIN_STEPS:
+        return 1
+    return max(1, min(available_cpus(), len(jobs)))
+
+
+def run_jobs(jobs: list[Job], workers: int | None = 1, progress: bool = True, desc: str = "eval",
              ray: str | None = None) -> list[dict]:
     """Run ``jobs`` (in order of the returned list), with a progress bar over env steps: in this
-    process, in ``workers`` processes, or with ``ray`` (an address, or ``local``) as Ray tasks."""
+    process, in ``workers`` processes (``None``: :func:`auto_workers`), or with ``ray`` (an
+    address, or ``local``) as Ray tasks."""
     from tqdm.auto import tqdm
+
+    if workers is None:
+        workers = auto_workers(jobs) if ray is None else None
 
     total = sum(j.total_steps for j in jobs)
     bar = tqdm(total=total, desc=desc, unit="step", disable=not progress, dynamic_ncols=True)

@@ -48,6 +48,7 @@ class MapManager:
         """Update activity of every submap and the change state of those not tracked this frame."""
         c = self.config
         tracked = set(data.tracked)
+        candidates = []  # submaps whose change state the frame may decide, in collection order
         for submap in submaps:
             if submap.id in tracked:
                 submap.missed_frames = 0
@@ -56,10 +57,45 @@ class MapManager:
             submap.missed_frames += 1
             if submap.missed_frames >= c.deactivate_after_missed:
                 submap.is_active = False
-            state = ChangeState.PERSISTENT if submap.seen_frames >= c.persistent_after else ChangeState.UNOBSERVED
-            if c.change_detection and submap.id not in data.segments and self.is_contradicted(submap, data):
-                state = ChangeState.ABSENT
-            submap.change_state = state
+            submap.change_state = (ChangeState.PERSISTENT if submap.seen_frames >= c.persistent_after
+                                   else ChangeState.UNOBSERVED)
+            if c.change_detection and submap.id not in data.segments:
+                # in collection order: the point subsets draw from the generator as they are refreshed
+                pts = submap.change_points(c.change_points, self._rng)
+                if pts.shape[0] >= c.change_min_points:
+                    candidates.append(submap)
+        for submap in self._in_view(candidates, data):
+            if self._contradicted(submap, submap.change_points(c.change_points, self._rng), data):
+                submap.change_state = ChangeState.ABSENT
+
+    def _in_view(self, candidates: list[Submap], data: FrameData) -> list[Submap]:
+        """The candidates whose bounding sphere of change points may reach into the frame.
+
+        One vectorised test for all of them: most unseen submaps are simply out of view, and a
+        per-submap test was ~25 us of numpy overhead, 50 times per frame in a kitchen.
+        """
+        if not candidates:
+            return []
+        c = self.config
+        frame = data.frame
+        H, W = frame.shape
+        K = frame.K
+        T_world_sub = np.stack([s.T_world_submap for s in candidates])  # (n, 4, 4)
+        centres = np.stack([s.change_sphere[0] for s in candidates])  # (n, 3) in each submap's frame
+        radius = np.array([s.change_sphere[1] for s in candidates])
+        cw = np.einsum("nij,nj->ni", T_world_sub[:, :3, :3], centres) + T_world_sub[:, :3, 3]
+        T = data.T_cam_world
+        cc = cw @ T[:3, :3].T + T[:3, 3]
+        z = cc[:, 2]
+        keep = (z + radius >= c.depth_min_m) & (z - radius <= c.depth_max_m)
+        ahead = z > radius  # a sphere around the camera's plane is kept: no projection test
+        with np.errstate(divide="ignore", invalid="ignore"):
+            u = K[0, 0] * cc[:, 0] / z + K[0, 2]
+            v = K[1, 1] * cc[:, 1] / z + K[1, 2]
+            r_px = max(K[0, 0], K[1, 1]) * radius / (z - radius)
+        outside = (u + r_px < 0) | (u - r_px > W) | (v + r_px < 0) | (v - r_px > H)
+        keep &= ~(ahead & outside)
+        return [s for s, k in zip(candidates, keep.tolist()) if k]
 
     def is_contradicted(self, submap: Submap, data: FrameData) -> bool:
         """Whether the frame contradicts the submap's surface at its current pose (see module doc)."""
@@ -67,20 +103,15 @@ class MapManager:
         pts = submap.change_points(c.change_points, self._rng)
         if pts.shape[0] < c.change_min_points:
             return False
+        return bool(self._in_view([submap], data)) and self._contradicted(submap, pts, data)
+
+    def _contradicted(self, submap: Submap, pts: np.ndarray, data: FrameData) -> bool:
+        """:meth:`is_contradicted` for a submap with enough change points ``pts`` and its sphere in view."""
+        c = self.config
         frame = data.frame
         H, W = frame.shape
         K = frame.K
         T = data.T_cam_world @ submap.T_world_submap
-        # Cheap reject first (most unseen submaps are simply out of view): the bounding sphere.
-        centre, radius = submap.change_sphere
-        cc = T[:3, :3] @ centre + T[:3, 3]
-        if cc[2] + radius < c.depth_min_m or cc[2] - radius > c.depth_max_m:
-            return False
-        if cc[2] > radius:
-            u, v = K[0, 0] * cc[0] / cc[2] + K[0, 2], K[1, 1] * cc[1] / cc[2] + K[1, 2]
-            r_px = max(K[0, 0], K[1, 1]) * radius / (cc[2] - radius)
-            if u + r_px < 0 or u - r_px > W or v + r_px < 0 or v - r_px > H:
-                return False
         pc = pts.astype(np.float64) @ T[:3, :3].T + T[:3, 3]
         z = pc[:, 2]
         front = (z > c.depth_min_m) & (z < c.depth_max_m)
