@@ -426,8 +426,8 @@ def test_load_policy_takes_a_run_directory_a_file_or_a_name(run64):
 
     from imap.rl.trainer import _obs_shape
 
-    a, _ = load_policy(run64)  # its best.pt
-    b, cfg = load_policy(run64 / "checkpoints" / "best.pt")
+    a, _ = load_policy(run64)  # its latest.pt (best.pt is selected on the eval scenes)
+    b, cfg = load_policy(run64 / "checkpoints" / "latest.pt")
     channels = _obs_shape(cfg)[0]
     td = TensorDict({"rgb": torch.randint(0, 256, (2, 3, 80, 80), dtype=torch.uint8),
                      "affordance": torch.randint(0, 2, (2, channels - 3, 80, 80), dtype=torch.uint8)}, [2])

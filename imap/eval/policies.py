@@ -21,7 +21,7 @@ Built-ins:
   objects near it (five-nearest-views heuristic); it does not interact. See ``docs/scanbot.md``.
 
 Checkpoints: a training checkpoint (``runs/<run>/checkpoints/best.pt`` or ``latest.pt``), a run
-directory (its ``best.pt``, else ``latest.pt``), an exported policy file, or the name of a policy
+directory (its ``latest.pt``, else ``best.pt``), an exported policy file, or the name of a policy
 shipped in ``imap/checkpoints/`` (``interact_nav``, ``nav``, ...). Actions are sampled from the
 policy's distribution (``deterministic=True``: its argmax), masked by ``action_mask`` when the
 policy was trained with masked actions.

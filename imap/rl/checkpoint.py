@@ -57,7 +57,11 @@ def shipped_checkpoints() -> dict[str, Path]:
 
 def checkpoint_file(spec: str | Path) -> Path:
     """The checkpoint file named by ``spec``: a shipped policy name, a file, or a run directory
-    (its ``checkpoints/best.pt``, else ``checkpoints/latest.pt``).
+    (its ``checkpoints/latest.pt``, the policy the run ended with, else ``checkpoints/best.pt``).
+
+    Not ``best.pt`` first: it is chosen by the evaluation return on the eval scenes, the scenes the
+    ``imap-eval`` protocols run on, so evaluating it there would select on the test set. Name
+    ``RUN/checkpoints/best.pt`` to evaluate it.
 
     Raises:
         FileNotFoundError: naming the accepted forms.
@@ -68,10 +72,10 @@ def checkpoint_file(spec: str | Path) -> Path:
         return shipped[spec]
     p = Path(spec)
     if p.is_dir():
-        for cand in (p / "checkpoints" / "best.pt", p / "checkpoints" / "latest.pt", p / "best.pt", p / "latest.pt"):
+        for cand in (p / "checkpoints" / "latest.pt", p / "checkpoints" / "best.pt", p / "latest.pt", p / "best.pt"):
             if cand.is_file():
                 return cand
-        raise FileNotFoundError(f"run directory {p} has no checkpoints/best.pt or checkpoints/latest.pt")
+        raise FileNotFoundError(f"run directory {p} has no checkpoints/latest.pt or checkpoints/best.pt")
     if p.is_file():
         return p
     raise FileNotFoundError(f"no such checkpoint {spec!r}: not a file, not a run directory and not a shipped policy "
