@@ -22,6 +22,8 @@ env:
                          # 0 as the original (InitialRandomSpawn forceVisible)
   affordance_in_reach: false  # affordance channels only within reach (false: whole view, as the original)
   reward_puts: true      # R_int also pays the first put onto each receptacle (the original's interaction_count)
+  affordance_novel: false  # affordance channels only for what still pays (untaken objects, unused surfaces);
+                           # not in the paper: conf/interact_nav_novel.yaml
   move_step: 0.25
   rotate_deg: 30.0
   look_deg: 15.0

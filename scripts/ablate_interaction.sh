@@ -7,6 +7,7 @@
 #   view      legacy + affordance channels over the whole view
 #   faithful  all three (conf/interact_nav.yaml as shipped), reach 1.5 m
 #   reach1    faithful with the original's 1.0 m reach
+#   novel     faithful with affordance channels for what still pays (conf/interact_nav_novel.yaml; not the paper's)
 # Usage: scripts/ablate_interaction.sh [RUN_DIR] [FRAMES] [NAMES...]
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -21,7 +22,8 @@ for n in "${NAMES[@]}"; do
     view)     o="env.enclosed_fraction=null env.affordance_in_reach=false env.reward_puts=false" ;;
     faithful) o="" ;;
     reach1)   o="env.reach=1.0" ;;
-    *) echo "unknown ablation $n (legacy puts open view faithful reach1)" >&2; exit 2 ;;
+    novel)    o="env.affordance_novel=true" ;;
+    *) echo "unknown ablation $n (legacy puts open view faithful reach1 novel)" >&2; exit 2 ;;
   esac
   .venv/bin/imap-train conf/interact_nav.yaml name="abl_$n" run_dir="$RUN_DIR" train.frames="$FRAMES" $o
 done

@@ -24,10 +24,21 @@ TINY = ["env.scenes=tiny_kitchen", "env.num_envs=2", "env.num_workers=1", "train
         "train.minibatch=32", "train.epochs=1", "env.max_steps=40", "train.eval_episodes=1"]
 
 
-def _canonical(cfg) -> str:
-    """JSON with types (1 vs 1.0), without the sections added since the recording."""
+# keys added to conf/base.yaml since the recording (with the default that keeps the old behaviour)
+ADDED_SINCE = {("env", "affordance_novel"): False}
+# configs added since the recording: (the recorded config they extend, the keys they change)
+NEW_CONFIGS = {"interact_nav_novel": ("interact_nav", {("name",): "interact_nav_novel",
+                                                       ("env", "affordance_novel"): True})}
+
+
+def _canonical(cfg, added=ADDED_SINCE) -> str:
+    """JSON with types (1 vs 1.0), without the sections and keys added since the recording (each
+    checked to hold its default)."""
     d = to_container(cfg)
     d.pop("collector", None)
+    for (section, key), default in added.items():
+        if key in d.get(section, {}):  # (scanbot_global has a schema of its own)
+            assert d[section].pop(key) == default, (section, key)
     return json.dumps(d, sort_keys=True)
 
 
@@ -42,7 +53,23 @@ def test_every_config_composes_to_the_values_recorded_before_hydra(name):
 
 
 def test_every_config_in_conf_was_recorded():
-    assert {p.stem for p in CONF.glob("*.yaml")} == set(BEFORE["configs"])
+    assert {p.stem for p in CONF.glob("*.yaml")} == set(BEFORE["configs"]) | set(NEW_CONFIGS)
+
+
+@pytest.mark.parametrize("name", sorted(NEW_CONFIGS))
+def test_configs_added_since_the_recording_differ_from_their_base_only_where_they_say(name):
+    base, changes = NEW_CONFIGS[name]
+    want = json.loads(json.dumps(BEFORE["configs"][base]))
+    for path, value in changes.items():
+        if path[:-1]:
+            want[path[0]][path[1]] = value
+        else:
+            want[path[0]] = value
+    added = {k: changes.get(k, v) for k, v in ADDED_SINCE.items()}
+    got = json.loads(_canonical(_load(name), added={}))
+    for (section, key), value in added.items():
+        want[section][key] = value
+    assert got == want
 
 
 @pytest.mark.parametrize("case", sorted(BEFORE["overrides"]))

@@ -6,17 +6,25 @@ from imap.sim.world import LEGACY_OPTIONS, WorldConfig
 
 
 def test_shipped_checkpoints_predating_the_options_act_in_the_old_world():
+    """Every shipped policy acts with the options it was trained with: those its config predates
+    take their old values, those it has keep theirs."""
     from imap.eval.policies import resolve_policy
-    from imap.rl.checkpoint import load_policy
+    from imap.rl.checkpoint import load_checkpoint, load_policy, shipped_checkpoints
 
-    # the shipped interact_nav was trained before reward_puts / enclosed_fraction / affordance_in_reach
-    spec = resolve_policy("interact_nav")
-    assert {k: spec.env[k] for k in LEGACY_OPTIONS} == LEGACY_OPTIONS
-    _, cfg = load_policy("interact_nav")
-    assert {k: cfg.env[k] for k in LEGACY_OPTIONS} == LEGACY_OPTIONS
+    legacy_seen = 0
+    for name, path in shipped_checkpoints().items():
+        saved = dict(load_checkpoint(path, policy=True)["config"]["env"])
+        want = {k: saved.get(k, v) for k, v in LEGACY_OPTIONS.items()}
+        legacy_seen += any(k not in saved for k in LEGACY_OPTIONS)
+        spec = resolve_policy(name)
+        assert {k: spec.env[k] for k in LEGACY_OPTIONS} == want, name
+        _, cfg = load_policy(name)
+        assert {k: cfg.env[k] for k in LEGACY_OPTIONS} == want, name
+    assert legacy_seen  # (the 2026-12-13 policies: trained before all of the options)
     # while a new config takes the paper's setting
     new = WorldConfig()
-    assert (new.enclosed_fraction, new.affordance_in_reach, new.reward_puts) == (0.0, False, True)
+    assert (new.enclosed_fraction, new.affordance_in_reach, new.reward_puts, new.affordance_novel) == (
+        0.0, False, True, False)
 
 
 def test_resuming_a_run_that_predates_the_options_keeps_them_as_they_were(tmp_path):

@@ -207,6 +207,33 @@ def test_affordance_channels_cover_the_whole_view_or_only_reach(train_world):
     assert not (limited.astype(bool) & ~obs["affordance"].astype(bool)).any()
 
 
+def test_affordance_novel_hides_what_was_already_taken_or_put_onto(tiny_world):
+    """With ``affordance_novel`` the take channel drops an object once it was taken and the put
+    channel a surface once something was put onto it; the action mask does not change."""
+    w = tiny_world
+    w.reset(5)
+    k = w.kitchen
+    obj = next(i for i in k.infos[1:] if i.kind == "object" and i.pickupable)
+    assert _aim_at(w, obj.id)
+    w.cfg.affordance_novel = True
+    try:
+        obs = w.observe()
+        inst = obs["instance"][0]
+        assert obs["affordance"][0][inst == obj.id].all()  # not taken yet: shown
+        w.interacted[obj.id] = True  # as after its first take
+        novel = w.observe()
+        assert not novel["affordance"][0][inst == obj.id].any()
+        assert (novel["action_mask"] == obs["action_mask"]).all()  # still takable: only the channel changed
+        w.put_onto[:] = True  # every surface used: nothing left to put onto for reward
+        assert not w.observe()["affordance"][1].any()
+    finally:
+        w.cfg.affordance_novel = False
+        w.interacted[obj.id] = False
+        w.put_onto[:] = False
+    plain = w.observe()
+    assert plain["affordance"][0][plain["instance"][0] == obj.id].all()
+
+
 def test_enclosed_fraction_zero_places_nothing_inside_closed_furniture(train_world):
     w = train_world
     w.cfg.enclosed_fraction = 0.0

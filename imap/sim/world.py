@@ -30,7 +30,8 @@ OPEN_CLOSE_ACTIONS = ("open", "close")
 
 # What the options above the line meant before they existed: checkpoints trained before them (the
 # shipped policies of 2026-12-13 and earlier) have no such keys in their config and act in this world.
-LEGACY_OPTIONS = {"enclosed_fraction": None, "affordance_in_reach": True, "reward_puts": False}
+LEGACY_OPTIONS = {"enclosed_fraction": None, "affordance_in_reach": True, "reward_puts": False,
+                  "affordance_novel": False}
 
 
 @dataclass
@@ -65,6 +66,13 @@ class WorldConfig:
             ``(action, objectId)`` for take *and* put (``envs/thor.py`` l. 135-143). Object
             coverage (``interacted_objects``) still counts takes (and opens) only, as the
             original's evaluation (``envs/thor_evaluate.py`` l. 129-133).
+        affordance_novel: the affordance channels mark only what still earns interaction reward
+            in the episode: objects not yet taken, surfaces not yet put onto (with
+            ``reward_puts``), parts not yet opened. The policy has no memory, and the paper's
+            channels look the same before and after an object was taken, so a put object is taken
+            again at once (measured: ~3 takes per distinct object). Not in the paper (``False``);
+            ``conf/interact_nav_novel.yaml``. Only the channels change: the action mask, the
+            targets and the rewards are the same.
         agent_radius: the agent's disc for collision with furniture (m).
         take_threshold / put_threshold / open_threshold: target thresholds (fractions).
         settle_steps: physics steps after ``put``/``open``/``close`` so objects come to rest.
@@ -87,6 +95,7 @@ class WorldConfig:
     enclosed_fraction: float | None = 0.0
     affordance_in_reach: bool = False
     reward_puts: bool = True
+    affordance_novel: bool = False
     agent_radius: float = 0.2
     take_threshold: float = 0.3
     put_threshold: float = 0.1
@@ -311,7 +320,12 @@ class KitchenWorld:
         if cfg.interaction:
             channels["take"] = k.pickupable[instance] & shown & not_held
             surf = k.shape_to_surface[pic.shape_ids]
-            channels["put"] = np.concatenate([[False], self._surface_open])[surf + 1] & shown & not_held
+            put_shown = self._surface_open
+            if cfg.affordance_novel:
+                channels["take"] &= ~self.interacted[instance]
+                if cfg.reward_puts:
+                    put_shown = put_shown & ~self.put_onto
+            channels["put"] = np.concatenate([[False], put_shown])[surf + 1] & shown & not_held
             if not held:
                 targets["take"] = self._cell.pick(instance, k.pickupable.copy(), reach_ids, cfg.take_threshold)
             else:
@@ -322,6 +336,8 @@ class KitchenWorld:
             op = self._open_parts[instance]
             openable = k.openable[instance] & shown
             channels["open"], channels["close"] = openable & ~op, openable & op
+            if cfg.affordance_novel:
+                channels["open"] &= ~self.interacted[instance]
             targets["open"] = self._cell.pick(instance, k.openable & ~self._open_parts, reach_ids, cfg.open_threshold)
             targets["close"] = self._cell.pick(instance, k.openable & self._open_parts, reach_ids, cfg.open_threshold)
         self._targets = targets
