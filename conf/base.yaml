@@ -22,7 +22,7 @@ env:
                          # 0 as the original (InitialRandomSpawn forceVisible)
   affordance_in_reach: false  # affordance channels only within reach (false: whole view, as the original)
   reward_puts: true      # R_int also pays the first put onto each receptacle (the original's interaction_count)
-  affordance_novel: false  # affordance channels only for what still pays (untaken objects, unused surfaces);
+  affordance_novel: false  # take channel only for objects not yet taken (the policy has no memory);
                            # not in the paper: conf/interact_nav_novel.yaml
   move_step: 0.25
   rotate_deg: 30.0

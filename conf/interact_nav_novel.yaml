@@ -1,5 +1,5 @@
-# interact_nav (the paper's setting) with affordance channels that mark only what still earns
-# interaction reward in the episode: objects not yet taken, receptacle surfaces not yet put onto.
+# interact_nav (the paper's setting) with a take affordance channel that marks only the objects not
+# yet taken in the episode (the put channel is unchanged).
 # The policy has no memory and the paper's channels look the same before and after a take, so the
 # paper-setting agent takes a put object again at once (~3 takes per distinct object measured on the
 # coverage protocol). Not the paper's setting: reported beside conf/interact_nav.yaml in

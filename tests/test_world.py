@@ -207,9 +207,9 @@ def test_affordance_channels_cover_the_whole_view_or_only_reach(train_world):
     assert not (limited.astype(bool) & ~obs["affordance"].astype(bool)).any()
 
 
-def test_affordance_novel_hides_what_was_already_taken_or_put_onto(tiny_world):
-    """With ``affordance_novel`` the take channel drops an object once it was taken and the put
-    channel a surface once something was put onto it; the action mask does not change."""
+def test_affordance_novel_hides_objects_already_taken(tiny_world):
+    """With ``affordance_novel`` the take channel drops an object once it was taken; the put channel
+    and the action mask do not change."""
     w = tiny_world
     w.reset(5)
     k = w.kitchen
@@ -224,8 +224,8 @@ def test_affordance_novel_hides_what_was_already_taken_or_put_onto(tiny_world):
         novel = w.observe()
         assert not novel["affordance"][0][inst == obj.id].any()
         assert (novel["action_mask"] == obs["action_mask"]).all()  # still takable: only the channel changed
-        w.put_onto[:] = True  # every surface used: nothing left to put onto for reward
-        assert not w.observe()["affordance"][1].any()
+        w.put_onto[:] = True  # the put channel still shows every surface a held object could go onto
+        assert (w.observe()["affordance"][1] == obs["affordance"][1]).all()
     finally:
         w.cfg.affordance_novel = False
         w.interacted[obj.id] = False

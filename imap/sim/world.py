@@ -66,13 +66,13 @@ class WorldConfig:
             ``(action, objectId)`` for take *and* put (``envs/thor.py`` l. 135-143). Object
             coverage (``interacted_objects``) still counts takes (and opens) only, as the
             original's evaluation (``envs/thor_evaluate.py`` l. 129-133).
-        affordance_novel: the affordance channels mark only what still earns interaction reward
-            in the episode: objects not yet taken, surfaces not yet put onto (with
-            ``reward_puts``), parts not yet opened. The policy has no memory, and the paper's
-            channels look the same before and after an object was taken, so a put object is taken
-            again at once (measured: ~3 takes per distinct object). Not in the paper (``False``);
-            ``conf/interact_nav_novel.yaml``. Only the channels change: the action mask, the
-            targets and the rewards are the same.
+        affordance_novel: the ``take`` (and ``open``) affordance channel marks only objects not
+            yet taken (parts not yet opened) in the episode. The policy has no memory, and the
+            paper's channels look the same before and after an object was taken, so a put object
+            is taken again at once (measured: ~3 takes per distinct object). The ``put`` channel is
+            unchanged: a held object must go somewhere, and hiding used surfaces would leave it
+            nowhere to see. Not in the paper (``False``); ``conf/interact_nav_novel.yaml``. Only
+            the channels change: the action mask, the targets and the rewards are the same.
         agent_radius: the agent's disc for collision with furniture (m).
         take_threshold / put_threshold / open_threshold: target thresholds (fractions).
         settle_steps: physics steps after ``put``/``open``/``close`` so objects come to rest.
@@ -320,12 +320,9 @@ class KitchenWorld:
         if cfg.interaction:
             channels["take"] = k.pickupable[instance] & shown & not_held
             surf = k.shape_to_surface[pic.shape_ids]
-            put_shown = self._surface_open
             if cfg.affordance_novel:
                 channels["take"] &= ~self.interacted[instance]
-                if cfg.reward_puts:
-                    put_shown = put_shown & ~self.put_onto
-            channels["put"] = np.concatenate([[False], put_shown])[surf + 1] & shown & not_held
+            channels["put"] = np.concatenate([[False], self._surface_open])[surf + 1] & shown & not_held
             if not held:
                 targets["take"] = self._cell.pick(instance, k.pickupable.copy(), reach_ids, cfg.take_threshold)
             else:
