@@ -59,6 +59,16 @@ def voxels(s: dict) -> str:
         rows.append(f"| {label} | {_ms(p['observed_voxels_final'], False)} | {_ms(p['completeness_final'])} | "
                     f"{100 * p['objects_observed_fraction']:.0f} | {100 * p['objects_interacted_fraction']:.0f} | "
                     f"{_ms(p['SC'])} | {_ms(p['OQ'])} |")
+    if s.get("paired"):
+        rows += ["", "| paired difference (same episodes) | observed object voxels: mean [95 % CI] | episodes A > B | "
+                 "completeness points: mean [95 % CI] |", "|---|---|---|---|"]
+        for pair, m in s["paired"].items():
+            v, c = m["observed_voxels"], m["completeness"]
+            if v is None:
+                continue
+            rows.append(f"| {pair} | {v['mean']:+.0f} [{v['ci95'][0]:+.0f}, {v['ci95'][1]:+.0f}] | "
+                        f"{v['a_better']} of {v['n']} | {100 * c['mean']:+.1f} [{100 * c['ci95'][0]:+.1f}, "
+                        f"{100 * c['ci95'][1]:+.1f}] |")
     return (f"{len(s['scenes'])} scenes × {s['episodes_per_scene']} episodes × {s['steps']} steps, seed {s['seed']}, "
             f"{s['objects']}\n\n" + "\n".join(rows))
 

@@ -140,6 +140,9 @@ def test_voxels_protocol_writes_recordings_and_images(tmp_path):
     vox = [float(r["voxels_mean"]) for r in rows if r["policy"] == "frontier"]
     assert len(vox) == 30 and all(b >= a for a, b in zip(vox, vox[1:]))  # observed voxels never decrease
     assert objects and {"object", "category", "completeness", "interacted"} <= set(objects[0])
+    # one episode per policy: nothing to pair a confidence interval on
+    assert summary["paired"] == {"random - frontier": {"observed_voxels": None, "completeness": None}}
+
     for name in ("voxels.png", "voxels_by_category.png", "reconstructions.png"):
         _png_ok(out / name)
 
@@ -293,3 +296,16 @@ def test_coverage_shards_by_scene_merge_and_must_pair_up(tmp_path):
         eval_main(["coverage", "--policies", "frontier", "--scenes", "tiny_kitchen", "occlusion_shelf",
                    "--include", str(tmp_path / "a"), "--episodes", "2", "--steps", "10", "--no-progress",
                    "--out", str(tmp_path / "c")])
+
+
+def test_paired_difference_pairs_episodes_by_key_with_a_t_interval():
+    from imap.eval.protocols import paired_difference
+
+    a = {("s0", 0): 110.0, ("s0", 1): 95.0, ("s1", 0): 130.0, ("s1", 1): 100.0, ("s2", 0): 7.0}
+    b = {("s0", 0): 100.0, ("s0", 1): 100.0, ("s1", 0): 110.0, ("s1", 1): 90.0}  # no ("s2", 0): unpaired
+    d = paired_difference(a, b)
+    diffs = np.array([10.0, -5.0, 20.0, 10.0])
+    assert d["n"] == 4 and d["a_better"] == 3 and d["mean"] == pytest.approx(diffs.mean())
+    half = 3.182 * diffs.std(ddof=1) / 2.0  # t(0.975, 3 dof) * s / sqrt(4)
+    assert d["ci95"] == pytest.approx([diffs.mean() - half, diffs.mean() + half])
+    assert paired_difference({("s0", 0): 1.0}, b) is None

@@ -221,6 +221,26 @@ def _stats(x: np.ndarray) -> dict:
     return {"mean": float(x.mean()), "std": float(x.std()), "n": int(x.size)}
 
 
+# two-sided 95 % quantiles of Student's t for 1..30 degrees of freedom (beyond: the normal's 1.96)
+_T975 = (12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179, 2.160, 2.145,
+         2.131, 2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064, 2.060, 2.056, 2.052, 2.048,
+         2.045, 2.042)
+
+
+def paired_difference(a: dict, b: dict) -> dict | None:
+    """The per-episode difference ``a - b`` of two policies on the same episodes (``{episode key:
+    value}``; every policy sees the same episodes, so they pair): mean, std, n and the 95 % t
+    confidence interval of the mean. ``None`` with fewer than two common episodes."""
+    common = sorted(set(a) & set(b))
+    if len(common) < 2:
+        return None
+    d = np.array([a[k] - b[k] for k in common], np.float64)
+    n = d.size
+    half = (_T975[n - 2] if n - 1 <= len(_T975) else 1.96) * d.std(ddof=1) / np.sqrt(n)
+    return {"mean": float(d.mean()), "std": float(d.std(ddof=1)), "n": int(n),
+            "ci95": [float(d.mean() - half), float(d.mean() + half)], "a_better": int((d > 0).sum())}
+
+
 def _policy_info(p: PolicySpec) -> dict:
     return {"kind": p.kind, "env": p.env, "deterministic": p.deterministic, **({"checkpoint": p.meta} if p.meta else {})}
 
@@ -429,9 +449,12 @@ def voxels(s: EvalSettings) -> dict:
         raise ValueError("nothing to evaluate: give --policies (or --include earlier voxels runs)")
     per = _by_policy(s, jobs, results)
     curve_rows, object_rows, scene_rows, summary, curves, arrays, by_cat = [], [], [], {}, {}, {}, {}
+    by_episode: dict[str, dict[str, dict]] = {"observed_voxels": {}, "completeness": {}}  # final, per episode
     for label, items in per.items():
         vox, comp, sc, oq = [], [], [], []
         cat_vox: dict[str, list[float]] = {}
+        for metric in by_episode.values():
+            metric[label] = {}
         for j, r in items:
             for e in range(j.episodes):
                 sel = _selected(r["ids"][e], s.categories)
@@ -439,6 +462,8 @@ def voxels(s: EvalSettings) -> dict:
                     continue
                 vox.append(r["observed_voxels"][e][:, sel].sum(axis=1))
                 comp.append(_completeness_filled(r["completeness"][e][:, sel]).mean(axis=1))
+                by_episode["observed_voxels"][label][(j.scene, e)] = float(vox[-1][-1])
+                by_episode["completeness"][label][(j.scene, e)] = float(comp[-1][-1])
                 final = r["final"][e]
                 m = r["scene_metrics"][e]
                 sc.append(m["SC"])
@@ -486,8 +511,14 @@ def voxels(s: EvalSettings) -> dict:
     # Figure 6: the reconstructed objects of the first scene's first episode, side by side per policy
     first = {label: items[0][1] for label, items in per.items()}
     plot_reconstructions(first, s.out_dir / "reconstructions.png", title=f"{s.scenes[0]}, episode 0")
+    # paired differences on the same episodes: every pair of policies, in the order given
+    labels = list(per)
+    paired = {}
+    for i, a in enumerate(labels):
+        for b in labels[i + 1:]:
+            paired[f"{a} - {b}"] = {m: paired_difference(v[a], v[b]) for m, v in by_episode.items()}
     return {"protocol": "voxels", "seed": s.seed, "scenes": s.scenes, "episodes_per_scene": s.episodes,
-            "steps": s.steps, "objects": what, "policies": summary}
+            "steps": s.steps, "objects": what, "policies": summary, "paired": paired}
 
 
 # --------------------------------------------------------------------------- occlusion
