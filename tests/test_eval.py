@@ -309,3 +309,16 @@ def test_paired_difference_pairs_episodes_by_key_with_a_t_interval():
     half = 3.182 * diffs.std(ddof=1) / 2.0  # t(0.975, 3 dof) * s / sqrt(4)
     assert d["ci95"] == pytest.approx([diffs.mean() - half, diffs.mean() + half])
     assert paired_difference({("s0", 0): 1.0}, b) is None
+
+
+def test_policies_without_a_fixed_colour_never_take_another_policys():
+    from matplotlib.colors import to_hex
+
+    from imap.eval.plots import _colors
+    from imap.viz import POLICY_COLORS
+
+    c = _colors(["my_run", "nav", "other_run", "interact_nav#2"])
+    assert to_hex(c["nav"]) == to_hex(POLICY_COLORS["nav"]) and c["interact_nav#2"] == POLICY_COLORS["interact_nav"]
+    fixed = {to_hex(v) for v in POLICY_COLORS.values()}
+    assert to_hex(c["my_run"]) not in fixed and to_hex(c["other_run"]) not in fixed
+    assert to_hex(c["my_run"]) != to_hex(c["other_run"])

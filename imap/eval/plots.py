@@ -16,10 +16,13 @@ from imap.viz import POLICY_COLORS, policy_color  # noqa: E402,F401 (one colour 
 
 
 def _colors(labels) -> dict:
-    cmap = plt.get_cmap("tab10")
-    used = set(POLICY_COLORS.values())
-    spare = [c for c in (f"tab:{n}" for n in ("blue", "orange", "green", "red", "purple", "brown", "pink",
-                                                "gray", "olive", "cyan")) if c not in used] or [cmap(i) for i in range(10)]
+    # policies without a fixed colour: hues apart from tab10's (POLICY_COLORS takes all ten), then
+    # tab20's light half; never a colour of POLICY_COLORS, so an unknown run is not drawn as `nav`
+    from matplotlib.colors import to_hex
+
+    used = {to_hex(c) for c in POLICY_COLORS.values()}
+    named = ("black", "gold", "teal", "magenta", "navy", "lime", "maroon", "darkkhaki")
+    spare = [c for c in (*named, *plt.get_cmap("tab20").colors[1::2]) if to_hex(c) not in used]
     out, k = {}, 0
     for lab in labels:
         c = policy_color(lab)

@@ -41,10 +41,12 @@ def _wall_seconds(run_dir: Path, frames: int) -> float | None:
     return float(rows[-1]["time_s"]) if rows and "time_s" in rows[-1] else None
 
 
-def export_policy(source: str | Path, out: str | Path, which: str = "latest") -> dict:
+def export_policy(source: str | Path, out: str | Path, which: str = "latest", name: str | None = None) -> dict:
     """Write ``{"format", "modules", "config", "frames", "meta"}`` to ``out``; returns its meta.
 
-    ``source`` is a training checkpoint or a run directory (then its ``checkpoints/<which>.pt``).
+    ``source`` is a training checkpoint or a run directory (then its ``checkpoints/<which>.pt``);
+    ``name`` replaces the config's ``name`` (the label of a policy file in ``imap-eval``), e.g. for
+    a run of ``conf/interact_nav.yaml`` started under another name; ``meta["run"]`` keeps the run's.
     """
     src = _source(Path(source), which)
     ckpt = load_checkpoint(src, policy=True)
@@ -53,7 +55,11 @@ def export_policy(source: str | Path, out: str | Path, which: str = "latest") ->
     meta = {"source": str(src), "run": run_dir.name, "frames": frames, "batches": int(ckpt.get("batches", 0)),
             "best_eval": ckpt.get("best_eval"), "train_wall_s": _wall_seconds(run_dir, frames),
             "exported": time.strftime("%Y-%m-%d %H:%M:%S")}
-    save_checkpoint({"format": FORMAT, "modules": ckpt["modules"], "config": ckpt["config"], "frames": frames,
+    config = dict(ckpt["config"])
+    if name is not None:
+        meta["trained_as"] = config.get("name")
+        config["name"] = name
+    save_checkpoint({"format": FORMAT, "modules": ckpt["modules"], "config": config, "frames": frames,
                      "meta": meta}, out)
     return meta
 
@@ -65,9 +71,10 @@ def main(argv=None) -> None:
     p.add_argument("out", help="the exported policy file (.pt)")
     p.add_argument("--which", choices=("latest", "best"), default="latest",
                    help="for a run directory: the last checkpoint or the best evaluated one")
+    p.add_argument("--name", default=None, help="the config name to store (default: the run's)")
     args = p.parse_args(argv)
     try:
-        meta = export_policy(args.source, args.out, args.which)
+        meta = export_policy(args.source, args.out, args.which, args.name)
     except (FileNotFoundError, ValueError) as err:
         sys.exit(f"export: {err}")
     print(f"wrote {args.out}: {meta}")
