@@ -9,6 +9,8 @@ w=${WORKERS:-2}
 $ev coverage --policies random frontier autoscan --workers "$w" --out runs/eval/coverage_baselines
 $ev coverage --policies interact_nav nav interact interact_nav_voxel --include runs/eval/coverage_baselines \
     --workers "$w" --out runs/eval/coverage
+# kitchens of neither split (generated from other names): generalisation of the learned policies
+$ev coverage --policies interact_nav nav --scenes test --workers "$w" --out runs/eval/coverage_test
 # Figures 5 and 6: 5 eval scenes x 2 episodes x 400 steps, maps recorded; SC and OQ
 $ev voxels --policies random frontier autoscan interact_nav nav interact --workers "$w" --out runs/eval/voxels
 # Figure 7: occlusion_shelf x 5 episodes x 400 steps
