@@ -3,9 +3,18 @@ compiles shaders), so tests share built worlds through session-scoped fixtures."
 
 from __future__ import annotations
 
+import signal
+
 import pytest
 
 from imap.sim.world import KitchenWorld, WorldConfig
+
+# A test run started in the background (`cmd &` in a script, nohup) inherits SIGINT ignored, and
+# so would every process the tests start: the Ctrl-C tests (tests/test_run_safety.py,
+# tests/test_rerun_sink.py) would then find their children deaf to SIGINT. Ignored signals survive
+# exec, handlers do not: a handler here gives the children Python's default Ctrl-C again.
+if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 @pytest.fixture(scope="session")
