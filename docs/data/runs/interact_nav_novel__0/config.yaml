@@ -52,7 +52,7 @@ model:
   head_hidden: 512
   masked_actions: false
 train:
-  frames: 307200
+  frames: 1000000
   steps_per_env: 256
   epochs: 4
   minibatch: 128
