@@ -48,7 +48,7 @@ class MapManager:
         """Update activity of every submap and the change state of those not tracked this frame."""
         c = self.config
         tracked = set(data.tracked)
-        candidates = []  # submaps whose change state the frame may decide, in collection order
+        candidates = []  # (submap, its change points): the frame may decide their state; collection order
         for submap in submaps:
             if submap.id in tracked:
                 submap.missed_frames = 0
@@ -63,13 +63,14 @@ class MapManager:
                 # in collection order: the point subsets draw from the generator as they are refreshed
                 pts = submap.change_points(c.change_points, self._rng)
                 if pts.shape[0] >= c.change_min_points:
-                    candidates.append(submap)
-        for submap in self._in_view(candidates, data):
-            if self._contradicted(submap, submap.change_points(c.change_points, self._rng), data):
+                    candidates.append((submap, pts))
+        in_view = self._in_view([sm for sm, _ in candidates], data)
+        for (submap, pts), seen in zip(candidates, in_view):
+            if seen and self._contradicted(submap, pts, data):
                 submap.change_state = ChangeState.ABSENT
 
-    def _in_view(self, candidates: list[Submap], data: FrameData) -> list[Submap]:
-        """The candidates whose bounding sphere of change points may reach into the frame.
+    def _in_view(self, candidates: list[Submap], data: FrameData) -> list[bool]:
+        """Per candidate: whether its bounding sphere of change points may reach into the frame.
 
         One vectorised test for all of them: most unseen submaps are simply out of view, and a
         per-submap test was ~25 us of numpy overhead, 50 times per frame in a kitchen.
@@ -95,7 +96,7 @@ class MapManager:
             r_px = max(K[0, 0], K[1, 1]) * radius / (z - radius)
         outside = (u + r_px < 0) | (u - r_px > W) | (v + r_px < 0) | (v - r_px > H)
         keep &= ~(ahead & outside)
-        return [s for s, k in zip(candidates, keep.tolist()) if k]
+        return keep.tolist()
 
     def is_contradicted(self, submap: Submap, data: FrameData) -> bool:
         """Whether the frame contradicts the submap's surface at its current pose (see module doc)."""
@@ -103,7 +104,7 @@ class MapManager:
         pts = submap.change_points(c.change_points, self._rng)
         if pts.shape[0] < c.change_min_points:
             return False
-        return bool(self._in_view([submap], data)) and self._contradicted(submap, pts, data)
+        return self._in_view([submap], data)[0] and self._contradicted(submap, pts, data)
 
     def _contradicted(self, submap: Submap, pts: np.ndarray, data: FrameData) -> bool:
         """:meth:`is_contradicted` for a submap with enough change points ``pts`` and its sphere in view."""
