@@ -38,16 +38,19 @@ def actions(s: dict) -> str:
     """What each policy did with its actions (imap.eval.actions), where the summary has it."""
     pct = lambda v: "—" if v != v else f"{100 * v:.1f}"  # noqa: E731 (nan -> dash)
     rows = ["| policy | move_ahead % | look_down % | take feasible % | P(take \\| feasible) % | "
-            "P(take \\| not feasible) % | put feasible % | P(put \\| feasible) % |", "|---|---|---|---|---|---|---|---|"]
+            "P(take \\| not feasible) % | put feasible % | P(put \\| feasible) % | takes per episode | "
+            "objects taken per episode | takes per object |", "|---|---|---|---|---|---|---|---|---|---|---|"]
     for label, p in s["policies"].items():
         a = p.get("actions")
         if not a:
             continue
         t, u = a.get("take", {}), a.get("put", {})
         g = lambda d, k: pct(d.get(k, float("nan")))  # noqa: E731
+        n = lambda d, k: "—" if d.get(k, float("nan")) != d.get(k, float("nan")) else f"{d[k]:.1f}"  # noqa: E731
         rows.append(f"| {label} | {pct(a['chosen']['move_ahead'])} | {pct(a['chosen']['look_down'])} | "
                     f"{g(t, 'feasible')} | {g(t, 'chosen_if_feasible')} | {g(t, 'chosen_if_infeasible')} | "
-                    f"{g(u, 'feasible')} | {g(u, 'chosen_if_feasible')} |")
+                    f"{g(u, 'feasible')} | {g(u, 'chosen_if_feasible')} | {n(t, 'successes_per_episode')} | "
+                    f"{n(t, 'objects_per_episode')} | {n(t, 'per_object')} |")
     return "\n\nActions (share of all steps; feasible = the action mask says it would succeed):\n\n" + "\n".join(rows) \
         if len(rows) > 2 else ""
 

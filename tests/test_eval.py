@@ -96,6 +96,13 @@ def test_frontier_explores_and_interacts_better_than_random():
     assert st["frontier"]["take"]["chosen_if_infeasible"] == 0.0  # it takes only when it can
     assert st["frontier"]["take"]["chosen_if_feasible"] > st["random"]["take"]["chosen_if_feasible"]
     assert abs(sum(st["random"]["chosen"].values()) - 1.0) < 1e-9 and st["random"]["frames"] == 2 * 150
+    # takes per distinct object: every successful take counted, each object once
+    fr, take = pol["frontier"], pol["frontier"]["action_names"].index("take")
+    takes = ((fr["actions"] == take) & fr["action_success"]).sum()
+    objects = sum(fr["interacted"][e, [o["id"] for o in ids if o["pickupable"]]].sum() for e, ids in enumerate(fr["ids"]))
+    assert takes >= objects >= 1
+    assert st["frontier"]["take"]["successes_per_episode"] == takes / 2
+    assert st["frontier"]["take"]["per_object"] == takes / objects >= 1.0
 
 
 def test_frontier_only_takes_what_it_can():

@@ -15,7 +15,9 @@ def action_statistics(results: list[dict]) -> dict:
     Returns ``{"frames": N, "chosen": {action: share of steps}, "success": {action: share of its
     choices that succeeded}, <interaction>: {"feasible": share of steps where it would succeed,
     "chosen_if_feasible": P(chosen | feasible), "chosen_if_infeasible": P(chosen | not feasible)}}``
-    (``nan`` where a share has no steps).
+    (``nan`` where a share has no steps). ``take`` also has ``successes_per_episode``,
+    ``objects_per_episode`` (distinct objects taken, from ``interacted`` and the id tables) and
+    ``per_object`` (their ratio: 1 when no object is taken twice).
     """
     names = results[0]["action_names"]
     if any(r["action_names"] != names for r in results):
@@ -32,4 +34,15 @@ def action_statistics(results: list[dict]) -> dict:
             chosen = a == i
             out[n] = {"feasible": share(m[:, i]), "chosen_if_feasible": share(chosen[m[:, i]]),
                       "chosen_if_infeasible": share(chosen[~m[:, i]])}
+    if "take" in names:
+        t = names.index("take")
+        episodes = sum(r["actions"].shape[0] for r in results)
+        successes = sum(int(((r["actions"] == t) & r["action_success"]).sum()) for r in results)
+        objects = 0
+        for r in results:
+            for e, ids in enumerate(r["ids"]):
+                pick = [o["id"] for o in ids if o["pickupable"]]  # interacted also marks opened parts
+                objects += int(r["interacted"][e, pick].sum())
+        out["take"].update(successes_per_episode=successes / episodes, objects_per_episode=objects / episodes,
+                           per_object=successes / objects if objects else float("nan"))
     return out
