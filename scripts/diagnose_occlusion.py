@@ -1,6 +1,7 @@
 """Why a policy does or does not take the occluding boxes of ``occlusion_shelf``.
 
-For each policy, runs the occlusion protocol's episodes (no mapping) and counts, per step: whether
+For each policy, runs episodes of the occlusion scene (no mapping; episode starts drawn from
+``--seed``, not the protocol's per-scene episode seeds) and counts, per step: whether
 an occluder is in view, how far the agent stands from the shelf, whether ``take`` would act on an
 occluder (the target rule), and what the policy did then. Prints one table; no files.
 
