@@ -139,6 +139,23 @@ def explain(err: BaseException, where: str = "a Ray worker") -> Exception:
     return RuntimeError(f"{at} failed: {name}: {msg}")
 
 
+def _telling_failure(ray, actors: list, err: BaseException) -> BaseException:
+    """Of several failed actors, one whose error says why. When every worker fails to start, the
+    first failure to reach us may be a worker that *aborted* after raising (SAPIEN aborts at exit after
+    a failed Vulkan start): its ``ActorDiedError`` has no cause, while the others' carry the error."""
+    if getattr(err, "cause", None) is not None or "RenderDeviceError" in str(err):
+        return err
+    for actor in actors:
+        try:
+            ray.get(actor.__ray_ready__.remote(), timeout=30)
+        except ray.exceptions.RayError as e:
+            if getattr(e, "cause", None) is not None or "RenderDeviceError" in str(e):
+                return e
+        except Exception:  # noqa: BLE001 (a timeout or a handle that cannot be asked: keep the first)
+            continue
+    return err
+
+
 class RayEnvWorker(Collector):
     """TorchRL's single-process ``Collector`` as one Ray actor. Ray prefixes an actor's log lines with
     its ``repr``; the collector's own is a multi-line dump of its env and policy."""
@@ -167,6 +184,7 @@ class ImapRayCollector(RayCollector):
                              sync=True, collector_class=RayEnvWorker, remote_configs={"num_cpus": float(cpus)})
             self.update_policy_weights_()  # connect the weight sync now (a failing actor fails here, not later)
         except ray.exceptions.RayError as err:
+            err = _telling_failure(ray, getattr(self, "_remote_collectors", []), err)
             self._imap_release()
             raise explain(err, "a Ray env worker") from None
         except BaseException:
