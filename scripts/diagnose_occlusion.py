@@ -17,25 +17,32 @@ from tqdm import tqdm
 
 from imap import keys
 from imap.eval.policies import build_policy, resolve_policy
+from imap.eval.protocols import occlusion_groups
 from imap.factory import build_env
+from imap.sim.scenes import get_scene
+
+SCENE = "occlusion_shelf"
 
 
 def diagnose(label: str, episodes: int, steps: int, seed: int) -> dict:
     spec = resolve_policy(label)
     env = build_env(None, num_envs=episodes, seed=seed,
-                    env={**spec.env, "scenes": "occlusion_shelf", "max_steps": steps},
+                    env={**spec.env, "scenes": SCENE, "max_steps": steps},
                     mapping={"enabled": False}, masked_actions=False)
     base = env.base_env
     take = base.actions.index("take")
     n = {"steps": 0, "box_in_view": 0, "box_px": 0, "near_shelf": 0, "box_target": 0,
          "took_box": 0, "take_feasible": 0, "took_other": 0}
     dist = []
+    groups = occlusion_groups([SCENE])[SCENE]
+    shelf = next(f for f in get_scene(SCENE).fixtures if f.name == groups["shelf"][0])
+    shelf_xy = shelf.T_world_fixture[:2, 3]
     try:
         policy = build_policy(spec, env, seed=seed + 1)
         td = env.reset()
         policy.reset()
         k = base.kitchens[0]
-        boxes = np.array([k.info(f"CerealBox_{i}").id for i in (1, 2, 3)])
+        boxes = np.array([k.info(name).id for name in groups["occluders"]])
         with torch.no_grad():
             for _ in tqdm(range(steps), desc=label, leave=False):
                 inst = td.get(keys.INSTANCE).reshape(episodes, -1).numpy()
@@ -48,7 +55,7 @@ def diagnose(label: str, episodes: int, steps: int, seed: int) -> dict:
                 n["steps"] += episodes
                 n["box_in_view"] += int(in_view.any(1).sum())
                 n["box_px"] += int(in_view.sum())
-                d = np.hypot(pos[:, 0] - SHELF[0], pos[:, 1] - SHELF[1])
+                d = np.hypot(pos[:, 0] - shelf_xy[0], pos[:, 1] - shelf_xy[1])
                 dist.extend(d.tolist())
                 n["near_shelf"] += int((d < 1.5).sum())
                 is_box = np.isin(tgt, boxes)
@@ -62,10 +69,6 @@ def diagnose(label: str, episodes: int, steps: int, seed: int) -> dict:
         env.close()
     n["median_dist_m"] = float(np.median(dist))
     return n
-
-
-# the bookcase of imap.sim.scenes.occlusion_shelf: against the far wall of the 4 m x 4 m room
-SHELF = (2.0, 4.0 - 0.45 / 2)
 
 
 def main() -> None:

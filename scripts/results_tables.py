@@ -37,6 +37,7 @@ def coverage(s: dict) -> str:
 def actions(s: dict) -> str:
     """What each policy did with its actions (imap.eval.actions), where the summary has it."""
     pct = lambda v: "—" if v != v else f"{100 * v:.1f}"  # noqa: E731 (nan -> dash)
+    num = lambda v: "—" if v != v else f"{v:.1f}"  # noqa: E731
     rows = ["| policy | move_ahead % | look_down % | take feasible % | P(take \\| feasible) % | "
             "P(take \\| not feasible) % | put feasible % | P(put \\| feasible) % | takes per episode | "
             "objects taken per episode | takes per object |", "|---|---|---|---|---|---|---|---|---|---|---|"]
@@ -46,7 +47,7 @@ def actions(s: dict) -> str:
             continue
         t, u = a.get("take", {}), a.get("put", {})
         g = lambda d, k: pct(d.get(k, float("nan")))  # noqa: E731
-        n = lambda d, k: "—" if d.get(k, float("nan")) != d.get(k, float("nan")) else f"{d[k]:.1f}"  # noqa: E731
+        n = lambda d, k: num(d.get(k, float("nan")))  # noqa: E731
         rows.append(f"| {label} | {pct(a['chosen']['move_ahead'])} | {pct(a['chosen']['look_down'])} | "
                     f"{g(t, 'feasible')} | {g(t, 'chosen_if_feasible')} | {g(t, 'chosen_if_infeasible')} | "
                     f"{g(u, 'feasible')} | {g(u, 'chosen_if_feasible')} | {n(t, 'successes_per_episode')} | "
