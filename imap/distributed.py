@@ -220,5 +220,6 @@ class ImapRayCollector(RayCollector):
 
         try:
             yield from super().iterator()
-        except ray.exceptions.RayError as err:
-            raise explain(err, "a Ray env worker") from None
+        except ray.exceptions.RayError as err:  # (a worker died mid-run: report the one that says why)
+            raise explain(_telling_failure(ray, getattr(self, "_remote_collectors", []), err),
+                          "a Ray env worker") from None

@@ -73,7 +73,7 @@ def measure(cfgs: dict, batches: int) -> dict[str, dict]:
     return out
 
 
-def _print(label: str, cfg, out: dict) -> None:
+def _print(label: str, out: dict) -> None:
     print(f"  {label}: collection only {out['collect_fps']:8.1f} frames/s   update only {out['update_fps']:8.1f} "
           f"frames/s   train {out['train_fps']:8.1f} frames/s -> {out['minutes_per_1M_frames']} min per 1M frames")
 
@@ -97,10 +97,10 @@ def main(argv=None) -> dict:
         OmegaConf.update(cfgs["ray"], "collector.backend", "ray")
     rates = measure(cfgs, args.batches)
     out = {"bench": "train", **rates["local"]}
-    _print(f"local ({cfg.env.num_workers} worker processes)", cfg, out)
+    _print(f"local ({cfg.env.num_workers} worker processes)", out)
     if args.ray:
         out["ray"] = rates["ray"]
-        _print(f"ray   ({cfg.env.num_workers} Ray actors)     ", cfg, out["ray"])
+        _print(f"ray   ({cfg.env.num_workers} Ray actors)     ", out["ray"])
         out["ray_over_local_collect_fps"] = round(out["ray"]["collect_fps"] / out["collect_fps"], 3)
         print(f"  Ray collection / local collection: {out['ray_over_local_collect_fps']:.2f}")
     print(json.dumps(out))
