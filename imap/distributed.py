@@ -143,13 +143,16 @@ def _telling_failure(ray, actors: list, err: BaseException) -> BaseException:
     """Of several failed actors, one whose error says why. When every worker fails to start, the
     first failure to reach us may be a worker that *aborted* after raising (SAPIEN aborts at exit after
     a failed Vulkan start): its ``ActorDiedError`` has no cause, while the others' carry the error."""
-    if getattr(err, "cause", None) is not None or "RenderDeviceError" in str(err):
+    def says_why(e: BaseException) -> bool:
+        return getattr(e, "cause", None) is not None or "RenderDeviceError" in str(e)
+
+    if says_why(err):
         return err
     for actor in actors:
         try:
             ray.get(actor.__ray_ready__.remote(), timeout=30)
         except ray.exceptions.RayError as e:
-            if getattr(e, "cause", None) is not None or "RenderDeviceError" in str(e):
+            if says_why(e):
                 return e
         except Exception:  # noqa: BLE001 (a timeout or a handle that cannot be asked: keep the first)
             continue
