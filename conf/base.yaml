@@ -24,6 +24,10 @@ env:
   reward_puts: true      # R_int also pays the first put onto each receptacle (the original's interaction_count)
   affordance_novel: false  # take channel only for objects not yet taken (the policy has no memory);
                            # not in the paper: conf/interact_nav_novel.yaml
+  placement: spread       # spread: uniformly over the open surfaces (as before); clutter: clusters against the
+                           # back of a few surfaces, sinks and high shelves favoured (imap/sim/clutter.py; conf/clutter/)
+  lying_fraction: 0.0      # share of the objects that can lie stably placed upside down / on their side
+  put_yaw: kept            # kept: yaw relative to the agent kept from take to put (the original); turned: half round
   move_step: 0.25
   rotate_deg: 30.0
   look_deg: 15.0

@@ -80,6 +80,17 @@ def _hydra_at(config_dir: Path) -> Iterator[None]:
         GlobalHydra.instance().hydra = outer
 
 
+def config_home(path: Path) -> tuple[Path, str]:
+    """Hydra's config directory and config name of the file ``path``: its own directory, or — for a
+    config in a sub-directory of a config directory (``conf/clutter/nav.yaml``: no ``base.yaml``
+    beside it, one above) — the directory above, with ``clutter/nav`` as the name, so that its
+    defaults list reaches the configs and groups there (``/nav``, ``/base``)."""
+    path = Path(path)
+    if not (path.parent / "base.yaml").is_file() and (path.parent.parent / "base.yaml").is_file():
+        return path.parent.parent, f"{path.parent.name}/{path.stem}"
+    return path.parent, path.stem
+
+
 def _check_path(path: Path) -> None:
     if not path.is_file():
         raise ComposeError(f"config file not found: {path}")
@@ -112,8 +123,9 @@ def compose(path: str | Path, overrides: Sequence[str] = ()) -> DictConfig:
     path = Path(path)
     _check_path(path)
     try:
-        with _hydra_at(path.parent):
-            return hydra_compose(config_name=path.stem, overrides=list(overrides))
+        home, name = config_home(path)
+        with _hydra_at(home):
+            return hydra_compose(config_name=name, overrides=list(overrides))
     except HydraException as err:
         raise _explain(err, f"{path} or the command line") from None
     except Exception as err:  # YAML syntax errors and the like, raised while loading a file
@@ -132,7 +144,7 @@ def sweep_jobs(path: str | Path, overrides: Sequence[str]) -> list[list[str]]:
     path = Path(path)
     _check_path(path)
     try:
-        with _hydra_at(path.parent):  # the config loader resolves glob(...) sweeps over group options
+        with _hydra_at(config_home(path)[0]):  # the config loader resolves glob(...) sweeps over group options
             parser = OverridesParser.create(config_loader=GlobalHydra.instance().config_loader())
             parsed = [o for o in parser.parse_overrides(list(overrides)) if not o.is_hydra_override()]
             batches = BasicSweeper.split_arguments(parsed, None)
@@ -178,7 +190,8 @@ def multirun(path: str | Path, overrides: Sequence[str], task: Callable[[list[st
 
     job.__module__ = getattr(task, "__module__", __name__)
     app = hydra.main(config_path=None, config_name=None, version_base=VERSION_BASE)(job)
-    argv = [prog, "--config-path", str(path.parent), "--config-name", path.stem, "--multirun", *overrides]
+    home, name = config_home(path)
+    argv = [prog, "--config-path", str(home), "--config-name", name, "--multirun", *overrides]
     with _argv(argv):
         app()
     found = [o.split("=", 1)[1] for o in overrides if o.lstrip("+").startswith("hydra.sweep.dir=")]

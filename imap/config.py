@@ -80,7 +80,8 @@ def load_config(path: str | Path, overrides: Sequence[str] = (), schema: str | P
     Args:
         path: the YAML file.
         overrides: Hydra overrides (``key=value``, ``group=option``, ``+``/``++``/``~`` forms).
-        schema: the file whose keys are the valid ones (default: ``base.yaml`` beside ``path``,
+        schema: the file whose keys are the valid ones (default: ``base.yaml`` beside ``path``, or one
+            directory up for a config in a sub-directory such as ``conf/clutter/``,
             if it exists).
         check: run :func:`validate` (ranges and consistency) on the result. ``imap-train`` turns
             it off only for the command line of a resume, whose values are checked once merged
@@ -100,7 +101,9 @@ def load_config(path: str | Path, overrides: Sequence[str] = (), schema: str | P
     if empty:  # ``resume=$RUN`` with RUN unset must not quietly mean "no resume"
         raise ConfigError(f"override {empty[0]!r} has no value (an unset shell variable?); give a value, "
                           f"or {empty[0].split('=', 1)[0]}=null to set it to null")
-    schema_path = Path(schema) if schema is not None else path.parent / "base.yaml"
+    from imap.conf_compose import config_home
+
+    schema_path = Path(schema) if schema is not None else config_home(path)[0] / "base.yaml"
     on_line = _override_keys(overrides)
     cfg = _compose(path, overrides, schema_path)
     base = _compose(schema_path) if schema_path.is_file() else OmegaConf.create(OmegaConf.to_container(cfg))

@@ -1,5 +1,8 @@
 """Render the docs gallery: RGB, depth, instance and affordance views of several kitchens and of
-``occlusion_shelf``. Usage: ``python scripts/gallery.py [out.png]``."""
+``occlusion_shelf``. Usage: ``python scripts/gallery.py [out.png]``; ``python scripts/gallery.py --clutter
+[out.png]`` renders the cluttered world (``conf/clutter/world.yaml``) of the evaluation kitchens instead:
+RGB at 240 x 240 from the pose that sees the most objects, looking down at the counters and up at the
+shelves."""
 
 from __future__ import annotations
 
@@ -14,6 +17,10 @@ VIEWS = [  # scene, episode seed, pitch steps (15 deg each, positive = down), ya
     ("kitchen_train_00", 0, 2), ("kitchen_train_07", 1, 2), ("kitchen_train_19", 2, 1),
     ("kitchen_eval_02", 3, 2), ("occlusion_shelf", 0, 1), ("tiny_kitchen", 5, 2),
 ]
+
+
+CLUTTER_VIEWS = [("kitchen_eval_00", 0), ("kitchen_eval_01", 0), ("kitchen_eval_02", 1), ("kitchen_eval_03", 0)]
+CLUTTER_WORLD = dict(placement="clutter", lying_fraction=0.7, put_yaw="turned", interaction=True)
 
 
 def best_view(world: KitchenWorld, pitch: int):
@@ -32,6 +39,22 @@ def best_view(world: KitchenWorld, pitch: int):
     return best
 
 
+def clutter(out: str = "docs/images/gallery_clutter.png") -> None:
+    from imap.sim.agent import CameraConfig
+
+    rows = []
+    for scene, seed in CLUTTER_VIEWS:
+        world = KitchenWorld(WorldConfig(scenes=scene, camera=CameraConfig(width=240, height=240), **CLUTTER_WORLD))
+        world.reset(seed)
+        panels = []
+        for pitch, title in ((2, "counters (looking down)"), (1, "counters"), (-1, "shelves (looking up)")):
+            obs = best_view(world, pitch)
+            panels.append((title, np.asarray(obs["rgb"]).transpose(1, 2, 0)))
+        rows.append((f"{scene} (episode seed {seed})", panels))
+        world.close()
+    print(save_grid(rows, out, scale=2.4))
+
+
 def main(out: str = "docs/images/gallery.png") -> None:
     rows = []
     for scene, seed, pitch in VIEWS:
@@ -43,4 +66,7 @@ def main(out: str = "docs/images/gallery.png") -> None:
 
 
 if __name__ == "__main__":
-    main(*sys.argv[1:])
+    if sys.argv[1:2] == ["--clutter"]:
+        clutter(*sys.argv[2:])
+    else:
+        main(*sys.argv[1:])

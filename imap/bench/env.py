@@ -7,7 +7,14 @@
 * ``bare_ms``: on the same built scene, ``update_render`` + ``take_picture`` + the same three
   picture readbacks (``Color``, ``Position``, ``Segmentation``) and nothing else.
 
-Last line: ``{"bench": "env", "steps_per_s": ..., "env_ms": ..., "bare_ms": ..., "overhead_ratio": ...}``.
+* ``clutter_env_ms``: the same step in the cluttered world (``conf/clutter/world.yaml``: clustered,
+  lying objects, takeability checked at every reset) on the same scene, interleaved with the first;
+  both envs run episodes of ``--episode-steps`` steps, so the cluttered world's dearer reset (its
+  takeability ray casts) counts as it does in training. ``clutter_ratio`` = clutter / spread step
+  (the target: within 1.15); ``reset_ms`` / ``clutter_reset_ms``: one reset of each.
+
+Last line: ``{"bench": "env", "steps_per_s": ..., "env_ms": ..., "bare_ms": ..., "overhead_ratio": ...,
+"clutter_env_ms": ..., "clutter_ratio": ..., ...}``.
 """
 
 from __future__ import annotations
@@ -49,28 +56,47 @@ def _env(env: KitchenEnv, steps: int, gen: torch.Generator) -> float:
     return (time.perf_counter() - t0) / steps * 1e3
 
 
+CLUTTER = {"placement": "clutter", "lying_fraction": 0.7, "put_yaw": "turned"}  # conf/clutter/world.yaml
+
+
+def _reset(env: KitchenEnv, n: int) -> float:
+    t0 = time.perf_counter()
+    for _ in range(n):
+        env.reset()
+    return (time.perf_counter() - t0) / n * 1e3
+
+
 def main(argv=None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--scene", default="kitchen_train_00")
     p.add_argument("--steps", type=int, default=1000)
     p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--episode-steps", type=int, default=1024, help="episode length of both worlds (resets count)")
     args = p.parse_args(argv)
-    env = KitchenEnv({"scenes": args.scene, "max_steps": 10_000}, num_envs=1, seed=0)
+    world = {"scenes": args.scene, "max_steps": args.episode_steps, "interaction": True}
+    env = KitchenEnv(world, num_envs=1, seed=0)
+    cenv = KitchenEnv({**world, **CLUTTER}, num_envs=1, seed=0)
     gen = torch.Generator().manual_seed(0)
-    _env(env, 100, gen), _bare(env, 100)  # warm-up: shaders, caches
-    env_ms, bare_ms = [], []
-    for _ in range(args.repeats):  # interleaved, so that machine noise hits both alike
+    _env(env, 100, gen), _bare(env, 100), _env(cenv, 100, gen)  # warm-up: shaders, caches
+    env_ms, bare_ms, clutter_ms = [], [], []
+    for _ in range(args.repeats):  # interleaved, so that machine noise hits all alike
         env_ms.append(_env(env, args.steps, gen))
         bare_ms.append(_bare(env, args.steps))
-    e, b = min(env_ms), min(bare_ms)
+        clutter_ms.append(_env(cenv, args.steps, gen))
+    e, b, c = min(env_ms), min(bare_ms), min(clutter_ms)
+    r_s, r_c = _reset(env, 10), _reset(cenv, 10)
     print(f"scene {args.scene}, 80x80, {args.steps} steps x {args.repeats} repeats (best of)")
     print(f"  KitchenEnv.step   {e:7.3f} ms   ({1e3 / e:6.1f} steps/s)")
     print(f"  bare SAPIEN       {b:7.3f} ms   ({1e3 / b:6.1f} frames/s)")
     print(f"  overhead ratio    {e / b:7.3f}")
+    print(f"  cluttered world   {c:7.3f} ms   ({1e3 / c:6.1f} steps/s)   ratio to today's {c / e:6.3f}"
+          f"   (episodes of {args.episode_steps} steps; reset {r_c:.1f} ms vs {r_s:.1f} ms)")
     out = {"bench": "env", "steps_per_s": round(1e3 / e, 1), "env_ms": round(e, 3), "bare_ms": round(b, 3),
-           "overhead_ratio": round(e / b, 3)}
+           "overhead_ratio": round(e / b, 3), "clutter_env_ms": round(c, 3), "clutter_ratio": round(c / e, 3),
+           "reset_ms": round(r_s, 1), "clutter_reset_ms": round(r_c, 1)}
     print(json.dumps(out))
     env.close()
+    cenv.close()
     return out
 
 

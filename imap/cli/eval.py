@@ -5,6 +5,8 @@ Protocols (defaults are the paper's budgets):
     voxels     observed voxels / completeness of the objects: eval scenes x 2 episodes x 400 steps,
                every episode's map as a Rerun recording (Figures 5 and 6)
     occlusion  hidden objects behind occluders on a shelf (occlusion_shelf), 5 episodes x 400 steps (Figure 7)
+    ceiling    no policy: how much of every object any agent could see by looking alone, and with
+               interaction (the visibility ceiling), eval scenes x 5 episodes (docs/evaluation.md)
 
 Policies: random, frontier (scripted explorer with greedy take/put), a shipped checkpoint name
 (imap/checkpoints/*.pt: interact_nav, nav, interact, ...), a checkpoint file or a training run directory.
@@ -17,6 +19,11 @@ Examples:
     imap-eval coverage --policies my_run/ --include runs/eval/coverage__0__20261213-201500   # add to earlier results
     imap-eval voxels --policies interact_nav nav --ray               # jobs as Ray tasks (a local cluster)
     imap-eval voxels --policies frontier --ray auto --no-record      # ... on the cluster of `ray start`
+    imap-eval ceiling --config conf/clutter/nav.yaml --scenes eval test
+    imap-eval voxels --config conf/clutter/nav.yaml --policies frontier frontier_look --steps 1024 --episodes 5
+
+--config sets the world (env section) the built-in policies act in and the mapper every policy maps
+with; a checkpoint acts in the world it was trained in.
 
 Shards: runs of the same protocol, seed and budget made apart (other policies, or other --scenes of
 the same policies, e.g. on other machines) merge with --include; without --policies only the
@@ -116,6 +123,10 @@ def _run(args, DEFAULTS, PROTOCOLS):
 
         require_ray("imap-eval --ray")
     _check_categories(args.categories, args.protocol, scenes)
+    if args.protocol == "ceiling":
+        if args.policies or args.include:
+            raise ValueError("the ceiling protocol evaluates the world, not policies: drop --policies/--include")
+        args.policies = []
     if args.policies is None:
         names = [] if args.include else default_policies()
     else:
@@ -197,6 +208,19 @@ def _fmt(st: dict) -> str:
 
 def _table(summary: dict) -> str:
     """The headline numbers, one line per policy."""
+    if summary["protocol"] == "ceiling":
+        lines = [f"  {'all':<18} looking {summary['looking_ceiling']:.3f}   interaction {summary['interaction_ceiling']:.3f}"
+                 f"   (raw ray shares {summary['raw']['looking']:.3f} / {summary['raw']['interaction']:.3f})"]
+        lines += [f"  {sc:<18} looking {v['looking_ceiling']:.3f}   interaction {v['interaction_ceiling']:.3f}"
+                  for sc, v in summary["per_scene"].items()]
+        g = summary["gap"]
+        if g:
+            lines.append(f"  gap (interaction - looking): {g['mean']:+.3f}, kitchen-clustered 95 % CI "
+                         f"[{g['ci95'][0]:+.3f}, {g['ci95'][1]:+.3f}] over {g['kitchens']} kitchens")
+        lines.append(f"  {summary['cpu_s_per_episode']['mean']:.1f} s of one core per kitchen episode "
+                     f"(max {summary['cpu_s_per_episode']['max']:.1f} s), {summary['objects']} objects, "
+                     f"threshold {summary['threshold_m'] * 100:.0f} cm")
+        return f"ceiling ({summary['wall_s']} s):\n" + "\n".join(lines)
     rows = []
     for label, s in summary["policies"].items():
         if summary["protocol"] == "coverage":
@@ -210,6 +234,13 @@ def _table(summary: dict) -> str:
                      f"hidden seen in {s['episodes_with_a_hidden_object_seen']:.0%} of episodes",
                      f"shelf completeness {_fmt(s['shelf_completeness_final'])}"]
         rows.append(f"  {label:<24} " + "   ".join(cells))
+    for pair, metrics in (summary.get("paired") or {}).items():
+        for m, d in metrics.items():
+            k = d.get("kitchens") or d.get("seeds")
+            if k:
+                how = f"{k['kitchens']} kitchens" if "kitchens" in k else f"seeds {k['seeds']}"
+                rows.append(f"  {pair}: {m} {k['mean']:+.4g} [{k['ci95'][0]:+.4g}, {k['ci95'][1]:+.4g}] "
+                            f"({how}, 95 %)")
     return f"{summary['protocol']} ({summary['wall_s']} s):\n" + "\n".join(rows)
 
 

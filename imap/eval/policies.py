@@ -16,6 +16,8 @@ Built-ins:
   held object down whenever ``put`` can succeed, and opens doors/drawers whenever ``open`` can
   (with open/close enabled). It uses privileged knowledge a learned agent does not have: the
   floor plan (reachable cells), its exact grid pose and which object ``take`` would pick.
+* ``frontier_look``: the same walker without take and put (it never interacts; same env, same
+  action set, same episodes): ``frontier - frontier_look`` is what the greedy interaction adds.
 * ``autoscan``: ScanBot's hierarchical autoscan agent (:class:`imap.scanbot.AutoscanPolicy`): an ROI
   goal on its quality map (frontier heuristic), D* Lite to it, then next-best views of the unscanned
   objects near it (five-nearest-views heuristic); it does not interact. See ``docs/scanbot.md``.
@@ -41,7 +43,7 @@ from imap.rl.checkpoint import (CHECKPOINT_DIR, checkpoint_file, load_checkpoint
                                  shipped_checkpoints)  # (CHECKPOINT_DIR, shipped_checkpoints: re-exported)
 from imap.policy_base import HEADINGS, EvalPolicy, GridWalkingPolicy, RandomPolicy
 
-BUILTINS = ("random", "frontier", "autoscan")
+BUILTINS = ("random", "frontier", "frontier_look", "autoscan")
 
 
 # --------------------------------------------------------------------------- specs
@@ -51,7 +53,8 @@ class PolicySpec:
 
     Attributes:
         label: name in tables and plots.
-        kind: ``"random"``, ``"frontier"`` or ``"checkpoint"``.
+        kind: a built-in's name (``"random"``, ``"frontier"``, ``"frontier_look"``, ``"autoscan"``) or
+            ``"checkpoint"``.
         path: the checkpoint file (``kind == "checkpoint"``).
         env: the env options the policy acts in (``WorldConfig`` fields; a checkpoint's own
             training options, e.g. ``interaction: false`` for the navigation-only policy).
@@ -164,8 +167,9 @@ class FrontierPolicy(GridWalkingPolicy):
     name = "the frontier policy"
     SCAN_PITCH_DEG = 30.0  # looks down at counter height while exploring
 
-    def __init__(self, env, seed: int):
+    def __init__(self, env, seed: int, interact: bool = True):
         super().__init__(env, seed)
+        self.interact = bool(interact)  # False: frontier_look, the same walker without take/put
         self.scan_pitch = int(round(self.SCAN_PITCH_DEG / self.base.cfg.look_deg))
         self.rng = np.random.default_rng(int(seed))
         self.state: list[_FrontierState] = []
@@ -192,9 +196,9 @@ class FrontierPolicy(GridWalkingPolicy):
             st.looked.update((cell, h) for h in st.looks)
             st.last_cell = cell
         # greedy interaction first: take what it has not taken yet, put down as soon as it can
-        if "take" in self.a and mask[self.a["take"]] and not held and not world.interacted[world.targets["take"]]:
+        if self.interact and "take" in self.a and mask[self.a["take"]] and not held and not world.interacted[world.targets["take"]]:
             return self.a["take"]
-        if "put" in self.a and mask[self.a["put"]] and held:
+        if self.interact and "put" in self.a and mask[self.a["put"]] and held:
             return self.a["put"]
         if "open" in self.a and mask[self.a["open"]]:
             return self.a["open"]
@@ -260,12 +264,12 @@ def build_policy(spec: PolicySpec, env, seed: int) -> EvalPolicy:
     """The :class:`EvalPolicy` for ``spec`` acting in ``env``."""
     if spec.kind == "random":
         return RandomPolicy(env, seed)
-    if spec.kind == "frontier":
-        return FrontierPolicy(env, seed)
+    if spec.kind in ("frontier", "frontier_look"):
+        return FrontierPolicy(env, seed, interact=spec.kind == "frontier")
     if spec.kind == "autoscan":
         from imap.scanbot.autoscan import AutoscanPolicy
 
         return AutoscanPolicy(env, seed)
     if spec.kind == "checkpoint":
         return CheckpointPolicy(env, seed, spec.path, spec.deterministic)
-    raise ValueError(f"unknown policy kind {spec.kind!r}; expected random, frontier, autoscan or checkpoint")
+    raise ValueError(f"unknown policy kind {spec.kind!r}; expected random, frontier, frontier_look, autoscan or checkpoint")

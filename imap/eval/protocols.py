@@ -30,14 +30,18 @@ import numpy as np
 from imap.eval.policies import PolicySpec
 from imap.eval.runner import Job, run_job
 
-PROTOCOLS = ("coverage", "voxels", "occlusion")
+PROTOCOLS = ("coverage", "voxels", "occlusion", "ceiling")
 
 #: defaults per protocol: the paper's budgets
 DEFAULTS = {
     "coverage": {"scenes": "eval", "episodes": 10, "steps": 1024},
     "voxels": {"scenes": "eval", "episodes": 2, "steps": 400, "completeness_every": 20},
     "occlusion": {"scenes": "occlusion_shelf", "episodes": 5, "steps": 400, "completeness_every": 10},
+    "ceiling": {"scenes": "eval", "episodes": 5, "steps": 1},  # no steps: the initial world of each episode
 }
+
+#: the voxels protocol's settings for a claim (docs/evaluation.md): 1024-step episodes, 5 per scene
+CLAIM_SETTINGS = {"episodes": 5, "steps": 1024}
 
 
 @dataclass
@@ -221,24 +225,18 @@ def _stats(x: np.ndarray) -> dict:
     return {"mean": float(x.mean()), "std": float(x.std()), "n": int(x.size)}
 
 
-# two-sided 95 % quantiles of Student's t for 1..30 degrees of freedom (beyond: the normal's 1.96)
-_T975 = (12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179, 2.160, 2.145,
-         2.131, 2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064, 2.060, 2.056, 2.052, 2.048,
-         2.045, 2.042)
+from imap.eval.stats import compare, paired_difference  # noqa: E402,F401 (paired_difference: re-exported)
 
 
-def paired_difference(a: dict, b: dict) -> dict | None:
-    """The per-episode difference ``a - b`` of two policies on the same episodes (``{episode key:
-    value}``; every policy sees the same episodes, so they pair): mean, std, n and the 95 % t
-    confidence interval of the mean. ``None`` with fewer than two common episodes."""
-    common = sorted(set(a) & set(b))
-    if len(common) < 2:
-        return None
-    d = np.array([a[k] - b[k] for k in common], np.float64)
-    n = d.size
-    half = (_T975[n - 2] if n - 1 <= len(_T975) else 1.96) * d.std(ddof=1) / np.sqrt(n)
-    return {"mean": float(d.mean()), "std": float(d.std(ddof=1)), "n": int(n),
-            "ci95": [float(d.mean() - half), float(d.mean() + half)], "a_better": int((d > 0).sum())}
+def _families(per: dict) -> dict[str, str]:
+    """``{label: family}`` for checkpoints (their training config's name): several seeds of one config
+    are one family, compared with :func:`imap.eval.stats.seed_level_difference`."""
+    out = {}
+    for label, items in per.items():
+        p = items[0][0].policy
+        if p.kind == "checkpoint" and p.meta.get("config"):
+            out[label] = str(p.meta["config"])
+    return out
 
 
 def _policy_info(p: PolicySpec) -> dict:
@@ -417,10 +415,16 @@ def coverage(s: EvalSettings) -> dict:
                 title=f"coverage: {len(s.scenes)} scenes x {s.episodes} episodes x {T} steps (mean ± std)",
                 ylabels={"OC": "object coverage", "PC": "position coverage"})
     first = [r for r in episode_rows if r[0] == next(iter(pol))]
+    k = 6 + 2 * (len(marks) - 1)  # OC@T, PC@T in an episode row
+    by_episode = {f"{m}@{T}": {label: {(r[1], int(r[2])): float(r[k + j]) for r in d["episode_rows"]}
+                               for label, d in pol.items()} for j, m in enumerate(("OC", "PC"))}
+    fam = {label: str(d["summary"]["checkpoint"]["config"]) for label, d in pol.items()
+           if d["summary"].get("kind") == "checkpoint" and d["summary"].get("checkpoint", {}).get("config")}
     return {"protocol": "coverage", "seed": s.seed, "scenes": s.scenes, "episodes_per_scene": s.episodes,
             "steps": T, "reachable_cells_mean": float(np.mean([int(r[5]) for r in first])),
             "interactable_objects_mean": float(np.mean([int(r[4]) for r in first])),
-            "policies": {label: d["summary"] for label, d in pol.items()}}
+            "policies": {label: d["summary"] for label, d in pol.items()},
+            "paired": compare(by_episode, list(pol), fam)}
 
 
 # --------------------------------------------------------------------------- voxels
@@ -512,11 +516,7 @@ def voxels(s: EvalSettings) -> dict:
     first = {label: items[0][1] for label, items in per.items()}
     plot_reconstructions(first, s.out_dir / "reconstructions.png", title=f"{s.scenes[0]}, episode 0")
     # paired differences on the same episodes: every pair of policies, in the order given
-    labels = list(per)
-    paired = {}
-    for i, a in enumerate(labels):
-        for b in labels[i + 1:]:
-            paired[f"{a} - {b}"] = {m: paired_difference(v[a], v[b]) for m, v in by_episode.items()}
+    paired = compare(by_episode, list(per), _families(per))
     return {"protocol": "voxels", "seed": s.seed, "scenes": s.scenes, "episodes_per_scene": s.episodes,
             "steps": s.steps, "objects": what, "policies": summary, "paired": paired}
 
@@ -611,11 +611,21 @@ def occlusion(s: EvalSettings) -> dict:
     plot_reconstructions(first, s.out_dir / "reconstructions.png", title=f"{s.scenes[0]}, episode 0",
                          only=lambda r: [d["id"] for d in r["ids"][0] if d["name"] in
                                          groups[s.scenes[0]]["hidden"] + groups[s.scenes[0]]["occluders"]])
+    by_episode = {m: {label: {(r[1], int(r[2])): float(r[c]) for r in episode_rows if r[0] == label} for label in per}
+                  for m, c in (("hidden_voxels", 3), ("hidden_completeness", 4))}
     return {"protocol": "occlusion", "seed": s.seed, "scenes": s.scenes, "episodes_per_scene": s.episodes,
-            "steps": s.steps, "groups": groups, "policies": summary}
+            "steps": s.steps, "groups": groups, "policies": summary,
+            "paired": compare(by_episode, list(per), _families(per))}
 
 
-RUNNERS = {"coverage": coverage, "voxels": voxels, "occlusion": occlusion}
+def ceiling(s: EvalSettings) -> dict:
+    """The visibility ceilings of the initial worlds (:mod:`imap.eval.ceiling`); no policies."""
+    from imap.eval.ceiling import ceiling_protocol
+
+    return ceiling_protocol(s)
+
+
+RUNNERS = {"coverage": coverage, "voxels": voxels, "occlusion": occlusion, "ceiling": ceiling}
 
 
 def run_protocol(s: EvalSettings) -> dict:

@@ -44,8 +44,9 @@ class Hand:
         """Ids of the held object and of what rests on it."""
         return set(self._ids)
 
-    def take(self, kitchen, oid: int, agent, yaw_step: float, eye_height: float) -> None:
-        """Pick up object ``oid`` (and what rests on it)."""
+    def take(self, kitchen, oid: int, agent, yaw_step: float, eye_height: float, turn: bool = False) -> None:
+        """Pick up object ``oid`` (and what rests on it), upright, keeping its yaw relative to the agent
+        (``turn``: turned half round, so that the side that faced away now faces the camera)."""
         k = kitchen
         oi = int(k.object_index[oid])
         group = resting_group(k, oi)
@@ -58,7 +59,7 @@ class Hand:
         k.support[oi] = -1
         # keep the object's yaw relative to the agent; hold it in front of and below the camera
         yaw_obj = np.arctan2(T_world_held[1, 0], T_world_held[0, 0])
-        rel = yaw_obj - agent.yaw_steps * yaw_step
+        rel = yaw_obj - agent.yaw_steps * yaw_step + (np.pi if turn else 0.0)
         m = k.spec.objects[oi]
         self.T_agent_held = translation(0.5 + m.footprint_radius, 0.0, eye_height - 0.3) @ rot_z(rel)
         self.held = oid

@@ -14,7 +14,7 @@ from typing import Literal
 import numpy as np
 import sapien
 
-from imap.sim import builder
+from imap.sim import builder, clutter
 from imap.sim.geometry import body_mesh
 from imap.sim.layout import KitchenSpec
 from imap.sim.objects import surface_point
@@ -128,6 +128,9 @@ class Kitchen:
         self.grid = spec.nav_grid()
         self.interactable_count = sum(1 for o in self.objects if o.pickupable)
         self.support = np.full(len(self.objects), -1, dtype=np.int64)  # surface index under each object
+        # every shape (visual and collider) of each movable object, for its resting frames when lying
+        self._hull_vertices = [body_mesh(m.shapes, visual_only=False)[0] for m in spec.objects]
+        self._placed: dict[int, list[tuple[float, float, float]]] = {}  # surface -> (x, y, r) of this episode
         self._poses: np.ndarray | None = None
         self._poses_stale = True
         self.moving_ids: list[int] = []  # ids whose pose changes without physics (the carried group)
@@ -285,10 +288,12 @@ class Kitchen:
         return out
 
     def surface_open(self, open_parts: np.ndarray | None = None) -> np.ndarray:
-        """Boolean per surface: not enclosed, or one of its doors/drawers is open."""
+        """Boolean per surface: not enclosed, or one of its doors/drawers is open; and, for the surface
+        of a movable receptacle, that receptacle stands upright (an upside-down bowl holds nothing)."""
         open_parts = self.open_parts() if open_parts is None else open_parts
-        return np.array([not s.enclosed_by or bool(open_parts[list(s.enclosed_by)].any()) for s in self.surfaces],
-                        dtype=bool)
+        return np.array([(not s.enclosed_by or bool(open_parts[list(s.enclosed_by)].any()))
+                         and (not s.on_object or clutter.is_upright(s.entity.pose.to_transformation_matrix()))
+                         for s in self.surfaces], dtype=bool)
 
     def object_poses(self) -> np.ndarray:
         """(num_ids, 4, 4) float32 pose of every id (identity for id 0). Do not modify.
@@ -341,19 +346,25 @@ class Kitchen:
             self.scene.step()
 
     # ------------------------------------------------------------------ episodes
-    def initialize(self, rng: np.random.Generator, enclosed_fraction: float | None = None) -> None:
+    def initialize(self, rng: np.random.Generator, enclosed_fraction: float | None = None,
+                   placement: str = "spread", lying_fraction: float = 0.0) -> None:
         """Close every door and drawer, and place every object on a receptacle surface.
 
         Random placement honours each surface's size and clearance; ``enclosed_fraction`` of the
         objects (``None``: the scene's own ``spec.enclosed_fraction``) go inside closed cabinets,
-        drawers and the fridge; the rest go on open surfaces (inside only if no open surface fits).
-        Fixed placements (hand-made scenes) are used as given.
+        drawers and the fridge; the rest go on open surfaces (inside only if no open surface fits):
+        uniformly over them (``placement="spread"``) or packed into clusters against the back of a
+        few of them (``"clutter"``, :mod:`imap.sim.clutter`). ``lying_fraction`` of the objects
+        that can lie stably rest upside down or on their side. Fixed placements (hand-made scenes)
+        are used as given.
 
         No physics runs here: objects are placed at their exact resting height (their frame's
         origin is the centre of their base) and put to sleep. A PhysX scene keeps internal state
         between steps (contact caches, first-step effects), so settling at reset would make the
         world depend slightly on earlier episodes; this way an episode seed alone decides it.
         """
+        if placement not in clutter.PLACEMENTS:
+            raise ValueError(f"placement must be one of {', '.join(clutter.PLACEMENTS)}, got {placement!r}")
         self.moving_ids = []
         for k, p in enumerate(self.parts):
             self.set_part(k, p.closed_q)
@@ -362,28 +373,151 @@ class Kitchen:
             body.set_kinematic(False)
         self.support[:] = -1
         placed: dict[int, list[tuple[float, float, float]]] = {}
+        self._placed = placed
         fixed = {p.index: p for p in self.spec.fixed_placements}
         frac = self.spec.enclosed_fraction if enclosed_fraction is None else float(enclosed_fraction)
         fixture_surfaces = [s for s in self.surfaces if not s.on_object]
-        for oi in range(len(self.objects)):
+        if placement == "clutter":
+            self._place_clutter(rng, fixed, fixture_surfaces, placed, frac, float(lying_fraction))
+        else:
+            for oi in range(len(self.objects)):
+                model = self.spec.objects[oi]
+                if oi in fixed:
+                    fp = fixed[oi]
+                    si = self._fixture_surfaces[(fp.fixture, fp.surface)]
+                    pose = self.surfaces[si].T_world_surface @ translation(fp.u, fp.v, _REST_GAP) @ rot_z(fp.yaw)
+                    r = model.footprint_radius
+                else:
+                    rest = self._lying(rng, oi, lying_fraction)
+                    si, pose = self._sample_placement(rng, model, fixture_surfaces, placed, frac, rest)
+                    r = model.footprint_radius if rest is None else rest.radius
+                placed.setdefault(si, []).append((*clutter.footprint_xy(pose, rest), r))
+                self.support[oi] = si
+                self._set_object_pose(int(oi), pose)
+        for o in self.objects:
+            o.entity.find_component_by_type(sapien.physx.PhysxRigidDynamicComponent).put_to_sleep()
+
+    def _lying(self, rng, oi: int, lying_fraction: float) -> clutter.Resting | None:
+        """The resting frame of object ``oi`` if it is drawn to lie (``None``: upright). Draws from
+        ``rng`` only when ``lying_fraction > 0``, so that the default placement's stream is unchanged."""
+        if lying_fraction <= 0:
+            return None
+        R = clutter.lying_rotation(self.spec.objects[oi].category, rng)
+        if R is None or rng.random() >= lying_fraction:
+            return None
+        return clutter.resting(self._hull_vertices[oi], R)
+
+    def _place_clutter(self, rng, fixed, fixture_surfaces, placed, enclosed_fraction: float,
+                       lying_fraction: float) -> None:
+        """``placement="clutter"``: see :mod:`imap.sim.clutter`."""
+        open_ = [s for s in fixture_surfaces if not s.enclosed_by]
+        enclosed = [s for s in fixture_surfaces if s.enclosed_by]
+        clusters = clutter.cluster_surfaces(rng, open_)
+        anchors = {s.index: float(rng.choice([-1.0, 1.0]) * rng.uniform(0.5, 1.0)) for s in clusters}
+        heights = np.array([m.height for m in self.spec.objects]) + rng.uniform(0, 0.02, len(self.spec.objects))
+        for oi in np.argsort(heights, kind="stable"):  # smallest first: they take the back rows
+            oi = int(oi)
             model = self.spec.objects[oi]
             if oi in fixed:
                 fp = fixed[oi]
                 si = self._fixture_surfaces[(fp.fixture, fp.surface)]
                 pose = self.surfaces[si].T_world_surface @ translation(fp.u, fp.v, _REST_GAP) @ rot_z(fp.yaw)
+                rest = None
+                r = model.footprint_radius
             else:
-                si, pose = self._sample_placement(rng, model, fixture_surfaces, placed, frac)
-            placed.setdefault(si, []).append((float(pose[0, 3]), float(pose[1, 3]), model.footprint_radius))
+                rest = self._lying(rng, oi, lying_fraction) or clutter.resting(self._hull_vertices[oi])
+                r = rest.radius
+                si = pose = None
+                if enclosed and enclosed_fraction > 0 and rng.random() < enclosed_fraction:
+                    si, pose = self._sample_placement(rng, model, enclosed, placed, 1.0, rest)
+                else:
+                    fits = [s for s in clusters if s.clearance >= rest.height + 0.01
+                            and min(s.half_extent) >= r + 0.005]
+                    w = np.array([s.area * (clutter.CLUSTER_BOOST if clutter.is_high_or_sink(s) else 1.0)
+                                  for s in fits])
+                    picks = rng.choice(len(fits), size=min(3, len(fits)), replace=False, p=w / w.sum()) if fits else []
+                    for k in picks:
+                        s = fits[int(k)]
+                        T_s_w = np.linalg.inv(s.T_world_surface)
+                        local = [(*(T_s_w @ np.array([x, y, s.T_world_surface[2, 3], 1.0]))[:2], pr)
+                                 for x, y, pr in placed.get(s.index, [])]
+                        spot = clutter.clutter_spot(rng, s, r, rest.height, local, anchors[s.index])
+                        if spot is not None:
+                            si, pose = s.index, clutter.place_on(s, *spot, rng.uniform(0, 2 * np.pi), rest)
+                            break
+                    if pose is None:  # the clusters are full: anywhere, as the spread placement
+                        si, pose = self._sample_placement(rng, model, fixture_surfaces, placed, enclosed_fraction,
+                                                          rest)
+            placed.setdefault(si, []).append((*clutter.footprint_xy(pose, rest), r))
             self.support[oi] = si
-            self._set_object_pose(int(oi), pose)
-        for o in self.objects:
-            o.entity.find_component_by_type(sapien.physx.PhysxRigidDynamicComponent).put_to_sleep()
+            self._set_object_pose(oi, pose)
+        self._nest(rng, placed)
 
-    def _sample_placement(self, rng, model, surfaces, placed, enclosed_fraction: float):
-        r, h = model.footprint_radius, model.height
+    def _nest(self, rng, placed) -> None:
+        """Put :data:`~imap.sim.clutter.NEST_SHARE` of the small objects into the upright vessels (bowl:
+        one object, pot and pan: two) standing on fixtures, where each fits as ``put`` would let it."""
+        from imap.sim.objects import SIZE_CLASS
+
+        slots = []  # (surface, offset (u, v) in the vessel's surface frame, vessel footprint radius)
+        for s in self.surfaces:
+            if not s.on_object:
+                continue
+            vi = self.info(s.owner).index
+            cat = self.spec.objects[vi].category
+            if cat not in clutter.NEST_CAPACITY or not clutter.is_upright(self.objects[vi].T_world_obj):
+                continue
+            if self.support[vi] < 0 or self.surfaces[int(self.support[vi])].on_object:
+                continue
+            rv = self.spec.objects[vi].footprint_radius
+            n = clutter.NEST_CAPACITY[cat]
+            phase = rng.uniform(0, 2 * np.pi)
+            for j in range(n):
+                off = (0.0, 0.0) if n == 1 else (0.35 * rv * np.cos(phase + np.pi * j), 0.35 * rv * np.sin(phase + np.pi * j))
+                slots.append((s, off, rv / n if n > 1 else rv, self.spec.objects[vi].height))
+        order = rng.permutation(len(slots))
+        slots = [slots[int(i)] for i in order]
+        small = [oi for oi, m in enumerate(self.spec.objects) if SIZE_CLASS.get(m.category) == "small"
+                 and clutter.is_upright(self.objects[oi].T_world_obj) and self.support[oi] >= 0
+                 and not self.surfaces[int(self.support[oi])].on_object]
+        for oi in small:
+            if not slots or rng.random() >= clutter.NEST_SHARE:
+                continue
+            m = self.spec.objects[oi]
+            for k, (s, off, room, hv) in enumerate(slots):
+                if m.footprint_radius <= 0.85 * room and m.height < 2.5 * hv:
+                    old = int(self.support[oi])
+                    T_old = self.objects[oi].T_world_obj
+                    d = [np.hypot(p[0] - T_old[0, 3], p[1] - T_old[1, 3]) for p in placed[old]]
+                    placed[old].pop(int(np.argmin(d)))
+                    self.support[oi] = s.index
+                    self._set_object_pose(oi, s.T_world_surface @ translation(off[0], off[1], _REST_GAP)
+                                          @ rot_z(rng.uniform(0, 2 * np.pi)))
+                    slots.pop(k)
+                    break
+
+    def replace_object(self, oi: int, rng: np.random.Generator) -> None:
+        """Move object ``oi`` to a free spot on an open surface, upright (the spread placement): for
+        an object that no reachable pose can take (:meth:`imap.sim.world.KitchenWorld.reset`)."""
+        si_old = int(self.support[oi])
+        T_old = self.objects[oi].T_world_obj
+        if self._placed.get(si_old):  # forget its old footprint (the nearest entry on its surface)
+            d = [np.hypot(p[0] - T_old[0, 3], p[1] - T_old[1, 3]) for p in self._placed[si_old]]
+            self._placed[si_old].pop(int(np.argmin(d)))
+        open_ = [s for s in self.surfaces if not s.on_object and not s.enclosed_by]
+        model = self.spec.objects[oi]
+        si, pose = self._sample_placement(rng, model, open_, self._placed, 0.0)
+        self._placed.setdefault(si, []).append((float(pose[0, 3]), float(pose[1, 3]), model.footprint_radius))
+        self.support[oi] = si
+        self._set_object_pose(int(oi), pose)
+        self.objects[oi].entity.find_component_by_type(sapien.physx.PhysxRigidDynamicComponent).put_to_sleep()
+
+    def _sample_placement(self, rng, model, surfaces, placed, enclosed_fraction: float,
+                          rest: clutter.Resting | None = None):
+        """A uniform spot on a surface that fits (``rest``: the object lies in that resting frame)."""
+        r, h = (model.footprint_radius, model.height) if rest is None else (rest.radius, rest.height)
         fits = [s for s in surfaces if s.clearance >= h + 0.01 and min(s.half_extent) >= r + 0.005]
         if not fits:
-            raise RuntimeError(f"no surface in {self.spec.name} fits a {model.category} (r={r:.3f}, h={h:.3f})")
+            raise clutter.PlacementError(f"no surface in {self.spec.name} fits a {model.category} (r={r:.3f}, h={h:.3f})")
         enclosed = [s for s in fits if s.enclosed_by]
         open_ = [s for s in fits if not s.enclosed_by]
         pools = [enclosed, open_] if (enclosed and rng.random() < enclosed_fraction) else [open_, enclosed]
@@ -397,11 +531,14 @@ class Kitchen:
                 T_s = s.T_world_surface
                 for _ in range(8):
                     u, v = rng.uniform(-hx, hx), rng.uniform(-hy, hy)
-                    pose = T_s @ translation(u, v, _REST_GAP) @ rot_z(rng.uniform(0, 2 * np.pi))
-                    x, y = pose[0, 3], pose[1, 3]
+                    if rest is None:
+                        pose = T_s @ translation(u, v, _REST_GAP) @ rot_z(rng.uniform(0, 2 * np.pi))
+                    else:
+                        pose = clutter.place_on(s, u, v, rng.uniform(0, 2 * np.pi), rest)
+                    x, y = clutter.footprint_xy(pose, rest)
                     if all(np.hypot(x - px, y - py) >= r + pr + 0.01 for px, py, pr in placed.get(s.index, [])):
                         return s.index, pose
-        raise RuntimeError(f"could not place a {model.category} in {self.spec.name}: surfaces full")
+        raise clutter.PlacementError(f"could not place a {model.category} in {self.spec.name}: surfaces full")
 
     def close(self) -> None:
         """Release the SAPIEN scene."""

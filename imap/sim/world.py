@@ -18,6 +18,7 @@ import numpy as np
 
 from imap.sim.actions import Hand, open_close
 from imap.sim.agent import AgentCamera, AgentState, CameraConfig
+from imap.sim.clutter import PLACEMENTS, PlacementError
 from imap.sim.kitchen import Kitchen
 from imap.sim.observation import action_mask, affordance_channels, observation, render
 from imap.sim.scenes import get_scene, resolve_scenes
@@ -26,12 +27,14 @@ from imap.sim.targets import CentreCell, plan_put
 NAV_ACTIONS = ("move_ahead", "rotate_left", "rotate_right", "look_up", "look_down")
 INTERACT_ACTIONS = ("take", "put")
 OPEN_CLOSE_ACTIONS = ("open", "close")
+PUT_YAWS = ("kept", "turned")
+TAKEABLE_SAMPLES = 64  # surface samples per object for the takeability check of a cluttered world
 
 
 # What the options above the line meant before they existed: checkpoints trained before them (the
 # shipped policies of 2026-12-13 and earlier) have no such keys in their config and act in this world.
 LEGACY_OPTIONS = {"enclosed_fraction": None, "affordance_in_reach": True, "reward_puts": False,
-                  "affordance_novel": False}
+                  "affordance_novel": False, "placement": "spread", "lying_fraction": 0.0, "put_yaw": "kept"}
 
 
 @dataclass
@@ -73,6 +76,16 @@ class WorldConfig:
             unchanged: a held object must go somewhere, and hiding used surfaces would leave it
             nowhere to see. Not in the paper (``False``); ``conf/interact_nav_novel.yaml``. Only
             the channels change: the action mask, the targets and the rewards are the same.
+        placement: how objects are placed at reset: ``"spread"`` (uniformly over the open
+            surfaces: nothing hides anything) or ``"clutter"`` (packed into clusters against the
+            back of a few surfaces, sinks and high shelves favoured, smallest objects at the back:
+            :mod:`imap.sim.clutter`). Not in the paper; ``conf/clutter/``.
+        lying_fraction: share of the objects that can rest stably otherwise (vessels upside down,
+            boxy objects on their side) placed so at reset; ``take`` rights them. 0: all upright.
+        put_yaw: ``"kept"`` (the object keeps its yaw relative to the agent from take to put, as
+            the original) or ``"turned"``: ``take`` turns it half round in the hand, so the side that
+            faced away from the agent (against the wall, behind its neighbours) faces the camera
+            while carried and after the put.
         agent_radius: the agent's disc for collision with furniture (m).
         take_threshold / put_threshold / open_threshold: target thresholds (fractions).
         settle_steps: physics steps after ``put``/``open``/``close`` so objects come to rest.
@@ -96,6 +109,9 @@ class WorldConfig:
     affordance_in_reach: bool = False
     reward_puts: bool = True
     affordance_novel: bool = False
+    placement: str = "spread"
+    lying_fraction: float = 0.0
+    put_yaw: str = "kept"
     agent_radius: float = 0.2
     take_threshold: float = 0.3
     put_threshold: float = 0.1
@@ -130,6 +146,10 @@ class WorldConfig:
             (0 < self.reach <= 10, f"reach must be in (0, 10] m, got {self.reach}"),
             (self.enclosed_fraction is None or 0.0 <= self.enclosed_fraction <= 1.0,
              f"enclosed_fraction must be null (the scene's own) or in [0, 1], got {self.enclosed_fraction}"),
+            (self.placement in PLACEMENTS,
+             f"placement must be one of {', '.join(PLACEMENTS)}, got {self.placement!r}"),
+            (0.0 <= self.lying_fraction <= 1.0, f"lying_fraction must be in [0, 1], got {self.lying_fraction}"),
+            (self.put_yaw in PUT_YAWS, f"put_yaw must be one of {', '.join(PUT_YAWS)}, got {self.put_yaw!r}"),
             (0 < self.agent_radius < 1, f"agent_radius must be in (0, 1) m, got {self.agent_radius}"),
             (all(0 < t < 1 for t in (self.take_threshold, self.put_threshold, self.open_threshold)),
              "take/put/open thresholds must be fractions in (0, 1)"),
@@ -224,7 +244,9 @@ class KitchenWorld:
         name = self.scene_names[int(rng.integers(len(self.scene_names)))]
         self.built = self._get(name)
         k = self.kitchen
-        k.initialize(rng, self.cfg.enclosed_fraction)
+        k.initialize(rng, self.cfg.enclosed_fraction, self.cfg.placement, self.cfg.lying_fraction)
+        if self.cfg.placement != "spread" or self.cfg.lying_fraction > 0:
+            self._ensure_takeable(rng, name)
         cells = k.grid.reachable_cells
         i, j = cells[int(rng.integers(len(cells)))]
         x, y = k.grid.cell_center(int(i), int(j))
@@ -240,6 +262,31 @@ class KitchenWorld:
         self._open_parts = k.open_parts()
         self.interactable = k.interactable_count + (len(k.parts) if self.cfg.open_close else 0)
         return self._observe(success=True, new_interaction=0.0, new_cell=0.0)
+
+    def _ensure_takeable(self, rng: np.random.Generator, name: str, rounds: int = 4) -> None:
+        """Re-place (upright, on an open surface) every object that no reachable pose can take
+        (:func:`imap.sim.visibility.takeable`), until all can."""
+        from imap.geometry import sample_mesh_points
+        from imap.sim import visibility
+
+        k = self.kitchen
+        if not hasattr(self.built, "samples"):  # object meshes never change: sample them once per kitchen
+            self.built.samples = [sample_mesh_points(o.mesh_vertices, o.mesh_triangles, TAKEABLE_SAMPLES, seed=0)
+                                  for o in k.objects]
+        poses = visibility.PoseSet.of_world(self)
+        self.replaced = 0
+        for _ in range(rounds):
+            scene = visibility.kitchen_scene(k)
+            bad = [oi for oi, o in enumerate(k.objects) if o.pickupable and not visibility.takeable(
+                scene, poses, visibility.world_points(self.built.samples[oi], o.T_world_obj), self.cfg.reach)[0]]
+            if not bad:
+                return
+            for oi in bad:
+                k.replace_object(oi, rng)
+            self.replaced += len(bad)
+        raise PlacementError(f"{name}: {len(bad)} object(s) ({', '.join(k.objects[oi].name for oi in bad)}) cannot be "
+                           f"placed where a reachable pose can take them (episode seed {self.episode_seed}); "
+                           "lower env.lying_fraction or use env.placement: spread")
 
     def observe(self) -> dict:
         """The observation of the current state without acting (e.g. after placing the agent by hand)."""
@@ -272,7 +319,8 @@ class KitchenWorld:
             oid = self._targets["take"]
             success = not self.held and oid > 0
             if success:
-                self.hand.take(self.kitchen, oid, a, self._yaw_step, cfg.camera.eye_height)
+                self.hand.take(self.kitchen, oid, a, self._yaw_step, cfg.camera.eye_height, cfg.put_yaw == "turned")
+                self._surface_open = self.kitchen.surface_open(self._open_parts)
                 new_interaction = float(not self.interacted[oid])  # the first take of this object
                 self.interacted[oid] = True
         elif name == "put":
@@ -281,6 +329,7 @@ class KitchenWorld:
             if success:
                 surface, T_world_obj = plan
                 self.hand.put(self.kitchen, surface, T_world_obj, cfg.settle_steps)
+                self._surface_open = self.kitchen.surface_open(self._open_parts)
                 new_interaction = float(cfg.reward_puts and not self.put_onto[surface])  # first put onto it
                 self.put_onto[surface] = True
         else:  # open / close
