@@ -128,6 +128,9 @@ def compose(path: str | Path, overrides: Sequence[str] = ()) -> DictConfig:
             return hydra_compose(config_name=name, overrides=list(overrides))
     except HydraException as err:
         raise _explain(err, f"{path} or the command line") from None
+    except RecursionError:
+        raise ComposeError(f"cannot compose {path}: its defaults list includes itself, directly or through "
+                           "another config it lists (a cycle); remove the entry that leads back to it") from None
     except Exception as err:  # YAML syntax errors and the like, raised while loading a file
         raise ComposeError(f"cannot compose {path}: {_one_line(err)}") from None
 

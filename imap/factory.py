@@ -142,6 +142,14 @@ def build_env(cfg: Mapping[str, Any] | None = None, *, num_envs: int, seed: int,
         >>> env.rollout(3)["next", "reward"].shape                                        # doctest: +SKIP
         torch.Size([2, 3, 1])
     """
+    from imap.envs.kitchen_env import check_seed
+
+    if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
+        raise ValueError(f"build_env: num_envs must be a positive integer, got {num_envs!r}")
+    check_seed(seed)
+    if cfg is not None and not isinstance(cfg, Mapping):
+        raise TypeError(f"build_env: cfg must be a config mapping (a whole config or its sections) or None, "
+                        f"got {type(cfg).__name__}")
     s = sections(cfg)
     entry_mapping = _plain(mapping)
     bad = set(entry_mapping) - {"enabled", "completeness_every"}

@@ -39,6 +39,28 @@ def best_view(world: KitchenWorld, pitch: int):
     return best
 
 
+def object_pixel_view(world: KitchenWorld, pitch: int, rng_seed: int = 0):
+    """The pose (over the reachable cells nearest the surfaces with the most objects, all headings)
+    whose picture has the most pixels of movable objects: a close look at the clutter."""
+    k = world.kitchen
+    ids = np.array([o.id for o in k.objects])
+    counts = np.bincount(k.support[k.support >= 0], minlength=len(k.surfaces))
+    centres = [k.surfaces[int(si)].T_world_surface[:2, 3] for si in np.argsort(-counts)[:3]]
+    cells = k.grid.reachable_cells
+    xy = np.array([k.grid.cell_center(int(i), int(j)) for i, j in cells])
+    near = sorted({int(c) for p in centres for c in np.argsort(np.linalg.norm(xy - p, axis=1))[:4]})
+    best, best_n = None, -1
+    for idx in near:
+        for yaw in range(12):
+            world.agent.x, world.agent.y = map(float, xy[idx])
+            world.agent.yaw_steps, world.agent.pitch_steps = yaw, pitch
+            obs = world._observe(True, 0.0, 0.0)
+            n = int(np.isin(obs["instance"], ids).sum())
+            if n > best_n:
+                best, best_n = obs, n
+    return best
+
+
 def clutter(out: str = "docs/images/gallery_clutter.png") -> None:
     from imap.sim.agent import CameraConfig
 
@@ -47,8 +69,8 @@ def clutter(out: str = "docs/images/gallery_clutter.png") -> None:
         world = KitchenWorld(WorldConfig(scenes=scene, camera=CameraConfig(width=240, height=240), **CLUTTER_WORLD))
         world.reset(seed)
         panels = []
-        for pitch, title in ((2, "counters (looking down)"), (1, "counters"), (-1, "shelves (looking up)")):
-            obs = best_view(world, pitch)
+        for pitch, title in ((2, "clusters (looking down)"), (0, "clusters (level)"), (-1, "shelves (looking up)")):
+            obs = object_pixel_view(world, pitch)
             panels.append((title, np.asarray(obs["rgb"]).transpose(1, 2, 0)))
         rows.append((f"{scene} (episode seed {seed})", panels))
         world.close()

@@ -1,13 +1,22 @@
 """Print the markdown tables of docs/results.md from imap-eval output directories.
 
 Usage: python scripts/results_tables.py runs/eval/coverage runs/eval/voxels runs/eval/occlusion ...
+       python scripts/results_tables.py --categories Bowl Cup Mug Pan Plate Pot -- runs/eval/voxels ...
+
+Every paired difference is shown with its kitchen-clustered 95 % interval (imap.eval.stats) and
+"shown" / "not shown". ``--categories``: for voxels runs, also the mean final completeness over the
+objects of those categories per episode (from ``voxels_objects.csv``), paired and clustered alike —
+the pre-registered secondary measure of docs/evaluation.md.
 """
 
 from __future__ import annotations
 
+import csv
 import json
 import sys
 from pathlib import Path
+
+from imap.eval.stats import kitchen_clustered_difference, paired_difference, shown
 
 
 def _ms(st: dict, pct: bool = True) -> str:
@@ -31,7 +40,9 @@ def coverage(s: dict) -> str:
                                                           for m in marks) + " |")
     return (f"{len(s['scenes'])} scenes × {s['episodes_per_scene']} episodes × {T} steps, seed {s['seed']}; "
             f"reachable cells {s['reachable_cells_mean']:.0f}, interactable objects {s['interactable_objects_mean']:.1f} "
-            f"per episode (mean ± std over episodes)\n\n" + "\n".join(rows) + actions(s))
+            f"per episode (mean ± std over episodes)\n\n" + "\n".join(
+                rows + paired(s, {f"OC@{T}": (f"OC@{T} points", 100, 1), f"PC@{T}": (f"PC@{T} points", 100, 1)}))
+            + actions(s))
 
 
 def actions(s: dict) -> str:
@@ -63,18 +74,76 @@ def voxels(s: dict) -> str:
         rows.append(f"| {label} | {_ms(p['observed_voxels_final'], False)} | {_ms(p['completeness_final'])} | "
                     f"{100 * p['objects_observed_fraction']:.0f} | {100 * p['objects_interacted_fraction']:.0f} | "
                     f"{_ms(p['SC'])} | {_ms(p['OQ'])} |")
-    if s.get("paired"):
-        rows += ["", "| paired difference (same episodes) | observed object voxels: mean [95 % CI] | episodes A > B | "
-                 "completeness points: mean [95 % CI] |", "|---|---|---|---|"]
-        for pair, m in s["paired"].items():
-            v, c = m["observed_voxels"], m["completeness"]
-            if v is None:
-                continue
-            rows.append(f"| {pair} | {v['mean']:+.0f} [{v['ci95'][0]:+.0f}, {v['ci95'][1]:+.0f}] | "
-                        f"{v['a_better']} of {v['n']} | {100 * c['mean']:+.1f} [{100 * c['ci95'][0]:+.1f}, "
-                        f"{100 * c['ci95'][1]:+.1f}] |")
+    rows += paired(s, {"observed_voxels": ("observed object voxels", 1, 0), "completeness": ("completeness points", 100, 1)})
     return (f"{len(s['scenes'])} scenes × {s['episodes_per_scene']} episodes × {s['steps']} steps, seed {s['seed']}, "
             f"{s['objects']}\n\n" + "\n".join(rows))
+
+
+def _ci(d: dict, k: float, nd: int) -> str:
+    return f"{k * d['mean']:+.{nd}f} [{k * d['ci95'][0]:+.{nd}f}, {k * d['ci95'][1]:+.{nd}f}]"
+
+
+def paired(s: dict, metrics: dict) -> list[str]:
+    """Rows of the paired differences: kitchen-clustered interval (and the episode-level one beside it)."""
+    pairs = s.get("paired") or {}
+    if not pairs:
+        return []
+    rows = ["", "| paired difference (same episodes) | measure | mean [kitchen-clustered 95 % CI] | kitchens A > B | "
+            "episode-level 95 % CI (too narrow) | |", "|---|---|---|---|---|---|"]
+    for pair, ms in pairs.items():
+        for m, (name, k, nd) in metrics.items():
+            d = ms.get(m) or {}
+            kc, ep = d.get("kitchens"), d.get("episodes")
+            if kc is None and ep is None:
+                continue
+            won = f"{kc['a_better_kitchens']} of {kc['kitchens']}" if kc else "—"
+            rows.append(f"| {pair} | {name} | {_ci(kc, k, nd) if kc else '—'} | {won} | "
+                        f"{_ci(ep, k, nd) if ep else '—'} | {shown(kc)} |")
+    return rows
+
+
+def categories(d: Path, cats: list[str]) -> str:
+    """The secondary measure: mean final completeness over the objects of ``cats``, per episode, paired."""
+    want = {c.lower() for c in cats}
+    per: dict[str, dict] = {}
+    with open(d / "voxels_objects.csv") as f:
+        for r in csv.DictReader(f):
+            if r["category"].lower() in want:
+                per.setdefault(r["policy"], {}).setdefault((r["scene"], int(r["episode"])), []).append(
+                    float(r["completeness"]))
+    means = {p: {k: sum(v) / len(v) for k, v in e.items()} for p, e in per.items()}
+    labels = list(means)
+    rows = [f"Objects of {', '.join(cats)}: " + "; ".join(
+        f"{p} {100 * sum(m.values()) / len(m):.1f} % mean completeness ({sum(len(v) for v in per[p].values())} "
+        f"object-episodes)" for p, m in means.items()), "",
+        "| paired difference | completeness points: mean [kitchen-clustered 95 % CI] | episode-level CI | |",
+        "|---|---|---|---|"]
+    for i, a in enumerate(labels):
+        for b in labels[i + 1:]:
+            kc, ep = kitchen_clustered_difference(means[a], means[b]), paired_difference(means[a], means[b])
+            rows.append(f"| {a} - {b} | {_ci(kc, 100, 1) if kc else '—'} | {_ci(ep, 100, 1) if ep else '—'} | "
+                        f"{shown(kc)} |")
+    return "\n".join(rows)
+
+
+def ceiling(s: dict) -> str:
+    rows = ["| scene | looking % | interaction % | looking @1 cm | interaction @1 cm | looking @2 cm | "
+            "interaction @2 cm | raw ray share: looking / interaction |", "|---|---|---|---|---|---|---|---|"]
+    for sc, v in s["per_scene"].items():
+        rows.append(f"| {sc} | {100 * v['looking_ceiling']:.1f} | {100 * v['interaction_ceiling']:.1f} | "
+                    f"{100 * v['looking_at_1cm']:.1f} | {100 * v['interaction_at_1cm']:.1f} | "
+                    f"{100 * v['looking_at_2cm']:.1f} | {100 * v['interaction_at_2cm']:.1f} | "
+                    f"{100 * v['raw_looking']:.1f} / {100 * v['raw_interaction']:.1f} |")
+    t = s["at_thresholds"]
+    rows.append(f"| **all** | **{100 * s['looking_ceiling']:.1f}** | **{100 * s['interaction_ceiling']:.1f}** | "
+                f"{100 * t['1cm']['looking']:.1f} | {100 * t['1cm']['interaction']:.1f} | {100 * t['2cm']['looking']:.1f} | "
+                f"{100 * t['2cm']['interaction']:.1f} | {100 * s['raw']['looking']:.1f} / {100 * s['raw']['interaction']:.1f} |")
+    g = s.get("gap")
+    gap = f"gap interaction − looking {_ci(g, 100, 1)} points (kitchen-clustered 95 % CI, {g['kitchens']} kitchens)" if g else ""
+    return (f"{len(s['scenes'])} scenes × {s['episodes_per_scene']} episodes, seed {s['seed']}, world {s['world']}, "
+            f"threshold {100 * s['threshold_m']:.0f} cm, {s['objects']} object-episodes; {gap}; "
+            f"{s['cpu_s_per_episode']['mean']:.1f} s (max {s['cpu_s_per_episode']['max']:.1f} s) of one core per "
+            f"kitchen episode\n\n" + "\n".join(rows))
 
 
 def occlusion(s: dict) -> str:
@@ -84,15 +153,25 @@ def occlusion(s: dict) -> str:
         rows.append(f"| {label} | {_ms(p['hidden_observed_voxels_final'], False)} | {_ms(p['hidden_completeness_final'])} | "
                     f"{100 * p['episodes_with_a_hidden_object_seen']:.0f} % | {p['hidden_objects_seen_mean']:.2f} | "
                     f"{p['occluders_taken_mean']:.2f} | {_ms(p['shelf_completeness_final'])} |")
+    rows += paired(s, {"hidden_voxels": ("hidden voxels", 1, 0), "hidden_completeness": ("hidden completeness points", 100, 1)})
     return (f"{', '.join(s['scenes'])} × {s['episodes_per_scene']} episodes × {s['steps']} steps, seed {s['seed']}\n\n"
             + "\n".join(rows))
 
 
 def main(argv) -> None:
+    cats: list[str] = []
+    if argv[:1] == ["--categories"]:
+        if "--" not in argv:
+            sys.exit("results_tables.py: --categories NAME ... -- DIR ...")
+        k = argv.index("--")
+        cats, argv = argv[1:k], argv[k + 1:]
     for d in argv:
         s = json.loads((Path(d) / "summary.json").read_text())
         print(f"### {d} ({s['protocol']}, {s['wall_s']} s)\n")
-        print({"coverage": coverage, "voxels": voxels, "occlusion": occlusion}[s["protocol"]](s))
+        print({"coverage": coverage, "voxels": voxels, "occlusion": occlusion, "ceiling": ceiling}[s["protocol"]](s))
+        if cats and s["protocol"] == "voxels":
+            print()
+            print(categories(Path(d), cats))
         print()
 
 

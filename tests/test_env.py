@@ -148,3 +148,26 @@ def test_partitioned_scenes_cover_the_split_disjointly():
     assert sorted(sum(shares, [])) == sorted(TRAIN_SCENES)
     assert all(not set(a) & set(b) for i, a in enumerate(shares) for b in shares[i + 1:])
     env.close()
+
+
+def test_constructors_name_the_argument_of_the_wrong_type():
+    """KitchenEnv and build_env refuse a wrong config, seed or num_envs with the argument's name and
+    what is accepted, before any scene is built; a float seed is not truncated (issue 27)."""
+    import pytest
+
+    from imap.factory import build_env
+
+    for kw, err, match in (
+            (dict(config="tiny_kitchen"), TypeError, r"config must be a WorldConfig.*pass \{'scenes': 'tiny_kitchen'\}"),
+            (dict(config=TINY, seed="abc"), TypeError, "seed must be an integer or None, got str 'abc'"),
+            (dict(config=TINY, seed=1.5), TypeError, "seed must be an integer or None, got float 1.5"),
+            (dict(config=TINY, seed=True), TypeError, "seed must be an integer or None, got bool"),
+            (dict(config=TINY, seed=-1), ValueError, r"seed must be in \[0, 2\*\*63\)"),
+            (dict(config=TINY, num_envs=2.0), ValueError, "num_envs must be a positive integer or None")):
+        with pytest.raises(err, match=match):
+            KitchenEnv(**kw)
+    for kw, err, match in ((dict(num_envs=0, seed=0), ValueError, "build_env: num_envs must be a positive integer"),
+                           (dict(num_envs=1, seed=0.5), TypeError, "seed must be an integer or None, got float"),
+                           (dict(cfg="conf/nav.yaml", num_envs=1, seed=0), TypeError, "build_env: cfg must be a config mapping")):
+        with pytest.raises(err, match=match):
+            build_env(**{"env": {"scenes": "tiny_kitchen"}, **kw})

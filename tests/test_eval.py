@@ -148,7 +148,8 @@ def test_voxels_protocol_writes_recordings_and_images(tmp_path):
     assert len(vox) == 30 and all(b >= a for a, b in zip(vox, vox[1:]))  # observed voxels never decrease
     assert objects and {"object", "category", "completeness", "interacted"} <= set(objects[0])
     # one episode per policy: nothing to pair a confidence interval on
-    assert summary["paired"] == {"random - frontier": {"observed_voxels": None, "completeness": None}}
+    assert summary["paired"] == {"random - frontier": {m: {"episodes": None, "kitchens": None}
+                                                       for m in ("observed_voxels", "completeness")}}
 
     for name in ("voxels.png", "voxels_by_category.png", "reconstructions.png"):
         _png_ok(out / name)
@@ -329,3 +330,30 @@ def test_policies_without_a_fixed_colour_never_take_another_policys():
     fixed = {to_hex(v) for v in POLICY_COLORS.values()}
     assert to_hex(c["my_run"]) not in fixed and to_hex(c["other_run"]) not in fixed
     assert to_hex(c["my_run"]) != to_hex(c["other_run"])
+
+
+def test_a_refused_include_deletes_and_writes_nothing(tmp_path):
+    """Every --include is read and checked before --out is prepared: a refused one (other seed, cut
+    shard) leaves an --overwrite target as it was and creates no new --out (issue 27)."""
+    import hashlib
+
+    base = ["coverage", "--policies", "random", "--scenes", "tiny_kitchen", "--episodes", "1", "--steps", "5",
+            "--no-progress"]
+    eval_main(base + ["--out", str(tmp_path / "a")])
+    eval_main(base + ["--seed", "1", "--out", str(tmp_path / "prev")])
+
+    def tree(d):
+        return {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(Path(d).iterdir()) if p.is_file()}
+
+    before = tree(tmp_path / "prev")
+    with pytest.raises(SystemExit, match=r"--include .*a: different episodes.*seed"):
+        eval_main(base + ["--seed", "1", "--include", str(tmp_path / "a"), "--out", str(tmp_path / "prev"),
+                          "--overwrite"])
+    assert tree(tmp_path / "prev") == before
+    shard = tmp_path / "a" / "jobs.pkl.gz"
+    data = shard.read_bytes()
+    for cut in (0, 10, len(data) // 2):
+        shard.write_bytes(data[:cut])
+        with pytest.raises(SystemExit, match=r"jobs.pkl.gz is cut or not an imap-eval shard.*rerun"):
+            eval_main(base + ["--include", str(tmp_path / "a"), "--out", str(tmp_path / "new")])
+        assert not (tmp_path / "new").exists()

@@ -154,6 +154,12 @@ def test_an_empty_yaml_does_not_train_base(tmp_path):
     assert "is empty" in _fail(train_main, [str(tmp_path / "empty.yaml")])
 
 
+def test_a_defaults_cycle_is_named_not_a_recursion_error(tmp_path):
+    (tmp_path / "selfref.yaml").write_text("defaults:\n  - selfref\n  - _self_\n")
+    msg = _fail(train_main, [str(tmp_path / "selfref.yaml")])
+    assert "its defaults list includes itself" in msg and "recursion" not in msg
+
+
 def test_validation_is_independent_of_how_the_config_was_composed():
     from omegaconf import OmegaConf
 
@@ -183,6 +189,14 @@ def test_a_read_only_run_dir_is_one_line(tmp_path):
     with _read_only(tmp_path):
         msg = _fail(train_main, [NAV, *TINY, f"run_dir={tmp_path}/runs", "--no-progress"])
     assert "cannot create run directory" in msg
+
+
+def test_a_multirun_run_dir_that_is_a_file_is_one_line_before_any_sweep(tmp_path):
+    afile = tmp_path / "afile"
+    afile.write_text("x")
+    msg = _fail(train_main, [NAV, "-m", *TINY, f"run_dir={afile}", "--no-progress"])
+    assert "is a file, not a directory" in msg
+    assert afile.read_text() == "x" and sorted(p.name for p in tmp_path.iterdir()) == ["afile"]
 
 
 # --------------------------------------------------------------------------- 1, 3, 5: a real run
@@ -301,6 +315,21 @@ def test_a_row_lost_between_checkpoint_and_csv_is_restored(run64, tmp_path):
     _csv_and_tb_agree(run)
 
 
+@pytest.mark.parametrize("keep", [1, 3])
+def test_a_last_row_cut_inside_its_last_field_is_dropped_and_restored_from_the_checkpoint(run64, tmp_path, keep):
+    """A kill inside the last row's last field leaves a line with every field (the last one short):
+    it is dropped, the checkpoint's own row restored whole, and export reads complete rows (issue 27)."""
+    run = _copy(run64, tmp_path)
+    original = (run / "metrics.csv").read_text()
+    (run / "metrics.csv").write_text(original[:-keep])  # the newline and `keep - 1` characters gone
+    from imap.rl.export import export_policy
+
+    export_policy(run, tmp_path / "p.pt")  # the cut row does not reach the policy file's meta
+    train_main([NAV, f"resume={run}", "--no-progress"])
+    assert (run / "metrics.csv").read_text() == original
+    _csv_and_tb_agree(run)
+
+
 def test_resume_is_idempotent(run64, tmp_path):
     run = _copy(run64, tmp_path)
     before = (run / "metrics.csv").read_bytes()
@@ -344,6 +373,19 @@ def test_resume_without_config_yaml_uses_the_checkpoints_config(run64, tmp_path,
     (run / "config.yaml").unlink()
     train_main([NAV, f"resume={run}", "--no-progress"])
     assert "config.yaml is missing; using the config saved in" in capsys.readouterr().err
+    assert load_config(run / "config.yaml") == saved
+
+
+@pytest.mark.parametrize("text, why", [("", "is empty or not a mapping"), ("env: {scenes: [tiny\n  oops: ", "cannot be read"),
+                                       ("- just\n- a list\n", "is empty or not a mapping")])
+def test_resume_with_a_cut_or_broken_config_yaml_uses_the_checkpoints_config(run64, tmp_path, capsys, text, why):
+    """A config.yaml that is cut, empty or not a mapping: one warning line and the checkpoint's copy (issue 27)."""
+    run = _copy(run64, tmp_path)
+    saved = load_config(run / "config.yaml")
+    (run / "config.yaml").write_text(text)
+    train_main([NAV, f"resume={run}", "--no-progress"])
+    err = capsys.readouterr().err
+    assert f"config.yaml {why}" in err and "using the config saved in" in err and "Traceback" not in err
     assert load_config(run / "config.yaml") == saved
 
 
@@ -581,3 +623,15 @@ def test_eval_file_or_read_only_out_is_one_line(tmp_path):
     with _read_only(ro):
         msg = _fail(eval_main, ["coverage", "--policies", "random", "--out", str(ro / "out"), *EVAL])
     assert "cannot write to --out" in msg
+
+
+def test_replay_out_that_is_a_file_is_one_line_before_the_episode(tmp_path):
+    """imap-replay checks --out before it records (it failed after the episode, in the sink; issue 27)."""
+    from imap.cli.replay import main as replay_main
+
+    f = tmp_path / "afile"
+    f.write_text("keep me")
+    for out, match in ((f, "is a file, not a directory"), (f / "sub", "afile is a file, not a directory")):
+        with pytest.raises(SystemExit, match=match):
+            replay_main(["--policy", "random", "--scene", "tiny_kitchen", "--steps", "5", "--out", str(out), "--check"])
+    assert f.read_text() == "keep me"

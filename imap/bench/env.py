@@ -9,9 +9,10 @@
 
 * ``clutter_env_ms``: the same step in the cluttered world (``conf/clutter/world.yaml``: clustered,
   lying objects, takeability checked at every reset) on the same scene, interleaved with the first;
-  both envs run episodes of ``--episode-steps`` steps, so the cluttered world's dearer reset (its
-  takeability ray casts) counts as it does in training. ``clutter_ratio`` = clutter / spread step
-  (the target: within 1.15); ``reset_ms`` / ``clutter_reset_ms``: one reset of each.
+  ``clutter_ratio`` = clutter / spread step (the target: within 1.15); ``reset_ms`` /
+  ``clutter_reset_ms``: one reset of each (the cluttered one casts rays to check that every object
+  can be taken); ``clutter_ratio_with_resets``: the ratio with each reset spread over an episode of
+  ``--episode-steps`` steps, as in training.
 
 Last line: ``{"bench": "env", "steps_per_s": ..., "env_ms": ..., "bare_ms": ..., "overhead_ratio": ...,
 "clutter_env_ms": ..., "clutter_ratio": ..., ...}``.
@@ -90,10 +91,12 @@ def main(argv=None) -> dict:
     print(f"  bare SAPIEN       {b:7.3f} ms   ({1e3 / b:6.1f} frames/s)")
     print(f"  overhead ratio    {e / b:7.3f}")
     print(f"  cluttered world   {c:7.3f} ms   ({1e3 / c:6.1f} steps/s)   ratio to today's {c / e:6.3f}"
-          f"   (episodes of {args.episode_steps} steps; reset {r_c:.1f} ms vs {r_s:.1f} ms)")
+          f"   (reset {r_c:.1f} ms vs {r_s:.1f} ms; with a reset per {args.episode_steps} steps "
+          f"{(c + r_c / args.episode_steps) / (e + r_s / args.episode_steps):.3f})")
     out = {"bench": "env", "steps_per_s": round(1e3 / e, 1), "env_ms": round(e, 3), "bare_ms": round(b, 3),
            "overhead_ratio": round(e / b, 3), "clutter_env_ms": round(c, 3), "clutter_ratio": round(c / e, 3),
-           "reset_ms": round(r_s, 1), "clutter_reset_ms": round(r_c, 1)}
+           "reset_ms": round(r_s, 1), "clutter_reset_ms": round(r_c, 1),
+           "clutter_ratio_with_resets": round((c + r_c / args.episode_steps) / (e + r_s / args.episode_steps), 3)}
     print(json.dumps(out))
     env.close()
     cenv.close()

@@ -141,14 +141,25 @@ def _run(args, DEFAULTS, PROTOCOLS):
         from imap.config import load_config, to_container
 
         config = to_container(load_config(args.config))
-    out = _prepare_out(args)
-    s = EvalSettings(args.protocol, policies, out, seed=args.seed, scenes=scenes,
+        from imap.envs.kitchen_env import world_config
+        from imap.factory import mapping_options, world_options
+
+        try:  # the world and the mapper the jobs will build, checked before anything runs
+            world_config(world_options(config.get("env", {}))).validate()
+            mapping_options(config.get("mapping", {}))
+        except ValueError as err:
+            raise ValueError(f"--config {args.config}: {err}") from None
+    s = EvalSettings(args.protocol, policies, None, seed=args.seed, scenes=scenes,
                      episodes=args.episodes or d["episodes"], steps=args.steps or d["steps"],
                      workers=args.workers,
                      completeness_every=(args.completeness_every if args.completeness_every is not None
                                          else d.get("completeness_every", 0)),
                      record=not args.no_record, categories=list(args.categories), progress=not args.no_progress,
                      include=list(args.include), config=config, ray=args.ray)
+    from imap.eval.protocols import check_includes
+
+    check_includes(s)  # every --include read and checked before --out is touched (--overwrite deletes it)
+    out = s.out_dir = _prepare_out(args)
     try:
         return run_protocol(s), out
     except RenderDeviceError as err:

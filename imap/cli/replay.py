@@ -413,6 +413,24 @@ def _bag_recorder(args: argparse.Namespace):
 
 
 @contextlib.contextmanager
+def _check_out_dir(out: Path) -> None:
+    """``--out`` can hold the new recording: a directory (made if missing) that is writable, not a
+    file; a one-line error otherwise (issue 27: it used to fail after the whole episode)."""
+    import tempfile
+
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {out} is a file, not a directory: give a directory for the recording")
+    parent = next((p for p in [out, *out.parents] if p.exists()), Path("."))
+    if not parent.is_dir():
+        raise ValueError(f"--out {out}: {parent} is a file, not a directory")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=out):
+            pass
+    except OSError as err:
+        raise ValueError(f"cannot write to --out {out}: {err.strerror or err}; give a writable directory") from None
+
+
 def _sigterm_as_exit():
     """Turn SIGTERM into ``SystemExit`` while recording, so that ``finally`` blocks remove partial output."""
     def handler(signum, frame):
@@ -449,6 +467,7 @@ def main(argv: list[str] | None = None) -> int:
             if args.bag is not None:
                 recorder = _bag_recorder(args)  # checks OUT and the options before the episode runs
             out = Path(args.out or Path(args.runs_dir) / "replays" / args.scene)
+            _check_out_dir(out)  # before the episode runs, not after it in the Rerun sink
             ckpt = None if args.checkpoint == "random" else _shipped(args.checkpoint)
             with _sigterm_as_exit():
                 args.file = str(record_episode(ckpt, args.scene, out, seed=args.seed, steps=args.steps,

@@ -21,6 +21,7 @@ Examples:
 from __future__ import annotations
 
 import argparse
+import os
 import shlex
 import sys
 import time
@@ -129,8 +130,22 @@ def multirun(configs: list[str], overrides: list[str], rollout: bool = False, pr
             return str(root)
 
         sweep_dir = Path(first.run_dir) / "multirun" / f"{first.name}__{stamp}"
+        _check_writable_dir(Path(first.run_dir), "run_dir")  # before Hydra makes the sweep directory
         sweeps.append(hydra_multirun(config, overrides, task, sweep_dir=sweep_dir, prog="imap-train"))
     return sweeps
+
+
+def _check_writable_dir(d: Path, name: str) -> None:
+    """``d`` is (or can become) a directory: no file in its place or above it; one line otherwise."""
+    from imap.config import ConfigError
+
+    for p in [d, *d.parents]:
+        if p.exists():
+            if not p.is_dir():
+                raise ConfigError(f"{name}={d}: {p} is a file, not a directory; set {name}= to a writable directory")
+            if not os.access(p, os.W_OK):
+                raise ConfigError(f"{name}={d}: {p} is not writable; set {name}= to a writable directory")
+            return
 
 
 def main(argv=None) -> None:

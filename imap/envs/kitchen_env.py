@@ -30,6 +30,19 @@ _INT_KEYS = (keys.INTERACTED_OBJECTS, keys.VISITED_CELLS, keys.REACHABLE_CELLS, 
 _FLOAT_KEYS = (keys.NEW_INTERACTION, keys.NEW_CELL)
 
 
+def check_seed(seed, name: str = "seed") -> None:
+    """A seed is an integer (numpy's too) in [0, 2**63) or ``None``; anything else — a float that would
+    be truncated, a string, a bool — is refused with a message naming the argument."""
+    import numbers
+
+    if seed is None:
+        return
+    if isinstance(seed, bool) or not isinstance(seed, numbers.Integral):
+        raise TypeError(f"{name} must be an integer or None, got {type(seed).__name__} {seed!r}")
+    if not 0 <= int(seed) < 2**63:
+        raise ValueError(f"{name} must be in [0, 2**63), got {seed}")
+
+
 def world_config(config: WorldConfig | Mapping[str, Any] | None = None, **overrides) -> WorldConfig:
     """Build a :class:`WorldConfig` from a dataclass, a mapping (e.g. a YAML section) and overrides.
 
@@ -114,6 +127,11 @@ class KitchenEnv(EnvBase):
                  **overrides):
         if num_envs is not None and (isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1):
             raise ValueError(f"num_envs must be a positive integer or None (unbatched), got {num_envs!r}")
+        check_seed(seed)
+        if config is not None and not isinstance(config, (WorldConfig, Mapping)):
+            hint = f" (for a scene name, pass {{'scenes': {config!r}}} or scenes={config!r})" if isinstance(config, str) else ""
+            raise TypeError(f"config must be a WorldConfig, a mapping of its options (e.g. a YAML env section) or "
+                            f"None, got {type(config).__name__}{hint}")
         cfg = world_config(config, **overrides)
         self.cfg = cfg
         self.batched = num_envs is not None

@@ -139,15 +139,15 @@ def object_ceilings(world, depth_min: float, depth_max: float, threshold: float)
                                               candidates=~(clear | hand | put))
         interaction = clear | hand | put
 
-        def share(mask):  # what the completeness metric can reach: within one voxel of a seen sample
-            return completeness(P, P[mask], threshold) if mask.any() else 0.0
+        def share(mask, t=threshold):  # what the completeness metric can reach: within t of a seen sample
+            return completeness(P, P[mask], t) if mask.any() else 0.0
 
         rows.append({"object": o.name, "category": o.category, "id": int(o.id), "upright": is_upright(T),
                      "looking": float(look.mean()), "cleared": float(clear.mean()),
                      "hand_new": float((hand & ~clear).mean()), "put_new": float((put & ~(clear | hand)).mean()),
                      "interaction": float(interaction.mean()),
                      "looking_at_threshold": share(look), "interaction_at_threshold": share(interaction),
-                     **{f"{k}_at_{int(round(t * 100))}cm": share(m) for t in REPORTED_THRESHOLDS
+                     **{f"{k}_at_{int(round(t * 100))}cm": share(m, t) for t in REPORTED_THRESHOLDS
                         for k, m in (("looking", look), ("interaction", interaction))}})
     return rows
 
@@ -253,8 +253,8 @@ def ceiling_protocol(s) -> dict:
             "looking_at_1cm", "interaction_at_1cm", "looking_at_2cm", "interaction_at_2cm"]
     _write_csv(s.out_dir / "ceiling_objects.csv", cols, ([r[c] for c in cols] for r in rows))
 
-    def mean(key, subset):
-        return float(np.mean([r[key] for r in subset])) if subset else float("nan")
+    def mean(key, subset):  # None (JSON null) for no objects
+        return float(np.mean([r[key] for r in subset])) if subset else None
 
     per_scene = {}
     for sc in s.scenes:

@@ -292,18 +292,45 @@ def _save_shard(s: EvalSettings, jobs: list[Job], results: list[dict]) -> None:
                     protocol=pickle.HIGHEST_PROTOCOL)
 
 
+_SHARDS: dict[tuple, dict] = {}  # shards read in this process (checked before the run, used in it)
+
+
 def _load_shard(d: Path, s: EvalSettings) -> dict:
     path = Path(d) / SHARD_FILE
     if not path.is_file():
         raise FileNotFoundError(f"--include {d}: not a finished {s.protocol} run ({path.name} is missing)")
-    with gzip.open(path, "rb") as f:
-        shard = pickle.load(f)  # our own output, like a checkpoint
+    st = path.stat()
+    key = (path.resolve(), st.st_size, st.st_mtime_ns)  # a file rewritten since is read again
+    if key not in _SHARDS:
+        try:
+            with gzip.open(path, "rb") as f:
+                _SHARDS[key] = pickle.load(f)  # our own output, like a checkpoint
+        except (EOFError, OSError, pickle.UnpicklingError, AttributeError, ImportError, ValueError) as err:
+            raise ValueError(f"--include {d}: {path.name} is cut or not an imap-eval shard "
+                             f"({type(err).__name__}: {err}); rerun that evaluation") from None
+    shard = _SHARDS[key]
+    if not isinstance(shard, dict) or not {"settings", "jobs", "results"} <= set(shard):
+        raise ValueError(f"--include {d}: {path.name} is not an imap-eval shard; rerun that evaluation")
     want, have = _shard_settings(s), shard["settings"]
     diff = {k: (have.get(k), v) for k, v in want.items() if have.get(k) != v}
     if diff:
         raise ValueError(f"--include {d}: different episodes, cannot be compared: "
                          + "; ".join(f"{k} {a!r} there vs {b!r} here" for k, (a, b) in diff.items()))
     return shard
+
+
+def check_includes(s: EvalSettings) -> None:
+    """Read and check every ``--include`` of ``s`` (same protocol, seed, episodes, config; not cut)
+    before anything is written or removed: the CLI calls this before it prepares ``--out``."""
+    if s.protocol == "coverage":
+        legacy = [d for d in s.include if not (Path(d) / SHARD_FILE).is_file()]
+        T = s.steps
+        _load_included(s, sorted({m for m in (100, 200, 400, T) if m <= T}), legacy)
+        dirs = [d for d in s.include if d not in legacy]
+    else:
+        dirs = list(s.include)
+    for d in dirs:
+        _load_shard(d, s)
 
 
 def _with_shards(s: EvalSettings, jobs: list[Job], desc: str, dirs: list[str] | None = None

@@ -10,7 +10,6 @@ Usage::
 from __future__ import annotations
 
 import argparse
-import csv
 import sys
 import time
 from pathlib import Path
@@ -33,12 +32,13 @@ def _source(path: Path, which: str) -> Path:
 
 def _wall_seconds(run_dir: Path, frames: int) -> float | None:
     """Training wall time up to ``frames`` from the run's metrics.csv (its ``time_s`` column)."""
-    m = run_dir / "metrics.csv"
-    if not m.is_file():
+    from imap.rl.trainer import _read_rows
+
+    rows = [r for r in _read_rows(run_dir / "metrics.csv") if int(r["frames"]) <= frames]  # complete rows only
+    try:
+        return float(rows[-1]["time_s"]) if rows and "time_s" in rows[-1] else None
+    except (TypeError, ValueError):
         return None
-    with open(m) as f:
-        rows = [r for r in csv.DictReader(f) if int(r["frames"]) <= frames]
-    return float(rows[-1]["time_s"]) if rows and "time_s" in rows[-1] else None
 
 
 def export_policy(source: str | Path, out: str | Path, which: str = "latest", name: str | None = None) -> dict:

@@ -546,11 +546,16 @@ def _stop_on_signals():
 
 # --------------------------------------------------------------------------- metrics
 def _read_rows(path: Path) -> list[dict]:
-    """The complete rows of ``metrics.csv`` (a line cut short by a kill is dropped)."""
+    """The complete rows of ``metrics.csv``: a line cut short by a kill is dropped — the last line when
+    the file does not end in a newline (cut inside a field, however many fields it has), and any line
+    with too few or too many fields or no frame count."""
     if not path.exists():
         return []
+    text = path.read_text(errors="replace")
+    if text and not text.endswith("\n"):
+        text = text[: text.rfind("\n") + 1]  # every row is written whole, newline last
     rows = []
-    with open(path, newline="") as f:
+    with io.StringIO(text, newline="") as f:
         for r in csv.DictReader(f):
             try:
                 int(r["frames"])
@@ -633,16 +638,24 @@ def resume_config(run_dir: str | Path, overrides=(), schema: str | Path | None =
     if not run.root.is_dir():
         raise FileNotFoundError(f"cannot resume: no checkpoint at {run.latest} (no such run directory)")
     overrides = [o for o in overrides if not o.startswith("resume=")] + [f"resume={run_dir}"]
+    saved, why = None, "is missing"
     if run.config.is_file():
-        saved = OmegaConf.to_container(OmegaConf.load(run.config))
-    else:
+        try:
+            saved = OmegaConf.to_container(OmegaConf.load(run.config))
+            why = None if isinstance(saved, dict) and saved else "is empty or not a mapping"
+        except Exception as err:  # a cut or hand-broken YAML file: OmegaConf/yaml raise many kinds
+            why = f"cannot be read ({type(err).__name__}: {str(err).splitlines()[0] if str(err) else ''})"
+    if why is not None:  # the checkpoint holds the config the run saved with it: the better copy
         ckpt, used = load_latest(run)
-        _warn(f"{run.config} is missing; using the config saved in {used}")
+        _warn(f"{run.config} {why}; using the config saved in {used}")
         saved = dict(ckpt["config"])
     with tempfile.TemporaryDirectory() as d:
         path = Path(d) / "config.yaml"
         OmegaConf.save(OmegaConf.create(migrate_config(saved)), path)
-        return load_config(path, overrides, schema=schema)
+        try:
+            return load_config(path, overrides, schema=schema)
+        except ValueError as err:  # name the run's file, not the temporary copy
+            raise ValueError(str(err).replace(str(path), f"{run.config} (resume={run_dir})")) from None
 
 
 def migrate_config(saved: dict) -> dict:

@@ -103,7 +103,7 @@ def cluster_surfaces(rng: np.random.Generator, surfaces: list) -> list:
 
 
 def clutter_spot(rng: np.random.Generator, s, r: float, h: float, placed: list, anchor: float,
-                 directions: int = 24) -> tuple[float, float] | None:
+                 directions: int = 24, grid: bool = False) -> tuple[float, float] | None:
     """A free spot ``(u, v)`` on surface ``s`` for a footprint of radius ``r``, packed into the cluster
     that grows from the back corner at ``v = anchor * half-width`` (``u`` = the back edge, ``-u``), or
     ``None`` when the surface is full.
@@ -112,7 +112,8 @@ def clutter_spot(rng: np.random.Generator, s, r: float, h: float, placed: list, 
     the spots that touch it (:data:`GAP` apart) in ``directions`` directions; the free one nearest the
     corner wins (ties broken by a little noise from ``rng``). Objects so end up in touching rows
     against the back and the anchor side: they hide one another's sides, and the back row hides behind
-    the front one."""
+    the front one. ``grid``: when none of those is free, also try a 2 cm grid over the surface (for
+    a crowded kitchen, where the free room is not next to an object)."""
     hx, hy = s.half_extent[0] - r, s.half_extent[1] - r
     if hx < 0 or hy < 0 or s.clearance < h + 0.01:
         return None
@@ -128,6 +129,12 @@ def clutter_spot(rng: np.random.Generator, s, r: float, h: float, placed: list, 
     if placed and len(C):
         d = np.linalg.norm(C[:, None, :] - P[None, :, :2], axis=2) - P[None, :, 2] - r
         C = C[(d >= GAP - 1e-6).all(axis=1)]
+    if not len(C) and grid:
+        gu, gv = np.meshgrid(np.arange(-hx, hx + 1e-9, 0.02), np.arange(-hy, hy + 1e-9, 0.02), indexing="ij")
+        C = np.stack([gu.ravel(), gv.ravel()], axis=1)
+        if placed:
+            d = np.linalg.norm(C[:, None, :] - P[None, :, :2], axis=2) - P[None, :, 2] - r
+            C = C[(d >= GAP - 1e-6).all(axis=1)]
     if not len(C):
         return None
     score = np.abs(C[:, 0] - corner[0]) + np.abs(C[:, 1] - corner[1]) + rng.uniform(0, 0.01, len(C))

@@ -386,7 +386,7 @@ class Kitchen:
                     fp = fixed[oi]
                     si = self._fixture_surfaces[(fp.fixture, fp.surface)]
                     pose = self.surfaces[si].T_world_surface @ translation(fp.u, fp.v, _REST_GAP) @ rot_z(fp.yaw)
-                    r = model.footprint_radius
+                    r, rest = model.footprint_radius, None
                 else:
                     rest = self._lying(rng, oi, lying_fraction)
                     si, pose = self._sample_placement(rng, model, fixture_surfaces, placed, frac, rest)
@@ -438,20 +438,40 @@ class Kitchen:
                     picks = rng.choice(len(fits), size=min(3, len(fits)), replace=False, p=w / w.sum()) if fits else []
                     for k in picks:
                         s = fits[int(k)]
-                        T_s_w = np.linalg.inv(s.T_world_surface)
-                        local = [(*(T_s_w @ np.array([x, y, s.T_world_surface[2, 3], 1.0]))[:2], pr)
-                                 for x, y, pr in placed.get(s.index, [])]
-                        spot = clutter.clutter_spot(rng, s, r, rest.height, local, anchors[s.index])
+                        spot = self._pack(rng, s, r, rest, placed, anchors)
                         if spot is not None:
                             si, pose = s.index, clutter.place_on(s, *spot, rng.uniform(0, 2 * np.pi), rest)
                             break
                     if pose is None:  # the clusters are full: anywhere, as the spread placement
-                        si, pose = self._sample_placement(rng, model, fixture_surfaces, placed, enclosed_fraction,
-                                                          rest)
+                        try:
+                            si, pose = self._sample_placement(rng, model, fixture_surfaces, placed,
+                                                              enclosed_fraction, rest)
+                        except clutter.PlacementError:
+                            # a crowded kitchen, where uniform sampling misses the free spots: pack it into
+                            # any open surface (the packing finds a spot wherever one is left)
+                            for k in rng.permutation(len(open_)):
+                                s = open_[int(k)]
+                                spot = self._pack(rng, s, r, rest, placed, anchors, grid=True)
+                                if spot is not None:
+                                    si, pose = s.index, clutter.place_on(s, *spot, rng.uniform(0, 2 * np.pi), rest)
+                                    break
+                            if pose is None:
+                                raise
             placed.setdefault(si, []).append((*clutter.footprint_xy(pose, rest), r))
             self.support[oi] = si
             self._set_object_pose(oi, pose)
         self._nest(rng, placed)
+
+    def _pack(self, rng, s, r: float, rest: clutter.Resting, placed, anchors, grid: bool = False
+              ) -> tuple[float, float] | None:
+        """A packed spot on surface ``s`` (:func:`imap.sim.clutter.clutter_spot`) given this episode's
+        footprints ``placed`` (world x, y); a surface without an anchor yet gets one."""
+        if s.index not in anchors:
+            anchors[s.index] = float(rng.choice([-1.0, 1.0]) * rng.uniform(0.5, 1.0))
+        T_s_w = np.linalg.inv(s.T_world_surface)
+        local = [(*(T_s_w @ np.array([x, y, s.T_world_surface[2, 3], 1.0]))[:2], pr)
+                 for x, y, pr in placed.get(s.index, [])]
+        return clutter.clutter_spot(rng, s, r, rest.height, local, anchors[s.index], grid=grid)
 
     def _nest(self, rng, placed) -> None:
         """Put :data:`~imap.sim.clutter.NEST_SHARE` of the small objects into the upright vessels (bowl:
@@ -500,13 +520,24 @@ class Kitchen:
         an object that no reachable pose can take (:meth:`imap.sim.world.KitchenWorld.reset`)."""
         si_old = int(self.support[oi])
         T_old = self.objects[oi].T_world_obj
+        rest = None
         if self._placed.get(si_old):  # forget its old footprint (the nearest entry on its surface)
             d = [np.hypot(p[0] - T_old[0, 3], p[1] - T_old[1, 3]) for p in self._placed[si_old]]
             self._placed[si_old].pop(int(np.argmin(d)))
         open_ = [s for s in self.surfaces if not s.on_object and not s.enclosed_by]
         model = self.spec.objects[oi]
-        si, pose = self._sample_placement(rng, model, open_, self._placed, 0.0)
-        self._placed.setdefault(si, []).append((float(pose[0, 3]), float(pose[1, 3]), model.footprint_radius))
+        try:
+            si, pose = self._sample_placement(rng, model, open_, self._placed, 0.0)
+        except clutter.PlacementError:  # crowded: pack it wherever a spot is left
+            rest, pose = clutter.resting(self._hull_vertices[oi]), None
+            for k in rng.permutation(len(open_)):
+                spot = self._pack(rng, open_[int(k)], rest.radius, rest, self._placed, {}, grid=True)
+                if spot is not None:
+                    si, pose = open_[int(k)].index, clutter.place_on(open_[int(k)], *spot, rng.uniform(0, 2 * np.pi), rest)
+                    break
+            if pose is None:
+                raise
+        self._placed.setdefault(si, []).append((*clutter.footprint_xy(pose, rest), model.footprint_radius))
         self.support[oi] = si
         self._set_object_pose(int(oi), pose)
         self.objects[oi].entity.find_component_by_type(sapien.physx.PhysxRigidDynamicComponent).put_to_sleep()

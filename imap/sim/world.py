@@ -189,6 +189,9 @@ class KitchenWorld:
         self.n_actions = len(self.actions)
         self._cache: OrderedDict[str, _Built] = OrderedDict()
         self.built: _Built | None = None
+        self.replaced = 0  # objects re-placed at the last reset to keep them takeable (cluttered world)
+        self.placement_fallback: str | bool = False  # why the last reset fell back to the spread placement
+        self.placement_fallbacks = 0  # resets that did, since this world was made
         self._cell = CentreCell(cfg.camera.height, cfg.camera.width)
         self._yaw_step = np.deg2rad(cfg.rotate_deg)
         self._pitch_step = np.deg2rad(cfg.look_deg)
@@ -244,9 +247,21 @@ class KitchenWorld:
         name = self.scene_names[int(rng.integers(len(self.scene_names)))]
         self.built = self._get(name)
         k = self.kitchen
-        k.initialize(rng, self.cfg.enclosed_fraction, self.cfg.placement, self.cfg.lying_fraction)
-        if self.cfg.placement != "spread" or self.cfg.lying_fraction > 0:
-            self._ensure_takeable(rng, name)
+        self.placement_fallback = False
+        if self.cfg.placement == "spread" and self.cfg.lying_fraction <= 0:
+            k.initialize(rng, self.cfg.enclosed_fraction)
+        else:
+            try:
+                k.initialize(rng, self.cfg.enclosed_fraction, self.cfg.placement, self.cfg.lying_fraction)
+                self._ensure_takeable(rng, name)
+            except PlacementError as err:
+                # A crowded kitchen where the cluttered placement cannot leave every object takeable
+                # (1 of 244 resets over every kitchen, docs/env.md): this episode gets the spread
+                # placement instead, from the same generator, and says so (``placement_fallback``,
+                # ``placement_fallbacks``) rather than stopping a training of millions of frames.
+                k.initialize(rng, self.cfg.enclosed_fraction)
+                self.placement_fallback = str(err)
+                self.placement_fallbacks += 1
         cells = k.grid.reachable_cells
         i, j = cells[int(rng.integers(len(cells)))]
         x, y = k.grid.cell_center(int(i), int(j))
@@ -263,7 +278,7 @@ class KitchenWorld:
         self.interactable = k.interactable_count + (len(k.parts) if self.cfg.open_close else 0)
         return self._observe(success=True, new_interaction=0.0, new_cell=0.0)
 
-    def _ensure_takeable(self, rng: np.random.Generator, name: str, rounds: int = 4) -> None:
+    def _ensure_takeable(self, rng: np.random.Generator, name: str, rounds: int = 6) -> None:
         """Re-place (upright, on an open surface) every object that no reachable pose can take
         (:func:`imap.sim.visibility.takeable`), until all can."""
         from imap.geometry import sample_mesh_points
@@ -275,15 +290,24 @@ class KitchenWorld:
                                   for o in k.objects]
         poses = visibility.PoseSet.of_world(self)
         self.replaced = 0
-        for _ in range(rounds):
+
+        def untakeable(candidates):
             scene = visibility.kitchen_scene(k)
-            bad = [oi for oi, o in enumerate(k.objects) if o.pickupable and not visibility.takeable(
-                scene, poses, visibility.world_points(self.built.samples[oi], o.T_world_obj), self.cfg.reach)[0]]
+            return [oi for oi in candidates if k.objects[oi].pickupable and not visibility.takeable(
+                scene, poses, visibility.world_points(self.built.samples[oi], k.objects[oi].T_world_obj),
+                self.cfg.reach)[0]]
+
+        bad = untakeable(range(len(k.objects)))
+        for _ in range(rounds):
             if not bad:
                 return
             for oi in bad:
                 k.replace_object(oi, rng)
             self.replaced += len(bad)
+            # a re-placed object can hide another, so everything is checked again
+            bad = untakeable(range(len(k.objects)))
+        if not bad:
+            return
         raise PlacementError(f"{name}: {len(bad)} object(s) ({', '.join(k.objects[oi].name for oi in bad)}) cannot be "
                            f"placed where a reachable pose can take them (episode seed {self.episode_seed}); "
                            "lower env.lying_fraction or use env.placement: spread")
