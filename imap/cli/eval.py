@@ -37,11 +37,14 @@ replaces an earlier imap-eval output there (a directory with its settings.json),
 from __future__ import annotations
 
 import argparse
+import os
 import shutil
 import sys
 import tempfile
 import time
 from pathlib import Path
+
+from imap import faults
 
 
 def default_policies() -> list[str]:
@@ -51,6 +54,40 @@ def default_policies() -> list[str]:
 
 
 def main(argv=None) -> None:
+    from imap.cli import signals
+
+    signals.install()  # SIGINT/SIGTERM from here on: one line, 130/143, partial output undone
+    import warnings
+
+    warnings.formatwarning = _one_line_warning  # e.g. a worker that died and whose job runs again
+    state = _OutState()
+    try:
+        faults.point("cli.start")
+        _main(argv, state)
+    except KeyboardInterrupt as err:
+        signals.exit_interrupted("imap-eval", signals.signum_of(err), state.undo())
+    except Exception as err:
+        undone = state.undo()  # a bug too: its traceback, but no half-written --out left behind
+        if not isinstance(err, _one_line_errors()):
+            raise
+        sys.exit(f"imap-eval: {err}" + (f" ({undone})" if undone else ""))
+    except BaseException:  # SystemExit
+        state.undo()
+        raise
+
+
+def _one_line_errors() -> tuple:
+    """The errors that end ``imap-eval`` with their one line (not a traceback)."""
+    errs = (ValueError, FileNotFoundError, KeyError, OSError)
+    protocols = sys.modules.get("imap.eval.protocols")
+    return errs + ((protocols.WorkerDied,) if protocols is not None else ())
+
+
+def _one_line_warning(message, category, filename, lineno, file=None, line=None) -> str:
+    return f"imap-eval: {category.__name__}: {message}\n"
+
+
+def _main(argv, state: "_OutState") -> None:
     from imap.eval.protocols import DEFAULTS, PROTOCOLS
 
     p = argparse.ArgumentParser(prog="imap-eval", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -89,20 +126,13 @@ def main(argv=None) -> None:
                         "section (mapping.mapper: voxel sizes, frame) maps every policy alike (default: the defaults)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = p.parse_args(argv)
-    import signal
-
-    previous = signal.signal(signal.SIGTERM, lambda *_: sys.exit("imap-eval: terminated"))  # unwinds: workers stop
-    try:
-        summary, out = _run(args, DEFAULTS, PROTOCOLS)
-    except (ValueError, FileNotFoundError, KeyError, OSError) as err:
-        sys.exit(f"imap-eval: {err}")
-    finally:
-        signal.signal(signal.SIGTERM, previous)
+    summary, out = _run(args, DEFAULTS, PROTOCOLS, state)
+    state.done()
     print(_table(summary))
     print(f"wrote {out}/ (summary.json, *.csv, *.png)")
 
 
-def _run(args, DEFAULTS, PROTOCOLS):
+def _run(args, DEFAULTS, PROTOCOLS, state: "_OutState"):
     from imap.eval.policies import resolve_policies
     from imap.eval.protocols import EvalSettings, run_protocol
     from imap.sim.render import RenderDeviceError
@@ -159,7 +189,8 @@ def _run(args, DEFAULTS, PROTOCOLS):
     from imap.eval.protocols import check_includes
 
     check_includes(s)  # every --include read and checked before --out is touched (--overwrite deletes it)
-    out = s.out_dir = _prepare_out(args)
+    out = s.out_dir = _prepare_out(args, state)
+    faults.point("eval.out")
     try:
         return run_protocol(s), out
     except RenderDeviceError as err:
@@ -182,8 +213,50 @@ def _check_categories(categories: list[str], protocol: str, scenes: list[str]) -
                          f"categories {', '.join(present)}")
 
 
-def _prepare_out(args) -> Path:
-    """The output directory, checked writable: new or empty, or (``--overwrite``) an earlier output."""
+class _OutState:
+    """What this run did to ``--out``, so that an error or a signal can undo exactly that: remove the
+    directory it made (or empty the one it found empty), and put back an earlier output that
+    ``--overwrite`` had set aside. The earlier output is removed only once the new one is whole."""
+
+    def __init__(self):
+        self.out: Path | None = None
+        self.made = False  # the directory did not exist before
+        self.root: Path | None = None  # the highest directory this run made (out or a missing parent)
+        self.backup: Path | None = None  # the earlier output --overwrite replaces, moved aside
+
+    def undo(self) -> str:
+        """Undo the partial output; returns what was done, for the one line ('' when nothing was)."""
+        if self.out is None:
+            return ""
+        from imap.cli import signals
+
+        signals.ignore()  # a second Ctrl-C must not leave half of it undone
+        out, self.out = self.out, None
+        if self.made:
+            shutil.rmtree(self.root or out, ignore_errors=True)
+        elif out.is_dir():
+            for child in out.iterdir():
+                shutil.rmtree(child, ignore_errors=True) if child.is_dir() else child.unlink(missing_ok=True)
+        if self.backup is not None:
+            shutil.rmtree(out, ignore_errors=True)
+            os.replace(self.backup, out)
+            return f"{out} holds the earlier output again"
+        return f"removed the partial output {out}"
+
+    def done(self) -> None:
+        if self.backup is not None:
+            shutil.rmtree(self.backup, ignore_errors=True)
+        self.out = self.backup = None
+
+
+def _backup_path(out: Path) -> Path:
+    return out.parent / f".{out.name}.imap-eval-replaced"
+
+
+def _prepare_out(args, state: _OutState | None = None) -> Path:
+    """The output directory, checked writable: new or empty, or (``--overwrite``) an earlier output,
+    which is moved aside (``state.backup``) until the new one is written whole."""
+    state = state if state is not None else _OutState()
     if args.out is None:
         stamp = f"{args.protocol}__{args.seed}__{time.strftime('%Y%m%d-%H%M%S')}"
         out, k = Path("runs") / "eval" / stamp, 1
@@ -194,17 +267,35 @@ def _prepare_out(args) -> Path:
         out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise ValueError(f"--out {out} is a file, not a directory: give a new or empty directory")
+    backup = _backup_path(out)
+    if backup.exists():
+        raise ValueError(f"an earlier --overwrite of --out {out} was cut off: {backup} holds the output it was "
+                         f"replacing; move it back to {out} or remove it, then run again")
+    replace = False
     if out.is_dir() and any(out.iterdir()):
         if not args.overwrite:
             raise ValueError(f"--out {out} is not empty: give a new or empty directory, or --overwrite to replace "
                              "an earlier imap-eval output there")
-        if not (out / "settings.json").is_file():
+        from imap.eval.protocols import INCOMPLETE_FILE
+
+        if not ((out / "settings.json").is_file() or (out / INCOMPLETE_FILE).is_file()):
             raise ValueError(f"--out {out} is not empty and holds no imap-eval output (no settings.json): "
                              "--overwrite replaces only earlier imap-eval outputs; give a new or empty directory")
         if any(Path(i).resolve() == out.resolve() for i in args.include):
             raise ValueError(f"--out {out} is also an --include: --overwrite would delete the results it reads")
-        shutil.rmtree(out)  # stale recordings of the earlier run must not mix with the new ones
+        replace = True
+    made = not out.exists()
+    missing = [p for p in (out.absolute(), *out.absolute().parents) if not p.exists()]
+    parent = next((p for p in out.absolute().parents if p.exists()), None)
+    if parent is not None and not parent.is_dir():
+        raise ValueError(f"--out {out}: {parent} is a file, not a directory")
     try:
+        if replace:  # stale recordings of the earlier run must not mix with the new ones
+            os.replace(out, backup)
+            state.backup = backup
+            made = True
+        state.out, state.made = out, made
+        state.root = missing[-1] if missing else out
         out.mkdir(parents=True, exist_ok=True)
         with tempfile.TemporaryFile(dir=out):
             pass

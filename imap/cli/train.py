@@ -34,15 +34,23 @@ from imap.sim.render import RenderDeviceError
 def _fails() -> tuple:
     """The errors that end ``imap-train`` with one line (not a traceback)."""
     from imap.rl.checkpoint import CheckpointError
-    from imap.rl.trainer import RunDirError
+    from imap.rl.trainer import RunDirError, WorkerDied
 
-    return (ValueError, FileNotFoundError, ConfigError, CheckpointError, RenderDeviceError, RunDirError, OSError)
+    return (ValueError, FileNotFoundError, ConfigError, CheckpointError, RenderDeviceError, RunDirError, OSError,
+            WorkerDied)
 
 
 def _exit(err: BaseException, config) -> None:
     """``sys.exit`` with the one line for ``err`` (an interrupt: what was kept and how to resume)."""
-    from imap.rl.trainer import TrainingInterrupted
+    from imap.rl.trainer import TrainingInterrupted, WorkerDied
 
+    if isinstance(err, WorkerDied):
+        if err.removed or err.checkpoint_frames is None:
+            kept = f"before the first checkpoint: nothing to resume (removed {err.run})"
+        else:
+            kept = (f"the checkpoint at {err.checkpoint_frames} frames is intact. Resume with: "
+                    f"imap-train {shlex.quote(str(config))} resume={shlex.quote(str(err.run))}")
+        sys.exit(f"imap-train: a collector worker died at {err.frames} frames ({err.detail}); {kept}")
     if isinstance(err, TrainingInterrupted):
         if err.removed or err.checkpoint_frames is None:
             msg = (f"interrupted at {err.frames} frames, before the first checkpoint: nothing to resume "
@@ -149,6 +157,10 @@ def _check_writable_dir(d: Path, name: str) -> None:
 
 
 def main(argv=None) -> None:
+    from imap import faults
+    from imap.cli import signals
+
+    signals.install()  # outside the trainer's own handlers (start-up, config): one line, 130/143
     p = argparse.ArgumentParser(prog="imap-train", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("items", nargs="+", metavar="CONFIG [override ...]",
                    help="a YAML config (several with -m), e.g. conf/interact_nav.yaml, then Hydra overrides, "
@@ -163,9 +175,10 @@ def main(argv=None) -> None:
     if not configs:
         p.error("give a YAML config first, e.g. conf/interact_nav.yaml")
     try:
+        faults.point("cli.start")
         _main(args, configs, overrides)
-    except KeyboardInterrupt:  # outside a run (imports, config): nothing to keep
-        sys.exit("imap-train: interrupted")
+    except KeyboardInterrupt as err:  # outside a run (imports, config, env checks): nothing to keep
+        signals.exit_interrupted("imap-train", signals.signum_of(err), "outside a training: no run was left half-done")
 
 
 def _main(args, configs: list[str], overrides: list[str]) -> None:

@@ -22,7 +22,7 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Binary, Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
-from imap import keys
+from imap import faults, keys
 from imap.sim.agent import CameraConfig
 from imap.sim.world import KitchenWorld, WorldConfig
 
@@ -228,6 +228,7 @@ class KitchenEnv(EnvBase):
                              f"({', '.join(f'{i}={a}' for i, a in enumerate(self.actions))})")
         for i, (world, a) in enumerate(zip(self.worlds, acts)):
             self._last[i] = world.step(a)
+        faults.point("env.step")  # tests: a signal or a death mid-collection
         return self._pack(self._last, with_reward=True)
 
     # ------------------------------------------------------------------ packing

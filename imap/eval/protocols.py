@@ -21,12 +21,14 @@ import gzip
 import json
 import os
 import pickle
+import signal
 import time
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
+from imap import faults
 from imap.eval.policies import PolicySpec
 from imap.eval.runner import Job, run_job
 
@@ -100,6 +102,9 @@ def _init_worker(counter) -> None:
     global _COUNTER
     _COUNTER = counter
     torch.set_num_threads(1)
+    # Ctrl-C reaches the whole process group: the parent ends the workers (and says so in one line);
+    # a worker left to the default handler would print a KeyboardInterrupt traceback of its own
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def _report(n: int) -> None:
@@ -178,23 +183,52 @@ def run_jobs(jobs: list[Job], workers: int | None = 1, progress: bool = True, de
                 bar.set_postfix_str(f"{j.policy.label} @ {j.scene}")
                 results.append(run_job(j, progress=bar.update))
             return results
-        import multiprocessing as mp
-        from concurrent.futures import ProcessPoolExecutor
+        return _run_in_pool(jobs, workers, bar)
+    finally:
+        bar.close()
 
-        ctx = mp.get_context("spawn")  # SAPIEN and torch do not survive fork
+
+class WorkerDied(RuntimeError):
+    """An evaluation worker process died (a crash, a kill) twice on the same job."""
+
+
+def _run_in_pool(jobs: list[Job], workers: int, bar) -> list[dict]:
+    """Run ``jobs`` in ``workers`` spawned processes. A worker that dies (a segfault, the OOM killer,
+    a ``kill``) breaks the whole pool: the jobs already finished are kept, the rest run again in a new
+    pool, once; a job whose worker dies twice ends the run with one line naming it."""
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+    from concurrent.futures.process import BrokenProcessPool
+
+    ctx = mp.get_context("spawn")  # SAPIEN and torch do not survive fork
+    results: dict[int, dict] = {}
+    tries: dict[int, int] = {}
+    while len(results) < len(jobs):
+        todo = [i for i in range(len(jobs)) if i not in results]
+        for i in todo:
+            tries[i] = tries.get(i, 0) + 1
         counter = ctx.Value("q", 0)
-        pool = ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=ctx, initializer=_init_worker,
-                                   initargs=(counter,))
+        done_steps = sum(jobs[i].total_steps for i in results)
+        pool = ProcessPoolExecutor(max_workers=min(workers, len(todo)), mp_context=ctx,
+                                   initializer=_init_worker, initargs=(counter,))
+        broken: list[int] = []
         try:
-            futures = [pool.submit(_run_in_worker, j) for j in jobs]
-            while not all(f.done() for f in futures):
+            futures = {i: pool.submit(_run_in_worker, jobs[i]) for i in todo}
+            while futures:
                 time.sleep(0.5)
-                bar.update(counter.value - bar.n)
-                for f in futures:  # fail fast
-                    if f.done() and f.exception() is not None:
-                        raise f.exception()
-            bar.update(counter.value - bar.n)
-            return [f.result() for f in futures]
+                faults.point("eval.pool")  # tests: a signal to the parent while its workers run
+                bar.update(min(done_steps + counter.value, bar.total) - bar.n)
+                for i, f in list(futures.items()):
+                    if not f.done():
+                        continue
+                    del futures[i]
+                    err = f.exception()
+                    if err is None:
+                        results[i] = f.result()
+                    elif isinstance(err, BrokenProcessPool):
+                        broken.append(i)
+                    else:  # fail fast: the job's own error
+                        raise err
         except BaseException:  # an error, Ctrl-C or SIGTERM: do not leave workers running
             for proc in list(getattr(pool, "_processes", {}).values()):
                 proc.terminate()
@@ -202,8 +236,19 @@ def run_jobs(jobs: list[Job], workers: int | None = 1, progress: bool = True, de
             raise
         finally:
             pool.shutdown(wait=True)
-    finally:
-        bar.close()
+        twice = [i for i in broken if tries[i] >= 2]
+        if twice:
+            j = jobs[twice[0]]
+            raise WorkerDied(f"the worker running {j.policy.label} @ {j.scene} died twice (a crash or a kill, "
+                             f"not an error of the job); {len(results)} of {len(jobs)} jobs had finished; "
+                             "run again, or with --workers 1 to see the crash")
+        if broken:
+            import warnings
+
+            names = ", ".join(f"{jobs[i].policy.label} @ {jobs[i].scene}" for i in broken)
+            warnings.warn(f"an evaluation worker died; running again: {names}", RuntimeWarning, stacklevel=2)
+    bar.update(bar.total - bar.n)
+    return [results[i] for i in range(len(jobs))]
 
 
 # --------------------------------------------------------------------------- outputs
@@ -274,6 +319,7 @@ def _by_policy(s: EvalSettings, jobs: list[Job], results: list[dict]) -> dict[st
 
 # --------------------------------------------------------------------------- shards
 SHARD_FILE = "jobs.pkl.gz"
+INCOMPLETE_FILE = "INCOMPLETE"  # in an output whose run has not finished
 
 
 def _shard_settings(s: EvalSettings) -> dict:
@@ -287,9 +333,11 @@ def _shard_settings(s: EvalSettings) -> dict:
 
 
 def _save_shard(s: EvalSettings, jobs: list[Job], results: list[dict]) -> None:
-    with gzip.open(s.out_dir / SHARD_FILE, "wb", compresslevel=1) as f:  # the arrays are mostly zeros
+    tmp = s.out_dir / f".{SHARD_FILE}.tmp"  # written whole, then renamed: never a cut shard
+    with gzip.open(tmp, "wb", compresslevel=1) as f:  # the arrays are mostly zeros
         pickle.dump({"version": 1, "settings": _shard_settings(s), "jobs": jobs, "results": results}, f,
                     protocol=pickle.HIGHEST_PROTOCOL)
+    os.replace(tmp, s.out_dir / SHARD_FILE)
 
 
 _SHARDS: dict[tuple, dict] = {}  # shards read in this process (checked before the run, used in it)
@@ -297,6 +345,8 @@ _SHARDS: dict[tuple, dict] = {}  # shards read in this process (checked before t
 
 def _load_shard(d: Path, s: EvalSettings) -> dict:
     path = Path(d) / SHARD_FILE
+    if (Path(d) / INCOMPLETE_FILE).is_file():
+        raise ValueError(f"--include {d}: that run did not finish (it holds {INCOMPLETE_FILE}): rerun it")
     if not path.is_file():
         raise FileNotFoundError(f"--include {d}: not a finished {s.protocol} run ({path.name} is missing)")
     st = path.stat()
@@ -322,6 +372,9 @@ def _load_shard(d: Path, s: EvalSettings) -> dict:
 def check_includes(s: EvalSettings) -> None:
     """Read and check every ``--include`` of ``s`` (same protocol, seed, episodes, config; not cut)
     before anything is written or removed: the CLI calls this before it prepares ``--out``."""
+    for d in s.include:
+        if (Path(d) / INCOMPLETE_FILE).is_file():
+            raise ValueError(f"--include {d}: that run did not finish (it holds {INCOMPLETE_FILE}): rerun it")
     if s.protocol == "coverage":
         legacy = [d for d in s.include if not (Path(d) / SHARD_FILE).is_file()]
         T = s.steps
@@ -662,9 +715,19 @@ def run_protocol(s: EvalSettings) -> dict:
     if s.protocol == "occlusion":
         occlusion_groups(s.scenes)  # fail before anything is written
     s.out_dir.mkdir(parents=True, exist_ok=True)
+    marker = s.out_dir / INCOMPLETE_FILE  # until summary.json is written: refused by --include
+    marker.write_text("an imap-eval run that has not finished (or was stopped): rerun it\n")
     _write_settings(s)
     t0 = time.time()
     summary = RUNNERS[s.protocol](s)
     summary["wall_s"] = round(time.time() - t0, 1)
-    (s.out_dir / "summary.json").write_text(json.dumps(summary, indent=2))
+    faults.point("eval.write")
+    _write_atomic(s.out_dir / "summary.json", json.dumps(summary, indent=2))
+    marker.unlink()
     return summary
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from imap import keys
+from imap import faults, keys
 from imap.eval.policies import PolicySpec, build_policy
 from imap.factory import build_env, find_transform
 
@@ -118,6 +118,8 @@ def run_job(job: Job, progress=None) -> dict:
                 out["actions"][:, t] = action.reshape(E).numpy()
                 td.set(keys.ACTION, action)
                 td = env.step(td).get("next")
+                if t == 0:
+                    faults.point("eval.step")
                 out["action_success"][:, t] = td.get(keys.ACTION_SUCCESS).reshape(E).numpy()
                 out["object_coverage"][:, t] = td.get(keys.OBJECT_COVERAGE).reshape(E).numpy()
                 out["position_coverage"][:, t] = td.get(keys.POSITION_COVERAGE).reshape(E).numpy()

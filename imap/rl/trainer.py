@@ -105,6 +105,81 @@ class TrainingInterrupted(KeyboardInterrupt):
         self.removed = False
 
 
+class WorkerDied(RuntimeError):
+    """A collector worker (a process, or a Ray actor) died mid-run — a crash, the OOM killer, a kill —
+    so the collector cannot go on; the last checkpoint is intact and the run resumes from it.
+
+    Attributes: run, frames, checkpoint_frames (``None``: none yet), detail (what the collector said),
+    removed (the run had no checkpoint and its directory was removed)."""
+
+    def __init__(self, run: Path, frames: int, checkpoint_frames: int | None, detail: str):
+        super().__init__(f"a collector worker died at {frames} frames ({detail})")
+        self.run, self.frames, self.checkpoint_frames, self.detail = run, frames, checkpoint_frames, detail
+        self.removed = False
+
+
+_DEATHS = ("ActorDiedError", "RayActorError", "WorkerCrashedError", "ActorUnavailableError", "OwnerDiedError")
+
+
+def _dead_workers(collector) -> str | None:
+    """``worker 1 ended by SIGKILL`` for the worker processes of ``collector`` that are gone."""
+    import signal as _signal
+
+    dead = []
+    for i, proc in enumerate(getattr(collector, "procs", None) or []):
+        try:
+            code = proc.exitcode
+        except ValueError:  # closed by TorchRL's own check: it was found dead
+            dead.append(f"worker {i} ended")
+            continue
+        if code is not None:
+            how = (f"by {_signal.Signals(-code).name}" if code < 0 and -code in _signal.valid_signals()
+                   else f"with exit code {code}")
+            dead.append(f"worker {i} ended {how}")
+    return ", ".join(dead) or None
+
+
+def _worker_death(err: BaseException, collector=None) -> str | None:
+    """A short description when ``err`` (raised by a collector call) means a worker died, else ``None``."""
+    if collector is not None and (dead := _dead_workers(collector)):
+        return dead
+    for e in (err, err.__cause__, err.__context__):
+        if e is None:
+            continue
+        text = str(e).strip()
+        name, msg = type(e).__name__, (text.splitlines()[0].split(". ")[0] if text else "")
+        if name in _DEATHS:
+            return f"{name}: {msg}" if msg else name
+        if isinstance(e, (EOFError, BrokenPipeError, ConnectionResetError)):
+            return f"{name}: the pipe to a worker closed"
+        low = msg.lower()
+        if isinstance(e, RuntimeError) and "worker" in low and any(w in low for w in ("fail", "crash", "died", "dead")):
+            return msg
+    return None
+
+
+def _takes_timeout(fn) -> bool:
+    import inspect
+
+    try:
+        return "timeout" in inspect.signature(fn).parameters
+    except (TypeError, ValueError):
+        return False
+
+
+def _end_children() -> None:
+    """Terminate this process's remaining worker processes (a collector whose worker died leaves
+    the others waiting, and the interpreter would wait for them at exit)."""
+    import multiprocessing as mp
+
+    for child in mp.active_children():
+        child.terminate()
+    for child in mp.active_children():
+        child.join(timeout=5)
+        if child.is_alive():
+            child.kill()
+
+
 @dataclass
 class RunPaths:
     root: Path
@@ -723,7 +798,7 @@ def train(cfg, resume: str | Path | None = None, progress: bool = True) -> RunPa
                 stop = TrainingInterrupted(run.root, at["frames"], at["checkpoint"], interrupted[0])
             if resume is None and not run.latest.exists():  # nothing to resume: leave no empty run behind
                 shutil.rmtree(run.root, ignore_errors=True)
-                if isinstance(stop, TrainingInterrupted):
+                if isinstance(stop, (TrainingInterrupted, WorkerDied)):
                     stop.removed = True
             if stop is err:
                 raise
@@ -776,15 +851,19 @@ def _train(cfg, run: RunPaths, resuming: bool, progress: bool, interrupted: list
         print(f"nothing to do: {trainer.frames} of {total} frames done in {run.root}")
         return run
     collector, bar, stop = None, None, None
+    in_collector = [True]  # an error now comes from the collector (its workers), not the learner
     try:
         collector = trainer.make_collector(total - trainer.frames)
+        in_collector[0] = False
         bar = tqdm(total=total, initial=trainer.frames, unit="frame", disable=not progress, dynamic_ncols=True)
         every = int(cfg.train.eval_every)  # 0: only the final evaluation
         next_eval = (trainer.frames // every + 1) * every if every > 0 else float("inf")
         t_start, t_prev = time.perf_counter(), time.perf_counter()
         time_before = trainer.time_s
         monitor, shared_warned = CpuMonitor(), False
+        in_collector[0] = True
         for batch in collector:
+            in_collector[0] = False
             t_collected = time.perf_counter()
             lr = trainer.set_learning_rate()
             # an update's threads on cores that other processes also use wait for each other at every
@@ -800,7 +879,9 @@ def _train(cfg, run: RunPaths, resuming: bool, progress: bool, interrupted: list
             trainer.batches += 1
             trainer.time_s = time_before + (t_updated - t_start)
             at["frames"] = trainer.frames
+            in_collector[0] = True
             collector.update_policy_weights_()
+            in_collector[0] = False
             ep = trainer.episode_stats(batch)
             for k in ("episode_return", "object_coverage", "position_coverage"):
                 if k in ep:
@@ -845,10 +926,24 @@ def _train(cfg, run: RunPaths, resuming: bool, progress: bool, interrupted: list
             t_prev = time.perf_counter()
             if trainer.frames >= total:
                 break
-    except BaseException:
-        if not interrupted:
+            in_collector[0] = True
+    except BaseException as err:
+        if interrupted:
+            stop = TrainingInterrupted(run.root, trainer.frames, checkpoint_frames, interrupted[0])
+        elif in_collector[0] and isinstance(err, Exception) and (detail := _worker_death(err, collector)) is not None:
+            stop = WorkerDied(run.root, trainer.frames, checkpoint_frames, detail)
+            try:
+                if collector is not None:
+                    if _takes_timeout(collector.shutdown):
+                        collector.shutdown(timeout=10, raise_on_error=False)
+                    else:
+                        collector.shutdown()
+            except Exception:
+                pass
+            collector = None
+            _end_children()
+        else:
             raise
-        stop = TrainingInterrupted(run.root, trainer.frames, checkpoint_frames, interrupted[0])
     finally:
         for close in (lambda: bar is not None and bar.close(), lambda: collector is not None and collector.shutdown(),
                       csv_f.close, writer.close):

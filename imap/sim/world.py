@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from imap import faults
 from imap.sim.actions import Hand, open_close
 from imap.sim.agent import AgentCamera, AgentState, CameraConfig
 from imap.sim.clutter import PLACEMENTS, PlacementError
@@ -246,6 +247,7 @@ class KitchenWorld:
         rng = np.random.default_rng(self.episode_seed)
         name = self.scene_names[int(rng.integers(len(self.scene_names)))]
         self.built = self._get(name)
+        faults.point("env.reset")  # tests: a signal with the scene built, the episode not
         k = self.kitchen
         self.placement_fallback = False
         if self.cfg.placement == "spread" and self.cfg.lying_fraction <= 0:
