@@ -1,0 +1,145 @@
+"""Faults at a chosen phase (issue 27, run safety round 2): a signal or a dead worker during start-up,
+output preparation, env construction, a reset, stepping or writing ends in one line, the documented
+exit code (130 after SIGINT, 143 after SIGTERM) and no partial or lost output.
+
+The phase is chosen with ``IMAP_FAULT`` (imap/faults.py), so the tests do not race the command with
+sleeps: the process sends itself the signal at the named point. docs/run_safety.md has the table."""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from imap.cli.eval import main as eval_main
+from imap.eval.protocols import INCOMPLETE_FILE
+
+ROOT = Path(__file__).resolve().parents[1]
+NAV = str(ROOT / "conf" / "nav.yaml")
+EVAL = ["coverage", "--policies", "random", "--scenes", "tiny_kitchen", "--episodes", "1", "--steps", "5",
+        "--no-progress", "--workers", "1"]
+
+
+def _run(module: str, args: list[str], fault: str, once: Path | None = None, timeout: int = 240):
+    env = dict(os.environ, IMAP_FAULT=fault, PYTHONWARNINGS="ignore::DeprecationWarning")
+    env.pop("IMAP_FAULT_ONCE", None)
+    if once is not None:
+        env["IMAP_FAULT_ONCE"] = str(once)
+    p = subprocess.run([sys.executable, "-m", module, *args], cwd=ROOT, env=env, capture_output=True, text=True,
+                       timeout=timeout)
+    return p.returncode, [line for line in p.stderr.splitlines() if line.strip()]
+
+
+def _digest(root: Path) -> dict[str, str]:
+    return {str(p.relative_to(root)): hashlib.md5(p.read_bytes()).hexdigest()
+            for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+def _no_leftovers(parent: Path) -> None:
+    assert not [p.name for p in parent.iterdir() if "imap-eval" in p.name], list(parent.iterdir())
+
+
+# --------------------------------------------------------------------------- imap-eval: a signal at each phase
+@pytest.mark.parametrize("fault", [
+    "cli.start:SIGTERM",  # the entry point, its imports done
+    "eval.out:SIGINT",  # --out made, nothing run
+    pytest.param("env.reset:SIGTERM", marks=pytest.mark.slow),  # the scene built, the episode not
+    "eval.step:SIGTERM",  # stepping
+    pytest.param("eval.write:SIGINT", marks=pytest.mark.slow),  # the results computed, summary.json not written
+])
+def test_eval_signal_in_each_phase_is_one_line_and_leaves_no_partial_out(tmp_path, fault):
+    out = tmp_path / "cov"
+    rc, err = _run("imap.cli.eval", [*EVAL, "--out", str(out)], fault)
+    signum = getattr(signal, fault.split(":")[1])
+    assert rc == 128 + signum, (rc, err)
+    assert len(err) == 1 and err[0].startswith(f"imap-eval: interrupted by {signal.Signals(signum).name}"), err
+    assert not out.exists()  # a partial output would pass for a result
+    _no_leftovers(tmp_path)
+
+
+@pytest.mark.slow
+def test_eval_overwrite_cut_off_restores_the_earlier_output(tmp_path):
+    out = tmp_path / "cov"
+    eval_main([*EVAL, "--out", str(out)])
+    before = _digest(out)
+    rc, err = _run("imap.cli.eval", [*EVAL, "--out", str(out), "--overwrite"], "eval.write:SIGTERM")
+    assert rc == 143 and len(err) == 1 and "interrupted by SIGTERM" in err[0], (rc, err)
+    assert "restored" in err[0] or str(out) in err[0], err
+    assert _digest(out) == before  # the earlier results, byte for byte
+    _no_leftovers(tmp_path)
+
+
+def test_an_unfinished_output_is_refused_by_include(tmp_path):
+    cut = tmp_path / "cut"
+    cut.mkdir()
+    (cut / "settings.json").write_text("{}")
+    (cut / INCOMPLETE_FILE).write_text("")
+    with pytest.raises(SystemExit) as exc:
+        eval_main([*EVAL, "--out", str(tmp_path / "new"), "--include", str(cut)])
+    msg = str(exc.value.code)
+    assert "did not finish" in msg and "\n" not in msg, msg
+    assert not (tmp_path / "new").exists()
+
+
+# --------------------------------------------------------------------------- imap-eval: dead workers
+TWO_JOBS = ["coverage", "--policies", "random", "frontier", "--scenes", "tiny_kitchen", "--episodes", "1", "--steps",
+            "5", "--no-progress", "--workers", "2"]
+
+
+@pytest.mark.slow
+def test_eval_worker_death_reruns_the_job_once(tmp_path):
+    out = tmp_path / "cov"
+    rc, err = _run("imap.cli.eval", [*TWO_JOBS, "--out", str(out)], "eval.step:exit", once=tmp_path / "once")
+    assert rc == 0, err
+    assert any("an evaluation worker died; running again" in line for line in err), err
+    assert (out / "summary.json").is_file() and not (out / INCOMPLETE_FILE).exists()
+
+
+@pytest.mark.slow
+def test_eval_worker_dying_twice_is_one_line_and_no_out(tmp_path):
+    out = tmp_path / "cov"
+    rc, err = _run("imap.cli.eval", [*TWO_JOBS, "--out", str(out)], "eval.step:exit")
+    last = err[-1]
+    assert rc == 1 and "died twice" in last and "Traceback" not in "\n".join(err), (rc, err)
+    assert not out.exists()
+    _no_leftovers(tmp_path)
+
+
+# --------------------------------------------------------------------------- imap-train
+TRAIN = [NAV, "env.scenes=tiny_kitchen", "env.num_envs=1", "env.num_workers=1", "train.steps_per_env=16",
+         "train.minibatch=16", "train.epochs=1", "env.max_steps=20", "train.eval_every=0", "train.frames=64",
+         "--no-progress"]
+
+
+def test_train_signal_at_start_is_one_line(tmp_path):
+    run = tmp_path / "run"
+    rc, err = _run("imap.cli.train", [*TRAIN, f"run_dir={run}"], "cli.start:SIGTERM")
+    assert rc == 143 and len(err) == 1 and err[0].startswith("imap-train: interrupted by SIGTERM"), (rc, err)
+    assert not run.exists()
+
+
+@pytest.mark.slow
+def test_train_signal_in_the_first_reset_removes_the_run(tmp_path):
+    run = tmp_path / "run"
+    rc, err = _run("imap.cli.train", [*TRAIN, f"run_dir={run}"], "env.reset:SIGINT")
+    assert rc == 130 and len(err) == 1 and "interrupted" in err[0], (rc, err)
+    assert not run.exists() or not any(run.rglob("*.pt")), list(run.rglob("*"))
+
+
+@pytest.mark.slow
+def test_train_collector_worker_killed_is_one_line_with_the_cause(tmp_path):
+    """A collector worker killed mid-collection (SIGKILL: the OOM killer) ends the run with one line that
+    names the worker and how it ended (before: a traceback and a hang, or torchrl's unrelated
+    "Cannot close a process while it is still running")."""
+    run = tmp_path / "run"
+    args = [NAV, "env.scenes=tiny_kitchen", "env.num_envs=2", "train.steps_per_env=16", "train.minibatch=16",
+            "train.epochs=1", "env.max_steps=20", "train.eval_every=0", "train.frames=256", f"run_dir={run}",
+            "--no-progress"]
+    rc, err = _run("imap.cli.train", args, "env.step@40:SIGKILL", once=tmp_path / "once")
+    assert rc != 0 and "Traceback" not in "\n".join(err), (rc, err)
+    assert "SIGKILL" in err[-1] and err[-1].startswith("imap-train: "), err
