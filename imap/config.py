@@ -59,6 +59,10 @@ def _check_file(path: Path) -> None:
         raise ConfigError(f"{path} must hold a mapping at the top level")
     if len(own) == 0:  # an empty file would silently train the schema's defaults under the name 'base'
         raise ConfigError(f"{path} is empty: a config needs at least 'defaults: [base]' and a 'name'")
+    if "defaults" not in own and "name" not in own:  # a cut file ("def"), or some other YAML
+        keys = ", ".join(map(str, list(own.keys())[:5]))
+        raise ConfigError(f"{path} is not an imap config (cut, or another file?): it has neither 'defaults' nor "
+                          f"'name' at the top level, only {keys}")
 
 
 def _valid_keys(cfg: DictConfig, prefix: str = "") -> list[str]:
@@ -112,7 +116,9 @@ def load_config(path: str | Path, overrides: Sequence[str] = (), schema: str | P
         merged = OmegaConf.merge(base, cfg)
     except OmegaConfBaseException as err:
         key = getattr(err, "full_key", None)
-        where = "the command line" if key in on_line else path
+        # the key itself, or (a new section: ``++foo.bar=1`` fails at ``foo``) a key under it, was set on the line
+        on = key is not None and any(o == key or o.startswith(f"{key}.") for o in on_line)
+        where = "the command line" if on else path
         raise ConfigError(_explain(err, base, where)) from None
     try:
         OmegaConf.resolve(merged)

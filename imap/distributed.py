@@ -21,6 +21,7 @@ from typing import Iterator
 
 from torchrl.collectors import Collector
 from torchrl.collectors.distributed import RayCollector
+from torchrl.collectors.weight_update import RayWeightUpdater
 
 LOCAL = "local"  # ray.init's address for "start a new local cluster, do not join one"
 _LOOPBACK_ONLY = "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"
@@ -183,8 +184,14 @@ class ImapRayCollector(RayCollector):
         self._imap_cpus = len(create_env_fn) * float(cpus)
         self._imap_owns_ray = start_ray(address, self._imap_cpus, "collector.backend=ray")
         try:
+            # weights through Ray's object store (TorchRL's RayWeightUpdater), not TorchRL's default
+            # RayWeightSyncScheme: that one opens an unauthenticated torch.distributed TCPStore listening
+            # on every interface of the driver (issue 27); the store is Ray's own, bound like the node
+            # (127.0.0.1 for a private cluster). The constructor runs once the actors exist.
             super().__init__(create_env_fn, policy, frames_per_batch=frames_per_batch, total_frames=total_frames,
-                             sync=True, collector_class=RayEnvWorker, remote_configs={"num_cpus": float(cpus)})
+                             sync=True, collector_class=RayEnvWorker, remote_configs={"num_cpus": float(cpus)},
+                             weight_updater=lambda: RayWeightUpdater(policy_weights=self.policy_weights,
+                                                                     remote_collectors=self.remote_collectors))
             self.update_policy_weights_()  # connect the weight sync now (a failing actor fails here, not later)
         except ray.exceptions.RayError as err:
             err = _telling_failure(ray, getattr(self, "_remote_collectors", []), err)

@@ -126,6 +126,31 @@ def categories(d: Path, cats: list[str]) -> str:
     return "\n".join(rows)
 
 
+def objects_paired(d: Path) -> str:
+    """For a voxels run whose summary predates ``paired`` with clusters: the primary measures per
+    episode from ``voxels_objects.csv`` (observed object voxels summed, completeness averaged over the
+    episode's objects), every pair of policies, kitchen-clustered."""
+    vox: dict[str, dict] = {}
+    comp: dict[str, dict] = {}
+    with open(d / "voxels_objects.csv") as f:
+        for r in csv.DictReader(f):
+            k = (r["scene"], int(r["episode"]))
+            vox.setdefault(r["policy"], {}).setdefault(k, []).append(float(r["observed_voxels"]))
+            comp.setdefault(r["policy"], {}).setdefault(k, []).append(float(r["completeness"]))
+    v = {p: {k: sum(x) for k, x in e.items()} for p, e in vox.items()}
+    c = {p: {k: sum(x) / len(x) for k, x in e.items()} for p, e in comp.items()}
+    labels = list(v)
+    rows = ["| paired difference (from voxels_objects.csv) | observed object voxels [kitchen-clustered 95 % CI] | "
+            "completeness points [kitchen-clustered 95 % CI] | kitchens | |", "|---|---|---|---|---|"]
+    for i, a in enumerate(labels):
+        for b in labels[i + 1:]:
+            kv, kc = kitchen_clustered_difference(v[a], v[b]), kitchen_clustered_difference(c[a], c[b])
+            both = "shown" if shown(kv) == shown(kc) == "shown" else "not shown"
+            rows.append(f"| {a} − {b} | {_ci(kv, 1, 0) if kv else '—'} | {_ci(kc, 100, 1) if kc else '—'} | "
+                        f"{kv['kitchens'] if kv else '—'} | {both} |")
+    return "\n".join(rows)
+
+
 def ceiling(s: dict) -> str:
     rows = ["| scene | looking % | interaction % | looking @1 cm | interaction @1 cm | looking @2 cm | "
             "interaction @2 cm | raw ray share: looking / interaction |", "|---|---|---|---|---|---|---|---|"]
@@ -165,10 +190,20 @@ def main(argv) -> None:
             sys.exit("results_tables.py: --categories NAME ... -- DIR ...")
         k = argv.index("--")
         cats, argv = argv[1:k], argv[k + 1:]
+    if not argv or argv[0] in ("-h", "--help"):
+        sys.exit(__doc__.split("\n\n")[1])
+    for d in argv:
+        if not (Path(d) / "summary.json").is_file():
+            sys.exit(f"results_tables.py: {d} holds no summary.json: give imap-eval output directories")
     for d in argv:
         s = json.loads((Path(d) / "summary.json").read_text())
         print(f"### {d} ({s['protocol']}, {s['wall_s']} s)\n")
         print({"coverage": coverage, "voxels": voxels, "occlusion": occlusion, "ceiling": ceiling}[s["protocol"]](s))
+        clustered = any(isinstance(m, dict) and "kitchens" in m
+                        for ms in (s.get("paired") or {}).values() for m in ms.values())
+        if s["protocol"] == "voxels" and not clustered:  # an older run: recompute from its objects
+            print()
+            print(objects_paired(Path(d)))
         if cats and s["protocol"] == "voxels":
             print()
             print(categories(Path(d), cats))

@@ -173,3 +173,18 @@ def test_multirun_sweep_trains_one_run_per_seed(tmp_path):
     named = sorted(Path((sweep / str(k) / "run_dir.txt").read_text().strip()) for k in (0, 1))
     assert named == [r.resolve() for r in runs]
     assert "sweep directory:" in out.stdout
+    for k, r in enumerate(runs):  # Hydra's job log holds what the job printed (it was empty; issue 27)
+        assert "trained 64 frames" in (sweep / str(k) / "imap-train.log").read_text()
+        (line,) = (r / "commands.jsonl").read_text().splitlines()  # the run's own record of its command
+        assert f"seed={k}" in json.loads(line)["command"]
+
+
+def test_hydra_settings_in_a_single_run_and_new_sections_on_the_line_are_named(tmp_path):
+    from imap.cli.train import main as train_main
+
+    for args, match in ((["hydra.run.dir=/tmp/x"], "hydra.run.dir=/tmp/x: hydra.* and hydra/ settings work in a sweep"),
+                        (["++foo.bar=1"], "unknown config key 'foo' in the command line")):
+        with pytest.raises(SystemExit) as exc:
+            train_main([str(CONF / "nav.yaml"), *args, f"run_dir={tmp_path / 'r'}", "--no-progress"])
+        assert match in str(exc.value.code), exc.value.code
+    assert not (tmp_path / "r").exists()

@@ -28,6 +28,20 @@ TINY = ["env.scenes=tiny_kitchen", "env.num_envs=2", "env.num_workers=2", "train
         "train.minibatch=32", "train.epochs=1", "env.max_steps=40", "train.eval_episodes=1"]
 
 
+def _non_loopback_listeners() -> list:
+    """TCP listeners of this process and its descendants (Ray's GCS, raylet, workers) on an address
+    other than loopback: what another host could connect to (``ss -ltnp``, by process tree)."""
+    import ipaddress
+
+    import psutil
+
+    me = psutil.Process()
+    pids = {me.pid, *(p.pid for p in me.children(recursive=True))}
+    return sorted({(c.pid, c.laddr.ip, c.laddr.port) for c in psutil.net_connections("tcp")
+                   if c.status == psutil.CONN_LISTEN and c.pid in pids
+                   and not ipaddress.ip_address(c.laddr.ip).is_loopback})
+
+
 @pytest.fixture(scope="module")
 def cluster():
     """One private local cluster for the tests of this module (Ray's own footprint: 2 CPUs, no
@@ -48,6 +62,19 @@ def test_ray_training_checkpoints_resumes_and_logs_like_local(tmp_path, cluster)
         assert isinstance(collector, ImapRayCollector) and collector.stats()["workers_alive"] == 2
         batch = next(iter(collector))
         assert batch.numel() == 64 and batch.shape[-1] == 32  # (workers, envs per worker, steps)
+        # new weights reach every worker (through Ray's object store) ...
+        with torch.no_grad():
+            for p in trainer.modules.collect_policy.parameters():
+                p.add_(0.5)
+        collector.update_policy_weights_()
+        want = {k: v for k, v in trainer.modules.collect_policy.state_dict().items()}
+        for remote in collector.remote_collectors:
+            got = ray.get(remote.state_dict.remote())["policy_state_dict"]
+            for k, v in want.items():
+                torch.testing.assert_close(got[k], v, msg=k)
+        # ... and nothing of this run listens on a non-loopback interface (issue 27: TorchRL's default
+        # weight sync opened a TCPStore on every interface)
+        assert _non_loopback_listeners() == []
     finally:
         collector.shutdown()
     assert ray.is_initialized()  # the cluster of the fixture is left running
@@ -93,3 +120,36 @@ def test_a_node_without_vulkan_fails_with_the_lavapipe_message(tmp_path):
     last = out.stderr.strip().splitlines()[-1]
     assert last.startswith("imap-train: a Ray env worker on node 127.0.0.1: SAPIEN found no Vulkan"), last
     assert "lavapipe" in last and "24.3" in last and "bootstrap.sh" in last
+
+
+def _faulted(args: list[str], fault: str, once: Path | None) -> subprocess.CompletedProcess:
+    env = {**os.environ, "IMAP_FAULT": fault}
+    env.pop("IMAP_FAULT_ONCE", None)
+    if once is not None:
+        env["IMAP_FAULT_ONCE"] = str(once)
+    return subprocess.run([sys.executable, *args], cwd=ROOT, capture_output=True, text=True, env=env, timeout=300)
+
+
+def test_a_dead_ray_evaluation_worker_reruns_its_job_and_keeps_the_finished_ones(tmp_path):
+    """A Ray task whose worker process dies is run again, once (issue 27: a 44-line dump, every finished
+    job discarded); dying twice is one line."""
+    common = ["-m", "imap.cli.eval", "coverage", "--policies", "random", "frontier", "--scenes", "tiny_kitchen",
+              "--episodes", "1", "--steps", "5", "--no-progress", "--ray", "--workers", "2"]
+    out = _faulted([*common, "--out", str(tmp_path / "a")], "eval.step:exit", tmp_path / "once")
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert "a Ray evaluation worker died (WorkerCrashedError); running again" in out.stderr
+    assert (tmp_path / "a" / "summary.json").is_file()
+    out = _faulted([*common, "--out", str(tmp_path / "b")], "eval.step:exit", None)
+    last = out.stderr.strip().splitlines()[-1]
+    assert out.returncode == 1 and "died twice" in last and last.startswith("imap-eval: "), out.stderr[-2000:]
+    assert "Traceback" not in out.stderr and not (tmp_path / "b").exists()
+
+
+def test_a_killed_ray_env_worker_is_one_line_with_the_cause(tmp_path):
+    """A Ray env worker killed mid-collection: one line naming it (issue 27: a 20-line traceback)."""
+    out = _faulted(["-m", "imap.cli.train", str(CONF / "nav.yaml"), *TINY, "+collector=ray", "train.frames=256",
+                    "train.eval_every=0", f"run_dir={tmp_path}", "--no-progress"], "env.step@40:SIGKILL",
+                   tmp_path / "once")
+    last = out.stderr.strip().splitlines()[-1]
+    assert out.returncode == 1 and last.startswith("imap-train: a collector worker died at"), out.stderr[-3000:]
+    assert "Traceback" not in out.stderr

@@ -143,3 +143,78 @@ def test_train_collector_worker_killed_is_one_line_with_the_cause(tmp_path):
     rc, err = _run("imap.cli.train", args, "env.step@40:SIGKILL", once=tmp_path / "once")
     assert rc != 0 and "Traceback" not in "\n".join(err), (rc, err)
     assert "SIGKILL" in err[-1] and err[-1].startswith("imap-train: "), err
+
+
+# --------------------------------------------------------------------------- files imap reads, cut or of another kind
+def _cuts(data: bytes) -> list[tuple[str, bytes]]:
+    """The file empty, cut at a quarter, at half and one byte short."""
+    n = len(data)
+    return [("empty", b""), ("cut 1/4", data[: n // 4]), ("cut 1/2", data[: n // 2]), ("cut -1", data[:-1])]
+
+
+@pytest.fixture(scope="module")
+def made(tmp_path_factory) -> dict[str, Path]:
+    """One real file of each kind: a training checkpoint, an exported policy, an eval shard, a config."""
+    from imap.config import load_config
+    from imap.rl.export import export_policy
+    from imap.rl.trainer import train
+
+    tmp = tmp_path_factory.mktemp("made")
+    run = train(load_config(NAV, TRAIN[1:-1] + [f"run_dir={tmp}"]), progress=False)
+    export_policy(str(run.latest), tmp / "exported.pt")
+    eval_main([*EVAL, "--out", str(tmp / "cov")])
+    return {"checkpoint": run.latest, "exported": tmp / "exported.pt", "shard": tmp / "cov" / "jobs.pkl.gz",
+            "config": Path(NAV), "png": ROOT / "docs" / "images" / "gallery.png"}
+
+
+def _one_line(fn) -> str:
+    with pytest.raises((SystemExit, ValueError, OSError)) as exc:
+        fn()
+    msg = str(exc.value.code if isinstance(exc.value, SystemExit) else exc.value)
+    assert msg and "\n" not in msg and "Traceback" not in msg, msg
+    return msg
+
+
+@pytest.mark.parametrize("kind", ["checkpoint", "exported"])
+def test_a_cut_or_foreign_checkpoint_is_one_line_in_every_loader(made, tmp_path, kind):
+    from imap.eval.policies import resolve_policy
+    from imap.rl.checkpoint import CheckpointError, load_policy
+
+    data = made[kind].read_bytes()
+    for what, content in [*_cuts(data), ("a shard", made["shard"].read_bytes()), ("a png", made["png"].read_bytes())]:
+        bad = tmp_path / "bad.pt"
+        bad.write_bytes(content)
+        for load in (load_policy, resolve_policy):
+            with pytest.raises(CheckpointError) as exc:
+                load(str(bad))
+            assert "bad.pt" in str(exc.value) and "\n" not in str(exc.value), (what, exc.value)
+        msg = _one_line(lambda: eval_main([*EVAL, "--policies", str(bad), "--out", str(tmp_path / "o")]))
+        assert "bad.pt" in msg and not (tmp_path / "o").exists(), (what, msg)
+
+
+def test_a_cut_or_foreign_shard_is_one_line_and_nothing_is_written(made, tmp_path):
+    data = made["shard"].read_bytes()
+    for what, content in [*_cuts(data), ("a checkpoint", made["checkpoint"].read_bytes())]:
+        inc = tmp_path / f"inc_{what.replace(' ', '_').replace('/', '_')}"
+        (inc).mkdir()
+        for f in ("settings.json", "summary.json"):
+            (inc / f).write_bytes((made["shard"].parent / f).read_bytes())
+        (inc / "jobs.pkl.gz").write_bytes(content)
+        before = _digest(inc)
+        msg = _one_line(lambda: eval_main([*EVAL, "--include", str(inc), "--out", str(tmp_path / "o")]))
+        assert "jobs.pkl.gz" in msg and "rerun" in msg, (what, msg)
+        assert not (tmp_path / "o").exists() and _digest(inc) == before, what
+
+
+def test_a_cut_or_foreign_config_is_one_line_before_any_run_directory(made, tmp_path):
+    from imap.cli.train import main as train_main
+
+    text = made["config"].read_bytes()
+    runs = tmp_path / "runs"
+    for what, content in [("empty", b""), ("cut mid-key", text[: text.index(b"\n", 40) + 4]),
+                          ("a png", made["png"].read_bytes()), ("a checkpoint", made["checkpoint"].read_bytes())]:
+        bad = tmp_path / "bad.yaml"
+        bad.write_bytes(content)
+        msg = _one_line(lambda: train_main([str(bad), f"run_dir={runs}", "train.frames=16", "--no-progress"]))
+        assert "bad.yaml" in msg, (what, msg)
+        assert not runs.exists(), what

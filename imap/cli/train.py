@@ -21,6 +21,7 @@ Examples:
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import shlex
 import sys
@@ -88,7 +89,8 @@ def run_one(config: str | Path, overrides: list[str], rollout: bool = False, pro
 
     if _is_resume(cfg):  # the run's saved config wins; explicit overrides (e.g. train.frames) still apply
         cfg = resume_config(cfg.resume, overrides, schema=Path(config).parent / "base.yaml")
-    return train(cfg, resume=cfg.resume, progress=progress).root
+    command = ["imap-train", str(config), *overrides]
+    return train(cfg, resume=cfg.resume, progress=progress, command=command).root
 
 
 def _check_sweep(configs: list[str], overrides: list[str]) -> dict[str, list[list[str]]]:
@@ -126,21 +128,61 @@ def multirun(configs: list[str], overrides: list[str], rollout: bool = False, pr
         def task(job_overrides: list[str], config=config) -> str:
             from hydra.core.hydra_config import HydraConfig
 
-            try:
-                root = run_one(config, job_overrides, rollout=rollout, progress=progress)
-            except BaseException as err:  # SystemExit passes through Hydra: the sweep stops with one line
-                from imap.rl.trainer import TrainingInterrupted
+            hc = HydraConfig.get()
+            out = Path(hc.runtime.output_dir)
+            with _tee(out / f"{hc.job.name}.log"):  # the job's log (Hydra's file): what the job printed
+                try:
+                    root = run_one(config, job_overrides, rollout=rollout, progress=progress)
+                except BaseException as err:  # SystemExit passes through Hydra: the sweep stops with one line
+                    from imap.rl.trainer import TrainingInterrupted
 
-                if isinstance(err, (TrainingInterrupted, *_fails())):
-                    _exit(err, config)
-                raise
-            (Path(HydraConfig.get().runtime.output_dir) / "run_dir.txt").write_text(f"{Path(root).resolve()}\n")
+                    if isinstance(err, (TrainingInterrupted, *_fails())):
+                        _exit(err, config)
+                    raise
+            (out / "run_dir.txt").write_text(f"{Path(root).resolve()}\n")
             return str(root)
 
         sweep_dir = Path(first.run_dir) / "multirun" / f"{first.name}__{stamp}"
         _check_writable_dir(Path(first.run_dir), "run_dir")  # before Hydra makes the sweep directory
         sweeps.append(hydra_multirun(config, overrides, task, sweep_dir=sweep_dir, prog="imap-train"))
     return sweeps
+
+
+class _Tee:
+    """A text stream that writes to ``stream`` and to ``log`` (progress-bar redraws, ``\r``, only to ``stream``)."""
+
+    def __init__(self, stream, log):
+        self._stream, self._log = stream, log
+
+    def write(self, text: str) -> int:
+        self._stream.write(text)
+        if "\r" not in text:
+            self._log.write(text)
+        return len(text)
+
+    def flush(self) -> None:
+        self._stream.flush()
+        self._log.flush()
+
+    def __getattr__(self, name):  # isatty, fileno, encoding, ...: the real stream's
+        return getattr(self._stream, name)
+
+
+@contextlib.contextmanager
+def _tee(path: Path):
+    """Copy stdout and stderr into ``path`` (appended) while the block runs, and the one-line error a
+    job ends with; Hydra's own job log is that file, which imap's prints (not ``logging``) left empty."""
+    with open(path, "a", buffering=1) as log:
+        saved = sys.stdout, sys.stderr
+        sys.stdout, sys.stderr = _Tee(saved[0], log), _Tee(saved[1], log)
+        try:
+            yield
+        except SystemExit as err:
+            if isinstance(err.code, str):
+                log.write(err.code + "\n")
+            raise
+        finally:
+            sys.stdout, sys.stderr = saved
 
 
 def _check_writable_dir(d: Path, name: str) -> None:
@@ -191,6 +233,10 @@ def _main(args, configs: list[str], overrides: list[str]) -> None:
             return
         if len(configs) > 1:
             raise ConfigError(f"several configs ({', '.join(configs)}) make a sweep: add -m/--multirun")
+        hydra = [o for o in overrides if o.lstrip("+~").startswith(("hydra.", "hydra/"))]
+        if hydra:  # Hydra's own settings act in a sweep only; a single run would silently ignore them
+            raise ConfigError(f"{hydra[0]}: hydra.* and hydra/ settings work in a sweep (-m/--multirun) only; a "
+                              f"single run writes to run_dir= (its records: config.yaml, commands.jsonl)")
         run_one(configs[0], overrides, rollout=args.rollout, progress=not args.no_progress)
     except (TrainingInterrupted, *_fails()) as err:
         _exit(err, configs[0])

@@ -131,19 +131,43 @@ def _run_on_ray(jobs: list[Job], workers: int, address: str, bar) -> list[dict]:
         check_cpus(ray, 1, "imap-eval --ray")
         task = ray.remote(num_cpus=1, max_retries=0)(_run_as_ray_task)
         pending = {task.remote(j): i for i, j in enumerate(jobs)}
+        tries = dict.fromkeys(range(len(jobs)), 1)
         results: list = [None] * len(jobs)
+        # a worker that died (crash, kill, OOM, its node lost) is not the job's error: run the job again,
+        # once, as the process pool does; the job's own exception (RayTaskError) fails fast
+        died = (ray.exceptions.WorkerCrashedError, ray.exceptions.NodeDiedError, ray.exceptions.ObjectLostError,
+                ray.exceptions.OutOfMemoryError)
         try:
             while pending:
                 done, _ = ray.wait(list(pending), num_returns=1, timeout=1.0)
                 for ref in done:
                     i = pending.pop(ref)
-                    results[i] = ray.get(ref)
+                    try:
+                        results[i] = ray.get(ref)
+                    except died as err:
+                        j = jobs[i]
+                        if tries[i] >= 2:
+                            finished = sum(r is not None for r in results)
+                            raise WorkerDied(f"the Ray worker running {j.policy.label} @ {j.scene} died twice "
+                                             f"({type(err).__name__}); {finished} of {len(jobs)} jobs had finished; "
+                                             "run again, or without --ray to see the crash") from None
+                        tries[i] += 1
+                        import warnings
+
+                        warnings.warn(f"a Ray evaluation worker died ({type(err).__name__}); running again: "
+                                      f"{j.policy.label} @ {j.scene}", RuntimeWarning, stacklevel=2)
+                        pending[task.remote(j)] = i
+                        continue
                     bar.set_postfix_str(f"{jobs[i].policy.label} @ {jobs[i].scene}")
                     bar.update(jobs[i].total_steps)
         except ray.exceptions.RayError as err:
             for ref in pending:
                 ray.cancel(ref, force=True)
             raise explain(err, "a Ray evaluation worker") from None
+        except BaseException:  # WorkerDied, Ctrl-C, SIGTERM: no task left running
+            for ref in pending:
+                ray.cancel(ref, force=True)
+            raise
         return results
 
 
@@ -354,7 +378,9 @@ def _load_shard(d: Path, s: EvalSettings) -> dict:
     if key not in _SHARDS:
         try:
             with gzip.open(path, "rb") as f:
-                _SHARDS[key] = pickle.load(f)  # our own output, like a checkpoint
+                # read to the end so that gzip checks its CRC and length: a file cut only in its
+                # trailer would otherwise unpickle whole and pass for a finished copy
+                _SHARDS[key] = pickle.loads(f.read())  # our own output, like a checkpoint
         except (EOFError, OSError, pickle.UnpicklingError, AttributeError, ImportError, ValueError) as err:
             raise ValueError(f"--include {d}: {path.name} is cut or not an imap-eval shard "
                              f"({type(err).__name__}: {err}); rerun that evaluation") from None

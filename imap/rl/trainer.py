@@ -136,7 +136,9 @@ def _dead_workers(collector) -> str | None:
             how = (f"by {_signal.Signals(-code).name}" if code < 0 and -code in _signal.valid_signals()
                    else f"with exit code {code}")
             dead.append(f"worker {i} ended {how}")
-    return ", ".join(dead) or None
+    # TorchRL terminates the other workers once it sees one dead: name the cause, not those SIGTERMs
+    cause = [d for d in dead if not d.endswith("by SIGTERM")]
+    return ", ".join(cause or dead) or None
 
 
 def _worker_death(err: BaseException, collector=None) -> str | None:
@@ -278,6 +280,9 @@ def _atomic_text(path: Path, text: str) -> None:
         f.flush()
         os.fsync(f.fileno())
     os.replace(tmp, path)
+
+
+COMMANDS_FILE = "commands.jsonl"  # one line per start and resume of a run: the command line
 
 
 def _save_config(run: RunPaths, cfg) -> None:
@@ -747,6 +752,13 @@ def migrate_config(saved: dict) -> dict:
     return cfg
 
 
+def _record_command(run: RunPaths, command: list[str]) -> None:
+    """One line in ``commands.jsonl``: when, which process, the command line (its overrides included)."""
+    entry = {"time": time.strftime("%Y-%m-%d %H:%M:%S"), "pid": os.getpid(), "command": [str(c) for c in command]}
+    with open(run.root / COMMANDS_FILE, "a") as f:
+        f.write(json.dumps(entry) + "\n")
+
+
 def _record_resume(run: RunPaths, saved: dict, cfg, frames: int, used: Path) -> None:
     """Write the config now in effect to ``config.yaml`` and one line about this resume to ``resumes.jsonl``."""
     changes = config_changes(saved, to_container(cfg))
@@ -762,13 +774,14 @@ def _record_resume(run: RunPaths, saved: dict, cfg, frames: int, used: Path) -> 
 
 
 # --------------------------------------------------------------------------- training
-def train(cfg, resume: str | Path | None = None, progress: bool = True) -> RunPaths:
+def train(cfg, resume: str | Path | None = None, progress: bool = True, command: list[str] | None = None) -> RunPaths:
     """Train PPO as configured; returns the run directory. See the module docstring.
 
     With ``resume``, ``cfg`` should be the run's own ``config.yaml`` (with any explicit overrides,
     e.g. a larger ``train.frames``): :func:`resume_config` makes it. Everything that can be checked
     without the simulator is checked before a run directory is made; a new run that fails or is
-    interrupted before its first checkpoint removes its directory.
+    interrupted before its first checkpoint removes its directory. ``command`` (the command line,
+    ``imap-train`` passes its own) is recorded in ``commands.jsonl``, one line per start and resume.
 
     Raises:
         ConfigError: a bad config. RunDirError: the run directory is in use or not writable.
@@ -785,6 +798,8 @@ def train(cfg, resume: str | Path | None = None, progress: bool = True) -> RunPa
         try:
             lock = RunLock(run.root)
             _check_writable(run.root)
+            if command is not None:
+                _record_command(run, command)
         except BaseException:
             if resume is None:
                 shutil.rmtree(run.root, ignore_errors=True)
