@@ -21,7 +21,6 @@ from typing import Iterator
 
 from torchrl.collectors import Collector
 from torchrl.collectors.distributed import RayCollector
-from torchrl.collectors.weight_update import RayWeightUpdater
 
 LOCAL = "local"  # ray.init's address for "start a new local cluster, do not join one"
 _LOOPBACK_ONLY = "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"
@@ -164,8 +163,33 @@ class RayEnvWorker(Collector):
     """TorchRL's single-process ``Collector`` as one Ray actor. Ray prefixes an actor's log lines with
     its ``repr``; the collector's own is a multi-line dump of its env and policy."""
 
+    def __init__(self, *args, **kwargs):
+        # An env that cannot be built (no Vulkan device) is kept as this actor's answer to every
+        # call instead of ending the actor: SAPIEN aborts the process at exit after a failed Vulkan
+        # start, which Ray then reports as an unexplained death, without the error that says why.
+        self._imap_init_error = None
+        try:
+            super().__init__(*args, **kwargs)
+        except Exception as err:  # noqa: BLE001 - re-raised by every call below
+            self._imap_init_error = err
+
+    def _imap_check(self) -> None:
+        if self._imap_init_error is not None:
+            raise self._imap_init_error
+
+    def register_scheme_receiver(self, *args, **kwargs):
+        self._imap_check()
+        return super().register_scheme_receiver(*args, **kwargs)
+
     def __repr__(self) -> str:
         return "imap-env-worker"
+
+    def imap_load_policy(self, weights: dict) -> bool:
+        """Load the learner's weights (``ImapRayCollector.update_policy_weights_``) into the policy this
+        worker collects with."""
+        self._imap_check()
+        self.policy.load_state_dict(weights)
+        return True
 
 
 class ImapRayCollector(RayCollector):
@@ -184,14 +208,13 @@ class ImapRayCollector(RayCollector):
         self._imap_cpus = len(create_env_fn) * float(cpus)
         self._imap_owns_ray = start_ray(address, self._imap_cpus, "collector.backend=ray")
         try:
-            # weights through Ray's object store (TorchRL's RayWeightUpdater), not TorchRL's default
-            # RayWeightSyncScheme: that one opens an unauthenticated torch.distributed TCPStore listening
-            # on every interface of the driver (issue 27); the store is Ray's own, bound like the node
-            # (127.0.0.1 for a private cluster). The constructor runs once the actors exist.
+            # no TorchRL weight-sync scheme (``{}``): its default, RayWeightSyncScheme, opens an
+            # unauthenticated torch.distributed TCPStore listening on every interface of the driver
+            # (issue 27), and its legacy RayWeightUpdater hangs the actors in torchrl 0.15 (measured);
+            # update_policy_weights_ below sends the weights through Ray's object store instead.
             super().__init__(create_env_fn, policy, frames_per_batch=frames_per_batch, total_frames=total_frames,
                              sync=True, collector_class=RayEnvWorker, remote_configs={"num_cpus": float(cpus)},
-                             weight_updater=lambda: RayWeightUpdater(policy_weights=self.policy_weights,
-                                                                     remote_collectors=self.remote_collectors))
+                             weight_sync_schemes={})
             self.update_policy_weights_()  # connect the weight sync now (a failing actor fails here, not later)
         except ray.exceptions.RayError as err:
             err = _telling_failure(ray, getattr(self, "_remote_collectors", []), err)
@@ -200,6 +223,16 @@ class ImapRayCollector(RayCollector):
         except BaseException:
             self._imap_release()
             raise
+
+    def update_policy_weights_(self, *args, **kwargs) -> None:
+        """Send the learner's policy weights to every env worker through Ray's object store (one
+        ``ray.put``, bound like the Ray node: 127.0.0.1 for a private cluster) and wait until each has
+        loaded them, so the next batch is collected with them."""
+        import ray
+
+        weights = {k: v.detach().cpu() for k, v in self.policy.state_dict().items()}
+        ref = ray.put(weights)
+        ray.get([c.imap_load_policy.remote(ref) for c in self.remote_collectors])
 
     def _imap_release(self) -> None:
         with contextlib.suppress(Exception):

@@ -35,11 +35,15 @@ def _non_loopback_listeners() -> list:
 
     import psutil
 
+    def loopback(ip: str) -> bool:
+        a = ipaddress.ip_address(ip.split("%")[0])
+        return (a.ipv4_mapped or a).is_loopback if a.version == 6 else a.is_loopback  # ::ffff:127.0.0.1
+
     me = psutil.Process()
     pids = {me.pid, *(p.pid for p in me.children(recursive=True))}
-    return sorted({(c.pid, c.laddr.ip, c.laddr.port) for c in psutil.net_connections("tcp")
-                   if c.status == psutil.CONN_LISTEN and c.pid in pids
-                   and not ipaddress.ip_address(c.laddr.ip).is_loopback})
+    return sorted({(c.pid, psutil.Process(c.pid).name(), c.laddr.ip, c.laddr.port)
+                   for c in psutil.net_connections("tcp")
+                   if c.status == psutil.CONN_LISTEN and c.pid in pids and not loopback(c.laddr.ip)})
 
 
 @pytest.fixture(scope="module")

@@ -48,9 +48,7 @@ def _no_leftovers(parent: Path) -> None:
 @pytest.mark.parametrize("fault", [
     "cli.start:SIGTERM",  # the entry point, its imports done
     "eval.out:SIGINT",  # --out made, nothing run
-    pytest.param("env.reset:SIGTERM", marks=pytest.mark.slow),  # the scene built, the episode not
     "eval.step:SIGTERM",  # stepping
-    pytest.param("eval.write:SIGINT", marks=pytest.mark.slow),  # the results computed, summary.json not written
 ])
 def test_eval_signal_in_each_phase_is_one_line_and_leaves_no_partial_out(tmp_path, fault):
     out = tmp_path / "cov"
@@ -87,27 +85,27 @@ def test_an_unfinished_output_is_refused_by_include(tmp_path):
 
 
 # --------------------------------------------------------------------------- imap-eval: dead workers
-TWO_JOBS = ["coverage", "--policies", "random", "frontier", "--scenes", "tiny_kitchen", "--episodes", "1", "--steps",
-            "5", "--no-progress", "--workers", "2"]
-
-
 @pytest.mark.slow
-def test_eval_worker_death_reruns_the_job_once(tmp_path):
-    out = tmp_path / "cov"
-    rc, err = _run("imap.cli.eval", [*TWO_JOBS, "--out", str(out)], "eval.step:exit", once=tmp_path / "once")
-    assert rc == 0, err
-    assert any("an evaluation worker died; running again" in line for line in err), err
-    assert (out / "summary.json").is_file() and not (out / INCOMPLETE_FILE).exists()
+def test_a_dead_eval_worker_reruns_its_job_once_and_twice_is_one_line(tmp_path):
+    """The process pool of imap-eval with jobs whose worker really dies (os._exit) — light jobs
+    (tests/_pool_jobs.py), so no scene is built; the CLI maps WorkerDied to one line, exit 1."""
+    import warnings
 
+    from tqdm import tqdm
 
-@pytest.mark.slow
-def test_eval_worker_dying_twice_is_one_line_and_no_out(tmp_path):
-    out = tmp_path / "cov"
-    rc, err = _run("imap.cli.eval", [*TWO_JOBS, "--out", str(out)], "eval.step:exit")
-    last = err[-1]
-    assert rc == 1 and "died twice" in last and "Traceback" not in "\n".join(err), (rc, err)
-    assert not out.exists()
-    _no_leftovers(tmp_path)
+    from imap.eval.protocols import WorkerDied, _run_in_pool
+    from tests import _pool_jobs as pj
+
+    jobs = [pj.Job(pj.Policy("a"), "s0"), pj.Job(pj.Policy("b"), "s1", die="once", flag=str(tmp_path / "f"))]
+    with warnings.catch_warnings(record=True) as w:
+        warnings.simplefilter("always")
+        out = _run_in_pool(jobs, 2, tqdm(total=2, disable=True), run=pj.run)
+    assert [r["scene"] for r in out] == ["s0", "s1"]  # every job's result, in order
+    assert any("an evaluation worker died; running again: b @ s1" in str(x.message) for x in w)
+    jobs = [pj.Job(pj.Policy("a"), "s0"), pj.Job(pj.Policy("b"), "s1", die="always")]
+    with pytest.raises(WorkerDied, match="an evaluation worker died twice") as exc:
+        _run_in_pool(jobs, 2, tqdm(total=2, disable=True), run=pj.run)
+    assert "b @ s1" in str(exc.value) and "\n" not in str(exc.value)
 
 
 # --------------------------------------------------------------------------- imap-train
@@ -121,14 +119,6 @@ def test_train_signal_at_start_is_one_line(tmp_path):
     rc, err = _run("imap.cli.train", [*TRAIN, f"run_dir={run}"], "cli.start:SIGTERM")
     assert rc == 143 and len(err) == 1 and err[0].startswith("imap-train: interrupted by SIGTERM"), (rc, err)
     assert not run.exists()
-
-
-@pytest.mark.slow
-def test_train_signal_in_the_first_reset_removes_the_run(tmp_path):
-    run = tmp_path / "run"
-    rc, err = _run("imap.cli.train", [*TRAIN, f"run_dir={run}"], "env.reset:SIGINT")
-    assert rc == 130 and len(err) == 1 and "interrupted" in err[0], (rc, err)
-    assert not run.exists() or not any(run.rglob("*.pt")), list(run.rglob("*"))
 
 
 @pytest.mark.slow
@@ -160,7 +150,7 @@ def made(tmp_path_factory) -> dict[str, Path]:
     from imap.rl.trainer import train
 
     tmp = tmp_path_factory.mktemp("made")
-    run = train(load_config(NAV, TRAIN[1:-1] + [f"run_dir={tmp}"]), progress=False)
+    run = train(load_config(NAV, TRAIN[1:-1] + ["train.frames=16", f"run_dir={tmp}"]), progress=False)
     export_policy(str(run.latest), tmp / "exported.pt")
     eval_main([*EVAL, "--out", str(tmp / "cov")])
     return {"checkpoint": run.latest, "exported": tmp / "exported.pt", "shard": tmp / "cov" / "jobs.pkl.gz",

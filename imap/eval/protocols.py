@@ -216,10 +216,11 @@ class WorkerDied(RuntimeError):
     """An evaluation worker process died (a crash, a kill) twice on the same job."""
 
 
-def _run_in_pool(jobs: list[Job], workers: int, bar) -> list[dict]:
+def _run_in_pool(jobs: list[Job], workers: int, bar, run=None) -> list[dict]:
     """Run ``jobs`` in ``workers`` spawned processes. A worker that dies (a segfault, the OOM killer,
     a ``kill``) breaks the whole pool: the jobs already finished are kept, the rest run again in a new
-    pool, once; a job whose worker dies twice ends the run with one line naming it."""
+    pool, once; a job whose worker dies twice ends the run with one line naming it. ``run``: what a
+    worker does with a job (default :func:`run_job`; tests give a light one)."""
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor
     from concurrent.futures.process import BrokenProcessPool
@@ -237,7 +238,7 @@ def _run_in_pool(jobs: list[Job], workers: int, bar) -> list[dict]:
                                    initializer=_init_worker, initargs=(counter,))
         broken: list[int] = []
         try:
-            futures = {i: pool.submit(_run_in_worker, jobs[i]) for i in todo}
+            futures = {i: pool.submit(run or _run_in_worker, jobs[i]) for i in todo}
             while futures:
                 time.sleep(0.5)
                 faults.point("eval.pool")  # tests: a signal to the parent while its workers run
@@ -261,11 +262,11 @@ def _run_in_pool(jobs: list[Job], workers: int, bar) -> list[dict]:
         finally:
             pool.shutdown(wait=True)
         twice = [i for i in broken if tries[i] >= 2]
-        if twice:
-            j = jobs[twice[0]]
-            raise WorkerDied(f"the worker running {j.policy.label} @ {j.scene} died twice (a crash or a kill, "
-                             f"not an error of the job); {len(results)} of {len(jobs)} jobs had finished; "
-                             "run again, or with --workers 1 to see the crash")
+        if twice:  # a broken pool fails every job it was running: name them all
+            names = ", ".join(f"{jobs[i].policy.label} @ {jobs[i].scene}" for i in twice)
+            raise WorkerDied(f"an evaluation worker died twice (a crash or a kill, not an error of a job) while "
+                             f"running {names}; {len(results)} of {len(jobs)} jobs had finished; run again, or with "
+                             "--workers 1 to see the crash")
         if broken:
             import warnings
 

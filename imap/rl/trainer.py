@@ -145,7 +145,10 @@ def _worker_death(err: BaseException, collector=None) -> str | None:
     """A short description when ``err`` (raised by a collector call) means a worker died, else ``None``."""
     if collector is not None and (dead := _dead_workers(collector)):
         return dead
-    for e in (err, err.__cause__, err.__context__):
+    # an error raised "from None" has said why in its own words (imap.distributed.explain: a node
+    # without Vulkan): the Ray death it hides is its consequence, not the cause to report
+    context = None if err.__suppress_context__ else err.__context__
+    for e in (err, err.__cause__, context):
         if e is None:
             continue
         text = str(e).strip()
