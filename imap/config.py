@@ -59,10 +59,19 @@ def _check_file(path: Path) -> None:
         raise ConfigError(f"{path} must hold a mapping at the top level")
     if len(own) == 0:  # an empty file would silently train the schema's defaults under the name 'base'
         raise ConfigError(f"{path} is empty: a config needs at least 'defaults: [base]' and a 'name'")
-    if "defaults" not in own and "name" not in own:  # a cut file ("def"), or some other YAML
+
+
+def check_run_config(path: str | Path) -> None:
+    """A config to train from names its run or extends one: it has ``defaults`` or ``name`` at the top
+    level. A cut file ("# comment\\ndef") or some other YAML has neither and would otherwise compose
+    into a config of one unknown key. (``imap-eval --config`` takes partial files: env/mapping only.)"""
+    path = Path(path)
+    _check_file(path)
+    own = OmegaConf.load(path)
+    if "defaults" not in own and "name" not in own:
         keys = ", ".join(map(str, list(own.keys())[:5]))
-        raise ConfigError(f"{path} is not an imap config (cut, or another file?): it has neither 'defaults' nor "
-                          f"'name' at the top level, only {keys}")
+        raise ConfigError(f"{path} is not an imap training config (cut, or another file?): it has neither "
+                          f"'defaults' nor 'name' at the top level, only {keys}")
 
 
 def _valid_keys(cfg: DictConfig, prefix: str = "") -> list[str]:

@@ -431,6 +431,7 @@ def _check_out_dir(out: Path) -> None:
         raise ValueError(f"cannot write to --out {out}: {err.strerror or err}; give a writable directory") from None
 
 
+@contextlib.contextmanager
 def _sigterm_as_exit():
     """Turn SIGTERM into ``SystemExit`` while recording, so that ``finally`` blocks remove partial output."""
     def handler(signum, frame):

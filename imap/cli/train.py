@@ -226,7 +226,11 @@ def main(argv=None) -> None:
 def _main(args, configs: list[str], overrides: list[str]) -> None:
     from imap.rl.trainer import TrainingInterrupted
 
+    from imap.config import check_run_config
+
     try:
+        for config in configs:
+            check_run_config(config)
         if args.multirun:
             for sweep in multirun(configs, overrides, rollout=args.rollout, progress=not args.no_progress):
                 print(f"sweep directory: {sweep}")
