@@ -208,3 +208,19 @@ def test_a_cut_or_foreign_config_is_one_line_before_any_run_directory(made, tmp_
         msg = _one_line(lambda: train_main([str(bad), f"run_dir={runs}", "train.frames=16", "--no-progress"]))
         assert "bad.yaml" in msg, (what, msg)
         assert not runs.exists(), what
+
+
+def test_an_entry_point_called_in_process_gives_the_signals_back(tmp_path):
+    """eval_main/train_main in a test or a notebook: the caller's SIGINT/SIGTERM handlers afterwards,
+    whatever the outcome (an ignored SIGTERM left behind was inherited by every later subprocess)."""
+    from imap.cli.train import main as train_main
+
+    before = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    out = tmp_path / "cov"
+    eval_main([*EVAL, "--out", str(out)])
+    for argv in ([*EVAL, "--out", str(out)], [*EVAL, "--out", str(tmp_path / "x"), "--include", str(tmp_path)]):
+        with pytest.raises(SystemExit):  # used --out; an --include that is not a run
+            eval_main(argv)
+    with pytest.raises(SystemExit):
+        train_main([NAV, "train.frames=0", f"run_dir={tmp_path / 'r'}"])
+    assert {s: signal.getsignal(s) for s in before} == before

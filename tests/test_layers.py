@@ -19,7 +19,7 @@ IMAP = Path(__file__).resolve().parents[1] / "imap"
 #: one layer are independent of each other (e.g. the pure libraries sim / mapping / planning).
 LAYERS: list[tuple[str, tuple[str, ...]]] = [
     ("composition", ("imap.conf_compose",)),  # Hydra, under imap.config (no imap import)
-    ("foundations", ("imap", "imap.keys", "imap.config", "imap.viz", "imap.geometry")),
+    ("foundations", ("imap", "imap.keys", "imap.config", "imap.viz", "imap.geometry", "imap.faults")),
     ("libraries", ("imap.sim", "imap.mapping", "imap.planning", "imap.io")),
     ("env", ("imap.envs",)),
     ("transforms and models", ("imap.transforms", "imap.models")),

@@ -56,9 +56,10 @@ def default_policies() -> list[str]:
 def main(argv=None) -> None:
     from imap.cli import signals
 
-    signals.install()  # SIGINT/SIGTERM from here on: one line, 130/143, partial output undone
+    saved = signals.install()  # SIGINT/SIGTERM from here on: one line, 130/143, partial output undone
     import warnings
 
+    saved_format = warnings.formatwarning
     warnings.formatwarning = _one_line_warning  # e.g. a worker that died and whose job runs again
     state = _OutState()
     try:
@@ -74,6 +75,9 @@ def main(argv=None) -> None:
     except BaseException:  # SystemExit
         state.undo()
         raise
+    finally:  # called in-process (tests, notebooks): the caller's signals and warnings back
+        signals.restore(saved)
+        warnings.formatwarning = saved_format
 
 
 def _one_line_errors() -> tuple:

@@ -35,11 +35,15 @@ def signum_of(err: BaseException) -> int:
     return int(getattr(err, "signum", signal.SIGINT))
 
 
-def install() -> None:
+def install() -> dict:
     """Raise :class:`Interrupted` on SIGINT/SIGTERM from now on (once; repeats while the command shuts
-    down are ignored). A signal the parent shell ignores stays ignored (``imap-train ... &``)."""
+    down are ignored). A signal the parent shell ignores stays ignored (``imap-train ... &``).
+    Returns the handlers it replaced, for :func:`restore`: an entry point called in-process (tests,
+    notebooks) must give the caller its signals back — an ignored SIGTERM would be inherited by every
+    process the caller starts later."""
     if threading.current_thread() is not threading.main_thread():  # signals can only be set there
-        return
+        return {}
+    saved = {s: signal.getsignal(s) for s in SIGNALS}
     got: list[int] = []
 
     def handler(signum, frame):
@@ -51,6 +55,14 @@ def install() -> None:
     for s in SIGNALS:
         if signal.getsignal(s) is not signal.SIG_IGN:
             signal.signal(s, handler)
+    return saved
+
+
+def restore(saved: dict) -> None:
+    """Put back the handlers :func:`install` replaced."""
+    if threading.current_thread() is threading.main_thread():
+        for s, h in saved.items():
+            signal.signal(s, h if h is not None else signal.SIG_DFL)
 
 
 def ignore() -> None:

@@ -202,7 +202,7 @@ def main(argv=None) -> None:
     from imap import faults
     from imap.cli import signals
 
-    signals.install()  # outside the trainer's own handlers (start-up, config): one line, 130/143
+    saved = signals.install()  # outside the trainer's own handlers (start-up, config): one line, 130/143
     p = argparse.ArgumentParser(prog="imap-train", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("items", nargs="+", metavar="CONFIG [override ...]",
                    help="a YAML config (several with -m), e.g. conf/interact_nav.yaml, then Hydra overrides, "
@@ -221,6 +221,8 @@ def main(argv=None) -> None:
         _main(args, configs, overrides)
     except KeyboardInterrupt as err:  # outside a run (imports, config, env checks): nothing to keep
         signals.exit_interrupted("imap-train", signals.signum_of(err), "outside a training: no run was left half-done")
+    finally:  # called in-process (tests, notebooks): the caller's signal handlers back
+        signals.restore(saved)
 
 
 def _main(args, configs: list[str], overrides: list[str]) -> None:

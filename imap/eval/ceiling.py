@@ -240,7 +240,7 @@ def ceiling_protocol(s) -> dict:
     threshold), overall and per scene, the raw ray shares, the kitchen-clustered interval of the
     gap, the components of the interaction ceiling and the CPU seconds per episode."""
     from imap.eval.plots import plot_bars
-    from imap.eval.protocols import _write_csv
+    from imap.eval.tables import write_csv as _write_csv
     from imap.eval.stats import kitchen_clustered_difference
 
     jobs = [CeilingJob(scene, s.episodes, s.seed, s.config) for scene in s.scenes]

@@ -277,13 +277,7 @@ def _run_in_pool(jobs: list[Job], workers: int, bar, run=None) -> list[dict]:
 
 
 # --------------------------------------------------------------------------- outputs
-def _write_csv(path: Path, header: list[str], rows) -> Path:
-    with open(path, "w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(header)
-        for r in rows:
-            w.writerow([f"{v:.6g}" if isinstance(v, (float, np.floating)) else v for v in r])
-    return path
+from imap.eval.tables import write_csv as _write_csv  # noqa: E402
 
 
 def _mean_std(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
