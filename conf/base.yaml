@@ -53,12 +53,17 @@ model:
   hidden: 512
   head_hidden: 512
   masked_actions: false  # sample from MaskedCategorical over action_mask
+  memory: none           # none: the paper's reactive CNN; gru: a GRU (TorchRL GRUModule) between the CNN and the
+                         # heads, its state carried from step to step and reset at episode start (conf/model/gru.yaml)
+  memory_size: 256       # the GRU's hidden state (memory: gru)
 
 train:
   frames: 1000000
   steps_per_env: 256     # rollout length per env per batch
   epochs: 4
   minibatch: 128
+  sequence: 32           # memory: gru: PPO trains on sequences of this many steps of one env (a divisor of
+                         # steps_per_env and of minibatch), the GRU started from the state stored at collection
   lr: 1.0e-4
   entropy_coef: 0.01
   critic_coef: 0.5

@@ -187,12 +187,15 @@ def _check_types(cfg: DictConfig, base: DictConfig, prefix: str = "") -> None:
 _POSITIVE_INT = ("env.num_envs", "env.num_workers", "env.max_steps", "model.hidden", "model.head_hidden",
                  "train.frames", "train.steps_per_env", "train.epochs", "train.minibatch", "train.eval_episodes",
                  "train.checkpoint_every", "rollout.steps", "rollout.image_every", "env.blocks", "env.macro_steps",
-                 "env.max_low_steps", "ppo.updates", "ppo.rollout", "ppo.epochs", "ppo.minibatch", "model.width")
+                 "env.max_low_steps", "ppo.updates", "ppo.rollout", "ppo.epochs", "ppo.minibatch", "model.width",
+                 "model.memory_size", "train.sequence")
 _NON_NEGATIVE_INT = ("seed", "train.eval_every", "mapping.completeness_every")
 _UNIT_INTERVAL = ("train.gamma", "train.lmbda", "ppo.gamma", "ppo.lmbda")  # discount and GAE lambda
 _POSITIVE = ("train.lr", "train.clip", "train.max_grad_norm", "loss.rho_bar", "loss.c_bar", "ppo.lr", "ppo.clip",
              "collector.cpus_per_worker")
 _NON_NEGATIVE = ("train.entropy_coef", "train.critic_coef", "ppo.entropy_coeff", "ppo.critic_coeff")
+MEMORIES = ("none", "gru")
+"""``model.memory``: the paper's reactive CNN, or a GRU after it (:func:`imap.models.policy.make_policy`)."""
 DEVICES = ("cpu",)
 """Devices the trainer runs on: collection renders with SAPIEN on the CPU and the learner runs there
 too (no GPU learner is implemented, so ``device: cuda`` is refused rather than ignored)."""
@@ -260,6 +263,13 @@ def validate(cfg) -> None:
         raise ConfigError(f"config key train.minibatch ({mb}) must be at most the frames of one batch, env.num_envs x "
                           f"train.steps_per_env = {envs} x {steps} = {envs * steps}: a larger minibatch never fills, "
                           "so no update would run")
+    each(("model.memory",), lambda v: v in MEMORIES, f"one of {', '.join(MEMORIES)}")
+    (has_mem, memory), (has_q, seq) = _get(cfg, "model.memory"), _get(cfg, "train.sequence")
+    if has_mem and memory != "none" and has_q and has_s and has_m:
+        if steps % seq or mb % seq:
+            raise ConfigError(f"config key train.sequence ({seq}) must divide train.steps_per_env ({steps}) and "
+                              f"train.minibatch ({mb}): model.memory={memory} trains on whole sequences of "
+                              "train.sequence steps, cut from each env's rollout and drawn whole into minibatches")
 
 
 def _check_finite(cfg, prefix: str = "") -> None:

@@ -20,6 +20,8 @@ config section              where it acts
 ``mapping.mapper``          :class:`~imap.mapping.MappingConfig` of every env's mapper (voxel sizes,
                             frame, ...)
 ``model.masked_actions``    ``ActionMask`` on the outermost env (random actions respect the mask)
+``model.memory``,           with ``gru``, the recurrent state's ``TensorDictPrimer``
+``model.memory_size``       (:func:`imap.transforms.memory_primer`): zeros of that size at reset
 ==========================  =====================================================================
 
 What depends on the entry point rather than the config (how many envs, their seed, where episodes
@@ -98,12 +100,17 @@ def mapping_options(mapping_section) -> dict:
 
 def sections(cfg: Mapping[str, Any] | None) -> dict:
     """The parts of a config an env is built from, checked and as plain (picklable) dicts:
-    ``{"env", "reward", "mapping", "model": {"masked_actions"}}``. ``cfg`` is a whole config
+    ``{"env", "reward", "mapping", "model": {"masked_actions", "memory", "memory_size"}}``. ``cfg`` is a whole config
     (``imap-train``'s, a checkpoint's) or any part of it; a missing section takes its defaults."""
     cfg = _plain(cfg)
+    model = _plain(cfg.get("model"))
+    memory = model.get("memory", "none")
+    if memory not in ("none", "gru"):
+        raise ValueError(f"model.memory must be none or gru, got {memory!r}")
     return {"env": world_options(cfg.get("env")), "reward": _plain(cfg.get("reward")),
             "mapping": mapping_options(cfg.get("mapping")),
-            "model": {"masked_actions": bool(_plain(cfg.get("model")).get("masked_actions", False))}}
+            "model": {"masked_actions": bool(model.get("masked_actions", False)), "memory": memory,
+                      "memory_size": model.get("memory_size", 256)}}
 
 
 def build_env(cfg: Mapping[str, Any] | None = None, *, num_envs: int, seed: int, env: Mapping[str, Any] | None = None,
@@ -115,7 +122,8 @@ def build_env(cfg: Mapping[str, Any] | None = None, *, num_envs: int, seed: int,
     The chain (:func:`imap.transforms.make_transforms`, without the observation image: the policy
     builds it from ``rgb`` and ``affordance``): ``InitTracker``, ``PanopticMapping`` (when mapping
     runs), ``InteractionNavigationReward`` (the ``reward`` section), ``CoverageMetrics``,
-    ``RewardSum``, ``ExcludeTransform(*exclude)``, ``ActionMask`` (``masked_actions``).
+    ``RewardSum``, ``ExcludeTransform(*exclude)``, the recurrent state's primer (``model.memory:
+    gru``), ``ActionMask`` (``masked_actions``).
 
     Args:
         cfg: a whole config or any part of it (``env``, ``reward``, ``mapping``, ``model`` sections).
@@ -164,8 +172,9 @@ def build_env(cfg: Mapping[str, Any] | None = None, *, num_envs: int, seed: int,
     if runs_mapping:
         panoptic = PanopticMapping({**map_opts["mapper"], **_plain(mapper)}, completeness_every=map_opts["completeness_every"],
                                    record_dir=record_dir, mesh_every=mesh_every)
+    memory_size = s["model"]["memory_size"] if s["model"]["memory"] != "none" else None
     chain = make_transforms(s["reward"], observation=False, mapping=panoptic, masked_actions=masked,
-                            exclude=tuple(exclude))
+                            exclude=tuple(exclude), memory_size=memory_size)
     base = KitchenEnv({**s["env"], **_plain(env)}, num_envs=num_envs, seed=seed, partition_scenes=partition_scenes)
     return TransformedEnv(base, chain)
 

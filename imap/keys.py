@@ -54,6 +54,11 @@ QUALITY_MAP = "quality_map"  # float32 (C, S, S) in [0, 1], the egocentric crop 
 HIDDEN = "hidden"  # float32 (hidden,), trunk features shared by the actor and critic heads; never stored
 LOGITS = "logits"  # float32 (n_actions,), unmasked action logits
 STATE_VALUE = "state_value"  # float32 (1,), the critic's value
+EMBEDDING = "embedding"  # float32 (hidden,), CNN features the GRU reads (model.memory: gru); never stored
+# the GRU's state (model.memory: gru): float32 (1, memory_size); zeros at episode start (TorchRL's
+# TensorDictPrimer, imap.transforms.memory_primer); the policy writes ("next", RECURRENT_STATE)
+RECURRENT_STATE = "recurrent_state"
+IS_INIT = "is_init"  # bool (1,), first step of an episode (TorchRL's InitTracker, first in every chain)
 
 # --- written by the PPO update (imap.rl.trainer; the names ClipPPOLoss reads by default) ---
 ADVANTAGE = "advantage"  # float32 (1,)

@@ -157,3 +157,15 @@ def test_a_killed_ray_env_worker_is_one_line_with_the_cause(tmp_path):
     last = out.stderr.strip().splitlines()[-1]
     assert out.returncode == 1 and last.startswith("imap-train: a collector worker died at"), out.stderr[-3000:]
     assert "Traceback" not in out.stderr
+
+
+def test_ray_collects_for_the_recurrent_policy(tmp_path, cluster):
+    """model.memory=gru through Ray actors: the env workers carry the GRU state (the primer comes with
+    the factories) and the learner trains on their sequences."""
+    cfg = load_config(CONF / "interact_nav.yaml", TINY + ["+collector=ray", "+model=gru", "train.sequence=16",
+                                                         "train.frames=64", "train.eval_every=0",
+                                                         f"run_dir={tmp_path}"])
+    run = train(cfg, progress=False)
+    ckpt = torch.load(run.latest, weights_only=False)
+    assert ckpt["frames"] == 64 and ckpt["config"]["model"]["memory"] == "gru"
+    assert any("gru" in k for k in ckpt["modules"]["trunk"])

@@ -140,6 +140,10 @@ def test_voxels_protocol_writes_recordings_and_images(tmp_path):
         recs = summary["policies"][p]["recordings"]
         assert len(recs) == 1 and Path(recs[0]).stat().st_size > 10_000
     assert summary["policies"]["frontier"]["observed_voxels_final"]["mean"] > 0
+    take = summary["policies"]["frontier"]["actions"]["take"]  # takes per distinct object (issue 22)
+    assert take["per_object"] != take["per_object"] or take["per_object"] >= 1.0
+    if take["objects_per_episode"]:
+        assert take["successes_per_episode"] == pytest.approx(take["objects_per_episode"] * take["per_object"])
     for p in ("random", "frontier"):  # ScanBot's metrics, for every policy
         assert 0.0 < summary["policies"][p]["SC"]["mean"] < 1.0 and 0.0 <= summary["policies"][p]["OQ"]["mean"] < 1.0
     assert len(_rows(out / "voxels_scene.csv")) == 2

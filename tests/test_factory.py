@@ -35,7 +35,10 @@ def test_the_schema_restates_the_code_defaults():
             assert all(getattr(CameraConfig(), ck) == cv for ck, cv in v.items()), v
         else:
             assert getattr(world, k) == v, k
-    assert sections(base)["model"] == {"masked_actions": False}
+    assert sections(base)["model"] == {"masked_actions": False, "memory": "none", "memory_size": 256}
+    from imap.rl.checkpoint import LEGACY_MODEL  # what a config saved before model.memory means
+
+    assert {k: base["model"][k] for k in LEGACY_MODEL} == LEGACY_MODEL
 
 
 def test_sections_split_the_mapping_section_without_popping():

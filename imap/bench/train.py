@@ -13,9 +13,14 @@ actors on a private local cluster, or on ``collector.address``), side by side in
 collectors are built up front and take turns batch by batch, so that the machine's load (a shared
 machine) hits both alike.
 
+``--memory`` also measures the config with ``model.memory=gru`` (the recurrent policy) and
+``--voxel-gain W`` with ``reward.voxel_gain=W`` (the mapper running in every env for its reward),
+in the same interleaved way; their ``train_fps`` are given as ratios over the plain config's.
+
 Last line: ``{"bench": "train", "train_fps": ..., "collect_fps": ..., "update_fps": ...,
 "minutes_per_1M_frames": ...}``; with ``--ray`` also ``"ray": {the same for Ray}`` and
-``"ray_over_local_collect_fps"``.
+``"ray_over_local_collect_fps"``; with ``--memory`` ``"gru": {...}`` and ``"gru_over_cnn_train_fps"``;
+with ``--voxel-gain`` ``"voxel": {...}`` and ``"voxel_over_plain_train_fps"``.
 """
 
 from __future__ import annotations
@@ -84,7 +89,12 @@ def main(argv=None) -> dict:
     p.add_argument("overrides", nargs="*")
     p.add_argument("--batches", type=int, default=3, help="measured batches (after one warm-up batch)")
     p.add_argument("--ray", action="store_true", help="also measure collector.backend=ray, side by side")
+    p.add_argument("--memory", action="store_true", help="also measure model.memory=gru, side by side")
+    p.add_argument("--voxel-gain", type=float, default=None, metavar="W",
+                   help="also measure reward.voxel_gain=W (mapping in every env), side by side")
     args = p.parse_args(argv)
+    if args.voxel_gain is not None and not args.voxel_gain > 0:
+        p.error(f"--voxel-gain must be positive, got {args.voxel_gain}")
     cfg = load_config(args.config, args.overrides)
     per_batch = int(cfg.env.num_envs) * int(cfg.train.steps_per_env)
     print(f"{cfg.name}: {cfg.env.num_envs} envs over {cfg.env.num_workers} workers, {per_batch} frames/batch, "
@@ -95,6 +105,15 @@ def main(argv=None) -> dict:
     if args.ray:
         cfgs["ray"] = cfg.copy()
         OmegaConf.update(cfgs["ray"], "collector.backend", "ray")
+    if args.memory:
+        cfgs["gru"] = cfgs["local"].copy()
+        OmegaConf.update(cfgs["gru"], "model.memory", "gru")
+        from imap.config import validate
+
+        validate(cfgs["gru"])  # train.sequence must divide the rollout and the minibatch
+    if args.voxel_gain is not None:
+        cfgs["voxel"] = cfgs["local"].copy()
+        OmegaConf.update(cfgs["voxel"], "reward.voxel_gain", float(args.voxel_gain))
     rates = measure(cfgs, args.batches)
     out = {"bench": "train", **rates["local"]}
     _print(f"local ({cfg.env.num_workers} worker processes)", out)
@@ -103,6 +122,13 @@ def main(argv=None) -> dict:
         _print(f"ray   ({cfg.env.num_workers} Ray actors)     ", out["ray"])
         out["ray_over_local_collect_fps"] = round(out["ray"]["collect_fps"] / out["collect_fps"], 3)
         print(f"  Ray collection / local collection: {out['ray_over_local_collect_fps']:.2f}")
+    for name, label, key in (("gru", "model.memory=gru", "gru_over_cnn_train_fps"),
+                             ("voxel", f"reward.voxel_gain={args.voxel_gain}", "voxel_over_plain_train_fps")):
+        if name in rates:
+            out[name] = rates[name]
+            _print(f"{label:<24}", out[name])
+            out[key] = round(out[name]["train_fps"] / out["train_fps"], 3)
+            print(f"  {label} / {cfg.name}: {out[key]:.3f} of its training speed")
     print(json.dumps(out))
     return out
 

@@ -123,7 +123,10 @@ def resolve_policies(specs, open_close: bool = False, deterministic: bool = Fals
 
 # --------------------------------------------------------------------------- policies
 class CheckpointPolicy(EvalPolicy):
-    """A trained actor: trunk + actor head → logits; sampled with a local generator (or argmax)."""
+    """A trained actor: trunk + actor head → logits; sampled with a local generator (or argmax).
+
+    A recurrent policy (``model.memory: gru``) keeps its GRU state per env here, from step to step:
+    zeros at :meth:`reset` and wherever the observation's ``is_init`` marks a new episode."""
 
     def __init__(self, env, seed: int, path: str | Path, deterministic: bool = False):
         super().__init__(env, seed)
@@ -135,11 +138,24 @@ class CheckpointPolicy(EvalPolicy):
         self.masked = bool(cfg.model.masked_actions)
         self.deterministic = bool(deterministic)
         self.gen = torch.Generator().manual_seed(int(seed))
+        self.state = None
+        self.reset()
+
+    def reset(self) -> None:
+        if self.modules.recurrent:
+            self.state = torch.zeros(self.n, 1, self.modules.memory_size)
 
     @torch.no_grad()
     def act(self, td) -> torch.Tensor:
         sub = td.select(keys.RGB, keys.AFFORDANCE).clone(False)
-        logits = self.modules.actor_head(self.modules.trunk(sub)).get(keys.LOGITS)
+        if self.modules.recurrent:
+            init = td.get(keys.IS_INIT) if keys.IS_INIT in td.keys() else torch.zeros(self.n, 1, dtype=torch.bool)
+            sub.set(keys.RECURRENT_STATE, self.state)
+            sub.set(keys.IS_INIT, init)
+        out = self.modules.trunk(sub)
+        if self.modules.recurrent:
+            self.state = out.get(("next", keys.RECURRENT_STATE))
+        logits = self.modules.actor_head(out).get(keys.LOGITS)
         if self.masked:
             logits = logits.masked_fill(~td.get(keys.ACTION_MASK), float("-inf"))
         if self.deterministic:

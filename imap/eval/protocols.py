@@ -542,6 +542,7 @@ def _completeness_filled(c: np.ndarray) -> np.ndarray:
 
 def voxels(s: EvalSettings) -> dict:
     """Observed voxels and completeness of the selected objects over time (Figures 5 and 6)."""
+    from imap.eval.actions import action_statistics
     from imap.eval.plots import plot_bars, plot_curves, plot_reconstructions
 
     def extra(p, scene):
@@ -599,6 +600,8 @@ def voxels(s: EvalSettings) -> dict:
             "OQ": _stats(oq),
             "objects_observed_fraction": float(np.mean([r[5] > 0 for r in rows])),
             "objects_interacted_fraction": float(np.mean([r[8] for r in rows])),
+            # take successes per distinct object taken ("take"/"per_object"; 1: nothing taken twice)
+            "actions": action_statistics([r for _, r in items]),
             "recordings": [rec for _, r in items for rec in r.get("recordings", [])],
         }
     _write_csv(s.out_dir / "voxels_curves.csv",

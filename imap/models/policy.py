@@ -8,6 +8,15 @@ The trunk writes ``"hidden"``; the actor and critic heads read it, so a PPO mini
 once (the actor computes it with gradients, the critic head reuses it). ``"hidden"`` must therefore
 never be stored in the replay data (:func:`imap.rl.trainer.train` excludes it), or the critic would
 train on a stale, gradient-free tensor.
+
+With ``model.memory: gru`` a TorchRL ``GRUModule`` sits between the CNN and the heads: the CNN writes
+``"embedding"``, the GRU reads it with ``"recurrent_state"`` and ``"is_init"`` and writes ``"hidden"``
+and ``("next", "recurrent_state")``. Step by step (collection, evaluation) the state comes from the
+env (a ``TensorDictPrimer``, :func:`imap.transforms.memory_primer`, zeros at reset) and ``is_init``
+zeroes it at each episode start; under ``torchrl.modules.set_recurrent_mode(True)`` (the PPO update)
+the GRU runs over the last batch dim as time, starting from the state stored at the sequence's
+first step and restarting from zeros wherever ``is_init`` is set inside it, so no state crosses an
+episode boundary.
 """
 
 from __future__ import annotations
@@ -17,11 +26,11 @@ from dataclasses import dataclass
 import torch
 from tensordict.nn import TensorDictModule, TensorDictSequential
 from torch import nn
-from torchrl.modules import MaskedCategorical, ProbabilisticActor
+from torchrl.modules import GRUModule, MaskedCategorical, ProbabilisticActor
 from torch.distributions import Categorical
 
 from imap import keys
-from imap.keys import HIDDEN, LOGITS, STATE_VALUE
+from imap.keys import EMBEDDING, HIDDEN, IS_INIT, LOGITS, RECURRENT_STATE, STATE_VALUE
 
 
 class NatureCNN(nn.Module):
@@ -108,9 +117,20 @@ class PolicyModules:
     collect_policy: ProbabilisticActor | None = None
     target_policy: ProbabilisticActor | None = None
 
+    @property
+    def recurrent(self) -> bool:
+        """The trunk ends in a GRU (``model.memory: gru``): it reads and writes ``recurrent_state``."""
+        return any(isinstance(m, GRUModule) for m in self.trunk.modules())
+
+    @property
+    def memory_size(self) -> int | None:
+        """Units of the GRU's state (``None`` without memory)."""
+        gru = next((m for m in self.trunk.modules() if isinstance(m, GRUModule)), None)
+        return None if gru is None else int(gru.gru.hidden_size)
+
     def parameters(self):
         """Every trainable parameter once."""
-        mods = nn.ModuleList([self.trunk.module, self.actor_head.module, self.value_head.module])
+        mods = nn.ModuleList([self.trunk, self.actor_head, self.value_head])
         # (PixelTrunk's AffordanceObservation has no parameters)
         return mods.parameters()
 
@@ -133,15 +153,25 @@ def make_policy(in_channels: int, image_hw: tuple[int, int], n_actions: int, mod
     ``affordance`` directly (:class:`PixelTrunk`), which the trainer uses for speed.
     """
     cfg = {"channels": (32, 64, 32), "kernels": (8, 4, 3), "strides": (4, 2, 1), "hidden": 512, "head_hidden": 512,
-           "masked_actions": False, **(model_cfg or {})}
+           "masked_actions": False, "memory": "none", "memory_size": 256, **(model_cfg or {})}
+    if cfg["memory"] not in ("none", "gru"):
+        raise ValueError(f"model.memory must be none or gru, got {cfg['memory']!r}")
     cnn = NatureCNN(in_channels, image_hw, cfg["channels"], cfg["kernels"], cfg["strides"], cfg["hidden"])
+    recurrent = cfg["memory"] == "gru"
+    cnn_out = EMBEDDING if recurrent else HIDDEN
     if obs_key is None:
-        trunk = TensorDictModule(PixelTrunk(cnn), in_keys=[keys.RGB, keys.AFFORDANCE], out_keys=[HIDDEN])
+        trunk = TensorDictModule(PixelTrunk(cnn), in_keys=[keys.RGB, keys.AFFORDANCE], out_keys=[cnn_out])
     else:
-        trunk = TensorDictModule(cnn, in_keys=[obs_key], out_keys=[HIDDEN])
-    actor_head = TensorDictModule(_head(cfg["hidden"], cfg["head_hidden"], n_actions), in_keys=[HIDDEN],
+        trunk = TensorDictModule(cnn, in_keys=[obs_key], out_keys=[cnn_out])
+    features = cfg["hidden"]
+    if recurrent:
+        features = int(cfg["memory_size"])
+        gru = GRUModule(input_size=cfg["hidden"], hidden_size=features,
+                        in_keys=[EMBEDDING, RECURRENT_STATE, IS_INIT], out_keys=[HIDDEN, ("next", RECURRENT_STATE)])
+        trunk = TensorDictSequential(trunk, gru)
+    actor_head = TensorDictModule(_head(features, cfg["head_hidden"], n_actions), in_keys=[HIDDEN],
                                   out_keys=[LOGITS])
-    value_head = TensorDictModule(_head(cfg["hidden"], cfg["head_hidden"], 1), in_keys=[HIDDEN], out_keys=[STATE_VALUE])
+    value_head = TensorDictModule(_head(features, cfg["head_hidden"], 1), in_keys=[HIDDEN], out_keys=[STATE_VALUE])
     if cfg["masked_actions"]:
         dist_keys, dist_cls = {"logits": LOGITS, "mask": keys.ACTION_MASK}, MaskedCategorical
     else:

@@ -257,6 +257,8 @@ def set_rng_state(state: dict) -> None:
 
 # --------------------------------------------------------------------------- policies
 NETWORK_KEYS = ("model",)
+LEGACY_MODEL = {"memory": "none", "memory_size": 256}
+"""``model`` options added after the first runs, with the values the network of those runs had."""
 """Config sections that fix the network's parameters: a run resumes only with the same ones."""
 
 
@@ -283,6 +285,7 @@ def check_same_network(saved: dict, cfg: dict, where: str | Path) -> None:
     Raises:
         CheckpointError: naming each ``model.*`` entry that differs.
     """
+    saved = {**saved, "model": {**LEGACY_MODEL, **(saved.get("model") or {})}}  # saved before model.memory existed
     diff = {k: v for k, v in config_changes(saved, cfg).items() if k.split(".", 1)[0] in NETWORK_KEYS}
     if diff:
         what = ", ".join(f"{k}={new!r} (the checkpoint has {old!r})" for k, (old, new) in diff.items())

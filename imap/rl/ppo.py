@@ -13,6 +13,7 @@ from typing import Iterable
 import numpy as np
 import torch
 from tensordict import TensorDictBase
+from torchrl.modules import set_recurrent_mode
 
 #: Entries of a TorchRL PPO loss output that are averaged into the update's log (when present).
 LOSS_LOGS = ("loss_objective", "loss_critic", "loss_entropy", "entropy", "kl_approx", "clip_fraction",
@@ -22,7 +23,11 @@ LOSS_LOGS = ("loss_objective", "loss_critic", "loss_entropy", "entropy", "kl_app
 def ppo_update(loss: torch.nn.Module, optim: torch.optim.Optimizer, params: Iterable[torch.nn.Parameter],
                data: TensorDictBase, *, epochs: int, minibatch: int, max_grad_norm: float,
                generator: torch.Generator) -> dict[str, float]:
-    """``epochs`` passes over ``data`` (flat: one batch dim) in shuffled minibatches of ``minibatch``.
+    """``epochs`` passes over ``data`` in shuffled minibatches of ``minibatch`` steps.
+
+    ``data`` is flat (one batch dim: steps) or sequences (two: ``(S, L)``, ``L`` consecutive steps
+    of one env); sequences are drawn whole, ``minibatch / L`` at a time, and the loss runs under
+    ``set_recurrent_mode(True)`` so a recurrent module reads the time dim (flat data: ``False``).
 
     Each minibatch: ``loss_objective + loss_critic + loss_entropy`` of ``loss`` (e.g.
     ``ClipPPOLoss``), backward, gradient norm of ``params`` clipped to ``max_grad_norm``, one
@@ -38,15 +43,25 @@ def ppo_update(loss: torch.nn.Module, optim: torch.optim.Optimizer, params: Iter
     """
     params = list(params)
     n, mb = data.shape[0], int(minibatch)
-    if data.batch_dims != 1:
-        raise ValueError(f"ppo_update needs a flat batch (one batch dim), got batch size {tuple(data.batch_size)}")
+    if data.batch_dims == 2:  # sequences (S, L): minibatches of whole sequences, the RNNs in recurrent mode
+        length = data.shape[1]
+        if mb % length:
+            raise ValueError(f"the minibatch ({mb} steps) must be a multiple of the sequence length ({length})")
+        mb //= length
+        recurrent = True
+    elif data.batch_dims == 1:
+        recurrent = False
+    else:
+        raise ValueError(f"ppo_update needs a flat batch (one batch dim) or sequences (two), got batch size "
+                         f"{tuple(data.batch_size)}")
     if not 1 <= mb <= n:
         raise ValueError(f"the minibatch ({mb}) must be between 1 and the batch size ({n})")
     logs: dict[str, list[float]] = {}
     for _ in range(int(epochs)):
         perm = torch.randperm(n, generator=generator)
         for start in range(0, n - mb + 1, mb):
-            out = loss(data[perm[start : start + mb]])
+            with set_recurrent_mode(recurrent):
+                out = loss(data[perm[start : start + mb]])
             total = out["loss_objective"] + out["loss_critic"] + out["loss_entropy"]
             optim.zero_grad(set_to_none=True)
             total.backward()

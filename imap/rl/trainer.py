@@ -58,7 +58,7 @@ from tqdm import tqdm
 from imap import keys
 from imap.config import ConfigError, to_container, validate
 from imap.factory import TRAINING_EXCLUDE, build_env, env_factory, world_options
-from imap.keys import HIDDEN, LOGITS, STATE_VALUE as VALUE_KEY
+from imap.keys import EMBEDDING, HIDDEN, LOGITS, STATE_VALUE as VALUE_KEY
 from imap.models.policy import PolicyModules  # noqa: F401 (annotations)
 from imap.rl.checkpoint import (CheckpointError, check_same_network, config_changes, load_checkpoint, load_state,
                                  previous_path, rng_state, save_checkpoint, set_rng_state)
@@ -506,12 +506,25 @@ class Trainer:
         batch.set(VALUE_KEY, v)
 
     def update(self, batch: TensorDict) -> dict:
+        """Advantages over the batch (B, T), then PPO epochs: over shuffled steps, or with a recurrent
+        model (``model.memory: gru``) over shuffled sequences of ``train.sequence`` steps of one env,
+        each started from the GRU state stored at its first step (the state the collecting policy
+        had there) and restarted from zeros where ``is_init`` marks an episode start inside it."""
         t = self.cfg.train
-        batch = batch.exclude(HIDDEN, ("next", HIDDEN))
+        batch = batch.exclude(HIDDEN, EMBEDDING, ("next", HIDDEN), ("next", EMBEDDING))
         T = batch.shape[-1]
         batch = batch.reshape(-1, T)
         self.advantages(batch)
-        data = batch.reshape(-1)
+        if self.modules.recurrent:
+            L = int(t.sequence)
+            if T % L:
+                raise ConfigError(f"train.sequence ({L}) must divide the rollout length ({T} steps per env)")
+            # the primer gives zeros at every reset; make sure no stored state crosses an episode start
+            state, init = batch.get(keys.RECURRENT_STATE), batch.get(keys.IS_INIT)
+            batch.set(keys.RECURRENT_STATE, torch.where(init.unsqueeze(-1), 0.0, state))
+            data = batch.exclude(("next", keys.RECURRENT_STATE)).reshape(-1, L)  # rows: L steps of one env
+        else:
+            data = batch.reshape(-1)
         logs: dict[str, float] = {}
         self.last_advantage = data.get("advantage").detach().clone()  # (N,) before the update: action_stats
         if LOGITS in data.keys() and keys.ACTION_MASK in data.keys():
@@ -750,6 +763,10 @@ def migrate_config(saved: dict) -> dict:
 
     cfg = {k: (dict(v) if isinstance(v, dict) else v) for k, v in saved.items()}
     cfg["env"] = {**LEGACY_OPTIONS, **(cfg.get("env") or {})}
+    if "model" in cfg:
+        from imap.rl.checkpoint import LEGACY_MODEL
+
+        cfg["model"] = {**LEGACY_MODEL, **(cfg.get("model") or {})}
     if "mapping" in cfg:
         cfg["mapping"] = mapping_options(cfg["mapping"])
     return cfg

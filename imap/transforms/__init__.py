@@ -7,7 +7,9 @@ from __future__ import annotations
 
 from typing import Any, Mapping
 
-from torchrl.envs.transforms import ActionMask, Compose, ExcludeTransform, InitTracker, RewardSum, StepCounter
+from torchrl.data import Unbounded
+from torchrl.envs.transforms import (ActionMask, Compose, ExcludeTransform, InitTracker, RewardSum, StepCounter,
+                                     TensorDictPrimer)
 
 from imap import keys
 from imap.transforms.mapping import PanopticMapping
@@ -18,22 +20,33 @@ from imap.transforms.quality_map import QualityMap
 from imap.transforms.reward import InteractionNavigationReward
 
 __all__ = ["AffordanceObservation", "CoverageMetrics", "InteractionNavigationReward", "PanopticMapping",
-           "QualityMap", "QualityMapConfig", "make_transforms"]
+           "QualityMap", "QualityMapConfig", "make_transforms", "memory_primer"]
 
 _REWARD_KEYS = ("alpha", "beta", "voxel_gain", "voxel_key")
+
+
+def memory_primer(memory_size: int) -> TensorDictPrimer:
+    """The ``TensorDictPrimer`` of a recurrent policy's state: ``recurrent_state`` float32
+    ``(1, memory_size)`` per env, zeros at every reset; the same spec as TorchRL's
+    ``GRUModule.make_tensordict_primer()`` for a one-layer GRU (tested), built here so that an env
+    can be made from a config without building the network."""
+    if isinstance(memory_size, bool) or not isinstance(memory_size, int) or memory_size < 1:
+        raise ValueError(f"memory_size must be a positive integer, got {memory_size!r}")
+    return TensorDictPrimer({keys.RECURRENT_STATE: Unbounded(shape=(1, memory_size))}, expand_specs=True)
 
 
 def make_transforms(cfg_reward: Mapping[str, Any] | None = None, size: int | tuple[int, int] | None = None,
                     max_steps: int | None = None, masked_actions: bool = False,
                     mapping: PanopticMapping | None = None, observation: bool = True,
-                    exclude: tuple[str, ...] = ()) -> Compose:
+                    exclude: tuple[str, ...] = (), memory_size: int | None = None) -> Compose:
     """The standard chain for a :class:`~imap.envs.KitchenEnv` (or a batched env of them).
 
     In order: ``InitTracker`` (``is_init``), ``StepCounter(max_steps)`` only when ``max_steps`` is
     given (the env already truncates at its own ``max_steps``), :class:`AffordanceObservation`,
     :class:`InteractionNavigationReward` from ``cfg_reward``, :class:`CoverageMetrics`,
-    ``RewardSum`` (``episode_reward``) and, with ``masked_actions``, ``ActionMask`` (random actions
-    then respect ``action_mask``).
+    ``RewardSum`` (``episode_reward``), with ``memory_size`` the recurrent state's primer
+    (:func:`memory_primer`) and, with ``masked_actions``, ``ActionMask`` (random actions then respect
+    ``action_mask``).
 
     Args:
         cfg_reward: the ``reward`` config section (``alpha``, ``beta``, ``voxel_gain``,
@@ -46,6 +59,7 @@ def make_transforms(cfg_reward: Mapping[str, Any] | None = None, size: int | tup
             ``depth``/``instance``/``T_world_obj`` arrays a training rollout does not need.
         mapping: a :class:`PanopticMapping` to run before the reward (it writes ``voxel_gain``,
             which ``cfg_reward["voxel_gain"]`` weights).
+        memory_size: add :func:`memory_primer` for a recurrent policy with a state of this size.
         masked_actions: add ``ActionMask``. It must sit on the outermost env (it masks that env's
             action spec), and it raises in ``forward``: do not use this Compose as a replay-buffer
             transform.
@@ -78,6 +92,8 @@ def make_transforms(cfg_reward: Mapping[str, Any] | None = None, size: int | tup
                    RewardSum(in_keys=[keys.REWARD], out_keys=[keys.EPISODE_REWARD])]
     if exclude:
         transforms.append(ExcludeTransform(*exclude))
+    if memory_size is not None:
+        transforms.append(memory_primer(memory_size))
     if masked_actions:
         transforms.append(ActionMask())
     return Compose(*transforms)
