@@ -30,19 +30,9 @@ batches since the last checkpoint are redone. See ``docs/run_safety.md``.
 
 from __future__ import annotations
 
-import csv
-import io
-import json
 import math
-import os
 import shutil
-import signal
-import sys
-import tempfile
-import threading
 import time
-from contextlib import contextmanager
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -58,24 +48,20 @@ from tqdm import tqdm
 from imap import keys
 from imap.config import ConfigError, to_container, validate
 from imap.factory import TRAINING_EXCLUDE, build_env, env_factory, world_options
-from imap.keys import EMBEDDING, HIDDEN, LOGITS, STATE_VALUE as VALUE_KEY
+from imap.keys import EMBEDDING, HIDDEN, LOGITS
 from imap.models.policy import PolicyModules  # noqa: F401 (annotations)
-from imap.rl.checkpoint import (CheckpointError, check_same_network, config_changes, load_checkpoint, load_state,
-                                 previous_path, rng_state, save_checkpoint, set_rng_state)
+from imap.rl.advantage import estimate_advantages
+from imap.rl.checkpoint import check_same_network, load_state, rng_state, save_checkpoint, set_rng_state
 from imap.rl.cpu import CpuMonitor, available_cpus
+from imap.rl.metrics_log import METRIC_FIELDS, MetricsLog, _csv_row, _read_rows, _restore_metrics  # noqa: F401
 from imap.rl.modules import build_modules, obs_shape as _obs_shape  # noqa: F401 (re-exported)
 from imap.rl.ppo import ppo_update
-from imap.rl.vtrace import feasible_mass, log_importance_ratio, vtrace_targets
+from imap.rl.rundir import (COMMANDS_FILE, RunDirError, RunLock, RunPaths, _check_writable, _record_command,  # noqa: F401
+                            _record_resume, _save_config, load_latest, migrate_config, new_run_dir, resume_config)
+from imap.rl.stops import (TrainingInterrupted, WorkerDied, _end_children, _stop_on_signals, _takes_timeout,  # noqa: F401
+                           _worker_death, _workers_ignore_sigint)
+from imap.rl.vtrace import feasible_mass
 
-METRIC_FIELDS = ["frames", "batch", "time_s", "fps", "collect_fps", "update_fps", "loss_objective", "loss_critic",
-                 "loss_entropy", "entropy", "kl_approx", "clip_fraction", "explained_variance", "lr",
-                 "episode_return", "object_coverage", "position_coverage", "episodes",
-                 "eval_return", "eval_object_coverage", "eval_position_coverage", "feasible_mass",
-                 # what the policy does with interaction (see Trainer.action_stats) and the two reward terms
-                 "take_chosen", "take_feasible", "take_chosen_if_feasible", "put_feasible", "put_chosen_if_feasible",
-                 "adv_take_if_feasible", "adv_other_if_take_feasible", "reward_int", "reward_nav",
-                 # the machine: torch threads of the update and CPU cores other processes used meanwhile
-                 "threads", "cpu_others"]
 MASK_CORRECTIONS = ("none", "vtrace")
 COLLECTOR_BACKENDS = ("local", "ray")
 
@@ -84,214 +70,6 @@ FORMAT = "imap-train/2"
 """Training checkpoint format: tensors and plain data only (loads with ``weights_only=True``)."""
 
 atomic_save = save_checkpoint  # the name this module used before imap.rl.checkpoint existed
-
-
-class RunDirError(RuntimeError):
-    """The run directory cannot be used: in use by another process, or not creatable/writable."""
-
-
-class TrainingInterrupted(KeyboardInterrupt):
-    """Ctrl-C (SIGINT) or SIGTERM stopped a run; the last checkpoint is intact.
-
-    Attributes:
-        run: the run directory. frames: frames trained when it stopped. checkpoint_frames: frames of
-        the last checkpoint (``None``: none was written). removed: the run had no checkpoint yet and
-        its directory was removed. signum: the signal.
-    """
-
-    def __init__(self, run: Path, frames: int, checkpoint_frames: int | None, signum: int):
-        super().__init__(f"interrupted at {frames} frames")
-        self.run, self.frames, self.checkpoint_frames, self.signum = run, frames, checkpoint_frames, signum
-        self.removed = False
-
-
-class WorkerDied(RuntimeError):
-    """A collector worker (a process, or a Ray actor) died mid-run — a crash, the OOM killer, a kill —
-    so the collector cannot go on; the last checkpoint is intact and the run resumes from it.
-
-    Attributes: run, frames, checkpoint_frames (``None``: none yet), detail (what the collector said),
-    removed (the run had no checkpoint and its directory was removed)."""
-
-    def __init__(self, run: Path, frames: int, checkpoint_frames: int | None, detail: str):
-        super().__init__(f"a collector worker died at {frames} frames ({detail})")
-        self.run, self.frames, self.checkpoint_frames, self.detail = run, frames, checkpoint_frames, detail
-        self.removed = False
-
-
-_DEATHS = ("ActorDiedError", "RayActorError", "WorkerCrashedError", "ActorUnavailableError", "OwnerDiedError")
-
-
-def _dead_workers(collector) -> str | None:
-    """``worker 1 ended by SIGKILL`` for the worker processes of ``collector`` that are gone."""
-    import signal as _signal
-
-    dead = []
-    for i, proc in enumerate(getattr(collector, "procs", None) or []):
-        try:
-            code = proc.exitcode
-        except ValueError:  # closed by TorchRL's own check: it was found dead
-            dead.append(f"worker {i} ended")
-            continue
-        if code is not None:
-            how = (f"by {_signal.Signals(-code).name}" if code < 0 and -code in _signal.valid_signals()
-                   else f"with exit code {code}")
-            dead.append(f"worker {i} ended {how}")
-    # TorchRL terminates the other workers once it sees one dead: name the cause, not those SIGTERMs
-    cause = [d for d in dead if not d.endswith("by SIGTERM")]
-    return ", ".join(cause or dead) or None
-
-
-def _worker_death(err: BaseException, collector=None) -> str | None:
-    """A short description when ``err`` (raised by a collector call) means a worker died, else ``None``."""
-    if collector is not None and (dead := _dead_workers(collector)):
-        return dead
-    # an error raised "from None" has said why in its own words (imap.distributed.explain: a node
-    # without Vulkan): the Ray death it hides is its consequence, not the cause to report
-    context = None if err.__suppress_context__ else err.__context__
-    for e in (err, err.__cause__, context):
-        if e is None:
-            continue
-        text = str(e).strip()
-        name, msg = type(e).__name__, (text.splitlines()[0].split(". ")[0] if text else "")
-        if name in _DEATHS:
-            return f"{name}: {msg}" if msg else name
-        if isinstance(e, (EOFError, BrokenPipeError, ConnectionResetError)):
-            return f"{name}: the pipe to a worker closed"
-        low = msg.lower()
-        if isinstance(e, RuntimeError) and "worker" in low and any(w in low for w in ("fail", "crash", "died", "dead")):
-            return msg
-    return None
-
-
-def _takes_timeout(fn) -> bool:
-    import inspect
-
-    try:
-        return "timeout" in inspect.signature(fn).parameters
-    except (TypeError, ValueError):
-        return False
-
-
-def _end_children() -> None:
-    """Terminate this process's remaining worker processes (a collector whose worker died leaves
-    the others waiting, and the interpreter would wait for them at exit)."""
-    import multiprocessing as mp
-
-    for child in mp.active_children():
-        child.terminate()
-    for child in mp.active_children():
-        child.join(timeout=5)
-        if child.is_alive():
-            child.kill()
-
-
-@dataclass
-class RunPaths:
-    root: Path
-
-    @property
-    def config(self) -> Path:
-        return self.root / "config.yaml"
-
-    @property
-    def metrics(self) -> Path:
-        return self.root / "metrics.csv"
-
-    @property
-    def tb(self) -> Path:
-        return self.root / "tb"
-
-    @property
-    def latest(self) -> Path:
-        return self.root / "checkpoints" / "latest.pt"
-
-    @property
-    def previous(self) -> Path:
-        return previous_path(self.latest)
-
-    @property
-    def best(self) -> Path:
-        return self.root / "checkpoints" / "best.pt"
-
-    @property
-    def lock(self) -> Path:
-        return self.root / "train.lock"
-
-    @property
-    def resumes(self) -> Path:
-        return self.root / "resumes.jsonl"
-
-
-class RunLock:
-    """An exclusive ``flock`` on ``<run>/train.lock``, held while a process trains in the run.
-
-    The kernel drops the lock when the process ends, however it ends (``kill -9`` included), so a
-    stale lock never blocks a resume; the file keeps the holder's PID for the error message.
-    (``flock`` is per machine: two hosts sharing a run directory over NFS are not excluded.)
-
-    Raises:
-        RunDirError: another process holds the lock (naming its PID), or the file cannot be made.
-    """
-
-    def __init__(self, root: Path):
-        import fcntl
-
-        self.path = Path(root) / "train.lock"
-        try:
-            self.fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
-        except OSError as err:
-            raise RunDirError(f"cannot use run directory {root}: cannot create {self.path.name} "
-                              f"({err.strerror}); the run directory must be writable") from None
-        try:
-            fcntl.flock(self.fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            other = os.pread(self.fd, 512, 0).decode(errors="replace").split()
-            os.close(self.fd)
-            pid = other[0] if other else "unknown"
-            raise RunDirError(f"run directory {root} is in use by another imap-train (pid {pid}); wait for it to "
-                              f"finish or stop it (kill {pid}) before resuming it") from None
-        os.ftruncate(self.fd, 0)
-        os.pwrite(self.fd, f"{os.getpid()} {time.strftime('%Y-%m-%d %H:%M:%S')} {' '.join(sys.argv)}\n".encode(), 0)
-
-    def release(self) -> None:
-        if self.fd is not None:
-            os.close(self.fd)  # closing the last descriptor releases the flock
-            self.fd = None
-
-
-def new_run_dir(cfg) -> RunPaths:
-    stamp = time.strftime("%Y%m%d-%H%M%S")
-    root = Path(cfg.run_dir) / f"{cfg.name}__{cfg.seed}__{stamp}"
-    k = 1
-    while True:
-        try:
-            root.mkdir(parents=True)
-            return RunPaths(root)
-        except FileExistsError:  # another run started in the same second
-            k += 1
-            root = Path(cfg.run_dir) / f"{cfg.name}__{cfg.seed}__{stamp}-{k}"
-        except OSError as err:
-            raise RunDirError(f"cannot create run directory {root}: {err.strerror}; set run_dir= to a writable "
-                              "directory") from None
-
-
-def _atomic_text(path: Path, text: str) -> None:
-    """Write a small text file by rename, so a kill leaves the old or the new file, never half of one."""
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "w", newline="") as f:
-        f.write(text)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-
-
-COMMANDS_FILE = "commands.jsonl"  # one line per start and resume of a run: the command line
-
-
-def _save_config(run: RunPaths, cfg) -> None:
-    c = to_container(cfg)
-    c["resume"] = None  # the config describes the run; resuming it is a command, not part of it
-    _atomic_text(run.config, OmegaConf.to_yaml(OmegaConf.create(c)))
 
 
 def preflight(cfg) -> None:
@@ -461,49 +239,15 @@ class Trainer:
         return collector
 
     # ------------------------------------------------------------------ update
-    @torch.no_grad()
     def advantages(self, batch: TensorDict) -> None:
-        """GAE over ``batch`` (B, T), writing ``advantage``, ``value_target`` and ``state_value``
-        (V-trace instead with ``loss.mask_correction: vtrace``).
-
-        Same result as TorchRL's ``GAE`` module (tested), with fewer value passes: the values of
-        the observations come from the collection (``collect_policy`` writes ``state_value`` with
-        the same weights) when present; the value of ``next`` observation t is the value of
-        observation t + 1 unless the episode ended at t, so only the last step and episode ends
-        need a pass over their ``next`` observation.
-        """
-        from torchrl.objectives.value.functional import generalized_advantage_estimate
-
-        B, T = batch.shape
-        value = self.modules.value
-        if VALUE_KEY in batch.keys():
-            v = batch.get(VALUE_KEY)
-        else:
-            v = value(batch.select(*value.in_keys).reshape(-1))[VALUE_KEY].reshape(B, T, 1)
-        nxt = batch.get("next")
-        done = nxt.get(keys.DONE)
-        terminated = nxt.get(keys.TERMINATED)
-        v_next = torch.empty_like(v)
-        v_next[:, :-1] = v[:, 1:]
-        need = done.squeeze(-1).clone()
-        need[:, -1] = True
-        if need.any():
-            sub = nxt[need].select(*value.in_keys)
-            v_next[need] = value(sub)[VALUE_KEY]
-        gamma, lmbda = float(self.cfg.train.gamma), float(self.cfg.train.lmbda)
-        if self.correction == "vtrace":
-            if LOGITS not in batch.keys():
-                raise KeyError(f"loss.mask_correction=vtrace needs the collected {LOGITS!r} (written by collect_policy)")
-            log_rho = log_importance_ratio(batch.get(LOGITS), batch.get(keys.ACTION),
-                                           batch.get(self.loss.tensor_keys.sample_log_prob)).unsqueeze(-1)
-            target, adv = vtrace_targets(v, v_next, nxt.get(keys.REWARD), done, log_rho, gamma, lmbda,
-                                         float(self.cfg.loss.rho_bar), float(self.cfg.loss.c_bar), terminated=terminated)
-        else:
-            adv, target = generalized_advantage_estimate(gamma, lmbda, v, v_next, nxt.get(keys.REWARD), done,
-                                                         terminated, time_dim=-2)
-        batch.set(keys.ADVANTAGE, adv)
-        batch.set(keys.VALUE_TARGET, target)
-        batch.set(VALUE_KEY, v)
+        """GAE (or V-trace with ``loss.mask_correction: vtrace``) over ``batch`` (B, T), writing
+        ``advantage``, ``value_target`` and ``state_value`` (:mod:`imap.rl.advantage`)."""
+        corr = self.correction
+        estimate_advantages(batch, self.modules.value, gamma=float(self.cfg.train.gamma),
+                            lmbda=float(self.cfg.train.lmbda), correction=corr,
+                            sample_log_prob=self.loss.tensor_keys.sample_log_prob,
+                            rho_bar=float(self.cfg.loss.rho_bar) if corr == "vtrace" else 1.0,
+                            c_bar=float(self.cfg.loss.c_bar) if corr == "vtrace" else 1.0)
 
     def update(self, batch: TensorDict) -> dict:
         """Advantages over the batch (B, T), then PPO epochs: over shuffled steps, or with a recurrent
@@ -598,201 +342,6 @@ class Trainer:
             env.close()
 
 
-# --------------------------------------------------------------------------- signals
-@contextmanager
-def _workers_ignore_sigint():
-    """Spawned collector workers inherit an ignored SIGINT (Python keeps it ignored): Ctrl-C reaches
-    the main process only, which shuts the workers down, instead of a traceback from each worker.
-    (A Ctrl-C during the few seconds the workers start is ignored with them.)"""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGINT, previous)
-
-
-@contextmanager
-def _stop_on_signals():
-    """SIGINT and SIGTERM raise ``KeyboardInterrupt`` once and are noted in the yielded list (the
-    exception may surface wrapped in another one, e.g. from inside TensorDict); repeats are ignored
-    while the run shuts down."""
-    got: list[int] = []
-    if threading.current_thread() is not threading.main_thread():
-        yield got
-        return
-
-    def handler(signum, frame):
-        if got:
-            return
-        got.append(signum)
-        raise KeyboardInterrupt
-
-    # a signal the parent process ignores stays ignored (e.g. SIGINT of a background job `imap-train ... &`)
-    previous = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)
-                if signal.getsignal(s) is not signal.SIG_IGN}
-    try:
-        yield got
-    finally:
-        for s, h in previous.items():
-            signal.signal(s, h)
-
-
-# --------------------------------------------------------------------------- metrics
-def _read_rows(path: Path) -> list[dict]:
-    """The complete rows of ``metrics.csv``: a line cut short by a kill is dropped — the last line when
-    the file does not end in a newline (cut inside a field, however many fields it has), and any line
-    with too few or too many fields or no frame count."""
-    if not path.exists():
-        return []
-    text = path.read_text(errors="replace")
-    if text and not text.endswith("\n"):
-        text = text[: text.rfind("\n") + 1]  # every row is written whole, newline last
-    rows = []
-    with io.StringIO(text, newline="") as f:
-        for r in csv.DictReader(f):
-            try:
-                int(r["frames"])
-            except (KeyError, TypeError, ValueError):
-                continue
-            if None in r.values() or None in r:  # too few or too many fields
-                continue
-            rows.append(r)
-    return rows
-
-
-def _csv_row(row: dict) -> dict:
-    return {k: row.get(k, "") for k in METRIC_FIELDS}
-
-
-def _restore_metrics(path: Path, frames: int, ckpt_row: dict | None) -> dict | None:
-    """Make ``metrics.csv`` end at the checkpoint of ``frames``: drop later rows, add the checkpoint's
-    own row if a kill lost it; returns that row (for TensorBoard), ``None`` if neither has it."""
-    rows = [r for r in _read_rows(path) if int(r["frames"]) <= frames]
-    have = next((r for r in rows if int(r["frames"]) == frames), None)
-    if have is None and ckpt_row is not None:
-        rows.append(_csv_row(ckpt_row))
-    buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=METRIC_FIELDS, extrasaction="ignore")
-    w.writeheader()
-    w.writerows(rows)
-    _atomic_text(path, buf.getvalue())
-    if ckpt_row is not None:
-        return dict(ckpt_row)
-    return dict(have) if have is not None else None
-
-
-def _tb_row(writer, row: dict, step: int) -> None:
-    for k, v in row.items():
-        if k in ("frames", "batch"):
-            continue
-        try:
-            x = float(v)
-        except (TypeError, ValueError):
-            continue
-        if math.isfinite(x):
-            writer.add_scalar(k, x, step)
-
-
-# --------------------------------------------------------------------------- resume
-def _warn(msg: str) -> None:
-    print(f"warning: {msg}", file=sys.stderr, flush=True)
-
-
-def load_latest(run: RunPaths) -> tuple[dict, Path]:
-    """The newest readable checkpoint of ``run``: ``latest.pt``, else (with a one-line warning)
-    ``latest.prev.pt``.
-
-    Raises:
-        FileNotFoundError: neither exists. CheckpointError: neither is readable.
-    """
-    existing = [p for p in (run.latest, run.previous) if p.exists()]
-    if not existing:
-        raise FileNotFoundError(f"cannot resume: no checkpoint at {run.latest}")
-    problems = [] if run.latest.exists() else [f"{run.latest} is missing"]
-    for path in existing:
-        try:
-            ckpt = load_checkpoint(path, policy=True)
-        except CheckpointError as err:
-            problems.append(str(err))
-            continue
-        if problems:
-            _warn(f"{problems[0]}; resuming from {path.name} ({int(ckpt['frames'])} frames) instead")
-        return ckpt, path
-    raise CheckpointError(f"cannot resume {run.root}: " + "; ".join(problems))
-
-
-def resume_config(run_dir: str | Path, overrides=(), schema: str | Path | None = None):
-    """The saved config of ``run_dir`` with ``overrides`` applied (``resume=`` itself dropped),
-    checked (:func:`imap.config.validate`). Without ``config.yaml`` the config stored in the
-    checkpoint is used (with a warning); :func:`train` writes ``config.yaml`` again."""
-    from imap.config import load_config
-
-    run = RunPaths(Path(run_dir))
-    if not run.root.is_dir():
-        raise FileNotFoundError(f"cannot resume: no checkpoint at {run.latest} (no such run directory)")
-    overrides = [o for o in overrides if not o.startswith("resume=")] + [f"resume={run_dir}"]
-    saved, why = None, "is missing"
-    if run.config.is_file():
-        try:
-            saved = OmegaConf.to_container(OmegaConf.load(run.config))
-            why = None if isinstance(saved, dict) and saved else "is empty or not a mapping"
-        except Exception as err:  # a cut or hand-broken YAML file: OmegaConf/yaml raise many kinds
-            why = f"cannot be read ({type(err).__name__}: {str(err).splitlines()[0] if str(err) else ''})"
-    if why is not None:  # the checkpoint holds the config the run saved with it: the better copy
-        ckpt, used = load_latest(run)
-        _warn(f"{run.config} {why}; using the config saved in {used}")
-        saved = dict(ckpt["config"])
-    with tempfile.TemporaryDirectory() as d:
-        path = Path(d) / "config.yaml"
-        OmegaConf.save(OmegaConf.create(migrate_config(saved)), path)
-        try:
-            return load_config(path, overrides, schema=schema)
-        except ValueError as err:  # name the run's file, not the temporary copy
-            raise ValueError(str(err).replace(str(path), f"{run.config} (resume={run_dir})")) from None
-
-
-def migrate_config(saved: dict) -> dict:
-    """A run's saved config in today's schema, meaning what it meant when the run started: env
-    options it predates get their old values (:data:`imap.sim.world.LEGACY_OPTIONS`), and the
-    mapper's options, once beside ``mapping.enabled``, move to ``mapping.mapper``."""
-    from imap.factory import mapping_options
-    from imap.sim.world import LEGACY_OPTIONS
-
-    cfg = {k: (dict(v) if isinstance(v, dict) else v) for k, v in saved.items()}
-    cfg["env"] = {**LEGACY_OPTIONS, **(cfg.get("env") or {})}
-    if "model" in cfg:
-        from imap.rl.checkpoint import LEGACY_MODEL
-
-        cfg["model"] = {**LEGACY_MODEL, **(cfg.get("model") or {})}
-    if "mapping" in cfg:
-        cfg["mapping"] = mapping_options(cfg["mapping"])
-    return cfg
-
-
-def _record_command(run: RunPaths, command: list[str]) -> None:
-    """One line in ``commands.jsonl``: when, which process, the command line (its overrides included)."""
-    entry = {"time": time.strftime("%Y-%m-%d %H:%M:%S"), "pid": os.getpid(), "command": [str(c) for c in command]}
-    with open(run.root / COMMANDS_FILE, "a") as f:
-        f.write(json.dumps(entry) + "\n")
-
-
-def _record_resume(run: RunPaths, saved: dict, cfg, frames: int, used: Path) -> None:
-    """Write the config now in effect to ``config.yaml`` and one line about this resume to ``resumes.jsonl``."""
-    changes = config_changes(saved, to_container(cfg))
-    _save_config(run, cfg)
-    entry = {"time": time.strftime("%Y-%m-%d %H:%M:%S"), "pid": os.getpid(), "frames": frames,
-             "checkpoint": str(used.relative_to(run.root)), "changed": {k: list(v) for k, v in changes.items()}}
-    with open(run.resumes, "a") as f:
-        f.write(json.dumps(entry) + "\n")
-        f.flush()
-        os.fsync(f.fileno())
-    what = "; changed: " + ", ".join(f"{k} {a!r} -> {b!r}" for k, (a, b) in changes.items()) if changes else ""
-    print(f"resuming {run.root} at {frames} frames from {entry['checkpoint']}{what}", flush=True)
-
-
 # --------------------------------------------------------------------------- training
 def train(cfg, resume: str | Path | None = None, progress: bool = True, command: list[str] | None = None) -> RunPaths:
     """Train PPO as configured; returns the run directory. See the module docstring.
@@ -842,63 +391,82 @@ def train(cfg, resume: str | Path | None = None, progress: bool = True, command:
             lock.release()
 
 
-def _check_writable(root: Path) -> None:
-    try:
-        with tempfile.TemporaryFile(dir=root):
-            pass
-    except OSError as err:
-        raise RunDirError(f"cannot use run directory {root}: it is not writable ({err.strerror})") from None
-
-
-def _train(cfg, run: RunPaths, resuming: bool, progress: bool, interrupted: list[int], at: dict) -> RunPaths:
-    trainer = Trainer(cfg, run)
+def _start(trainer: Trainer, run: RunPaths, resuming: bool) -> MetricsLog:
+    """Restore a resumed run (weights, optimiser, RNGs, frames, metrics cut back to its checkpoint)
+    or save a new run's config; the metrics log, open at the run's frames."""
     row_at_checkpoint = None
-    checkpoint_frames = None
     if resuming:
         ckpt, used = load_latest(run)
         trainer.load(ckpt, used)
-        checkpoint_frames = trainer.frames
-        at.update(frames=trainer.frames, checkpoint=checkpoint_frames)
         row_at_checkpoint = _restore_metrics(run.metrics, trainer.frames, ckpt.get("row"))
         if "time_s" not in ckpt and row_at_checkpoint is not None:  # an older checkpoint: its row has it
             trainer.time_s = float(row_at_checkpoint.get("time_s") or 0.0)
-        _record_resume(run, ckpt["config"], cfg, trainer.frames, used)
+        _record_resume(run, ckpt["config"], trainer.cfg, trainer.frames, used)
     else:
-        _save_config(run, cfg)
-    from torch.utils.tensorboard import SummaryWriter
+        _save_config(run, trainer.cfg)
+    return MetricsLog(run.root, trainer.frames, resuming, row_at_checkpoint)
 
-    # purge from the checkpoint's step on (points of redone batches, and of the checkpoint's own
-    # batch, which may or may not have been written before a kill), then give that row again
-    writer = SummaryWriter(str(run.tb), purge_step=trainer.frames if resuming else None)
-    if row_at_checkpoint is not None:
-        _tb_row(writer, row_at_checkpoint, trainer.frames)
-    writer.flush()
-    new_file = not run.metrics.exists()
-    csv_f = open(run.metrics, "a", newline="")
-    csv_w = csv.DictWriter(csv_f, fieldnames=METRIC_FIELDS)
-    if new_file:
-        csv_w.writeheader()
-        csv_f.flush()
-    total = int(cfg.train.frames)
-    if total - trainer.frames <= 0:
-        csv_f.close()
-        writer.close()
+
+class _Progress:
+    """The tqdm bar of a run: frames, fps, return, OC, PC, and one line when other processes share
+    the cores (the update then uses fewer threads, see :mod:`imap.rl.cpu`)."""
+
+    def __init__(self, total: int, initial: int, enabled: bool):
+        self.bar = tqdm(total=total, initial=initial, unit="frame", disable=not enabled, dynamic_ncols=True)
+        self.warned = False
+
+    def show(self, n: int, row: dict, last: dict, load) -> None:
+        self.bar.update(n)
+        post = dict(fps=f"{row['fps']:.0f}", ret=f"{last['episode_return']:.2f}",
+                    OC=f"{last['object_coverage']:.2f}", PC=f"{last['position_coverage']:.2f}")
+        if load.oversubscribed:
+            post["shared"] = f"{load.others:.1f}/{load.cpus} cores"
+            if not self.warned:
+                self.warned = True
+                self.bar.write(f"imap-train: other processes use {load.others:.1f} of {load.cpus} cores: training "
+                               f"is slower than on a quiet machine (update threads lowered to {row['threads']}; "
+                               f"'threads' and 'cpu_others' in metrics.csv)")
+        self.bar.set_postfix(**post)
+
+    def close(self) -> None:
+        self.bar.close()
+
+
+def _shut_down_dead(collector) -> None:
+    """Shut down a collector one of whose workers died, without waiting on it, and end the rest."""
+    try:
+        if _takes_timeout(collector.shutdown):
+            collector.shutdown(timeout=10, raise_on_error=False)
+        else:
+            collector.shutdown()
+    except Exception:
+        pass
+    _end_children()
+
+
+def _train(cfg, run: RunPaths, resuming: bool, progress: bool, interrupted: list[int], at: dict) -> RunPaths:
+    """The training loop: collect a batch, update, push the weights, log, evaluate, checkpoint."""
+    trainer = Trainer(cfg, run)
+    log = _start(trainer, run, resuming)
+    checkpoint_frames = trainer.frames if resuming else None
+    at.update(frames=trainer.frames, checkpoint=checkpoint_frames)
+    total, every = int(cfg.train.frames), int(cfg.train.eval_every)  # eval_every 0: only at the end
+    if total <= trainer.frames:
+        log.close()
         print(f"nothing to do: {trainer.frames} of {total} frames done in {run.root}")
         return run
     collector, bar, stop = None, None, None
-    in_collector = [True]  # an error now comes from the collector (its workers), not the learner
+    in_collector = True  # an error now comes from the collector (its workers), not the learner
     try:
         collector = trainer.make_collector(total - trainer.frames)
-        in_collector[0] = False
-        bar = tqdm(total=total, initial=trainer.frames, unit="frame", disable=not progress, dynamic_ncols=True)
-        every = int(cfg.train.eval_every)  # 0: only the final evaluation
-        next_eval = (trainer.frames // every + 1) * every if every > 0 else float("inf")
-        t_start, t_prev = time.perf_counter(), time.perf_counter()
-        time_before = trainer.time_s
-        monitor, shared_warned = CpuMonitor(), False
-        in_collector[0] = True
+        in_collector = False
+        bar = _Progress(total, trainer.frames, progress)
+        next_eval = (trainer.frames // every + 1) * every if every > 0 else math.inf
+        monitor, time_before = CpuMonitor(), trainer.time_s
+        t_start = t_prev = time.perf_counter()
+        in_collector = True
         for batch in collector:
-            in_collector[0] = False
+            in_collector = False
             t_collected = time.perf_counter()
             lr = trainer.set_learning_rate()
             # an update's threads on cores that other processes also use wait for each other at every
@@ -908,80 +476,52 @@ def _train(cfg, run: RunPaths, resuming: bool, progress: bool, interrupted: list
             stats = trainer.update(batch)
             stats.update(trainer.action_stats(batch), threads=torch.get_num_threads(), cpu_others=round(load.others, 2))
             torch.set_num_threads(trainer.threads)
-            t_updated = time.perf_counter()
-            n = batch.numel()
-            trainer.frames += n
-            trainer.batches += 1
+            t_updated, n = time.perf_counter(), batch.numel()
+            trainer.frames, trainer.batches = trainer.frames + n, trainer.batches + 1
             trainer.time_s = time_before + (t_updated - t_start)
             at["frames"] = trainer.frames
-            in_collector[0] = True
+            in_collector = True
             collector.update_policy_weights_()
-            in_collector[0] = False
+            in_collector = False
             ep = trainer.episode_stats(batch)
-            for k in ("episode_return", "object_coverage", "position_coverage"):
-                if k in ep:
-                    trainer.last[k] = ep[k]
+            trainer.last.update({k: ep[k] for k in trainer.last if k in ep})
             row = {"frames": trainer.frames, "batch": trainer.batches, "time_s": round(trainer.time_s, 2),
                    "fps": n / (t_updated - t_prev), "collect_fps": n / max(t_collected - t_prev, 1e-9),
                    "update_fps": n / max(t_updated - t_collected, 1e-9), "lr": lr,
                    "episodes": ep["episodes"], **trainer.last, **stats}
             improved = False
-            if trainer.frames >= next_eval or trainer.frames >= total:
-                ev = trainer.evaluate()
-                row.update(ev)
+            if trainer.frames >= min(next_eval, total):
+                row.update(ev := trainer.evaluate())
                 next_eval += every if every > 0 else 0
-                if ev["eval_return"] > trainer.best_eval:
+                if improved := ev["eval_return"] > trainer.best_eval:
                     trainer.best_eval = ev["eval_return"]
-                    improved = True
             # the checkpoint carries its row: a kill between the two loses neither (see _restore_metrics);
             # best.pt is always a copy of a latest.pt, so it is a state the run really passed through
             if improved or trainer.batches % int(cfg.train.checkpoint_every) == 0 or trainer.frames >= total:
                 state = trainer.state(row)
                 save_checkpoint(state, run.latest, keep_previous=True)
-                checkpoint_frames = trainer.frames
-                at["checkpoint"] = checkpoint_frames
+                at["checkpoint"] = checkpoint_frames = trainer.frames
                 if improved:
                     save_checkpoint(state, run.best)
-            csv_w.writerow(_csv_row(row))
-            csv_f.flush()
-            os.fsync(csv_f.fileno())
-            _tb_row(writer, row, trainer.frames)
-            writer.flush()  # a kill -9 loses no TensorBoard point that metrics.csv has
-            bar.update(n)
-            post = dict(fps=f"{row['fps']:.0f}", ret=f"{trainer.last['episode_return']:.2f}",
-                        OC=f"{trainer.last['object_coverage']:.2f}", PC=f"{trainer.last['position_coverage']:.2f}")
-            if load.oversubscribed:
-                post["shared"] = f"{load.others:.1f}/{load.cpus} cores"
-                if not shared_warned:
-                    shared_warned = True
-                    bar.write(f"imap-train: other processes use {load.others:.1f} of {load.cpus} cores: training "
-                              f"is slower than on a quiet machine (update threads lowered to "
-                              f"{stats['threads']}; 'threads' and 'cpu_others' in metrics.csv)")
-            bar.set_postfix(**post)
+            log.write(row, trainer.frames)
+            bar.show(n, row, trainer.last, load)
             t_prev = time.perf_counter()
             if trainer.frames >= total:
                 break
-            in_collector[0] = True
+            in_collector = True
     except BaseException as err:
         if interrupted:
             stop = TrainingInterrupted(run.root, trainer.frames, checkpoint_frames, interrupted[0])
-        elif in_collector[0] and isinstance(err, Exception) and (detail := _worker_death(err, collector)) is not None:
+        elif in_collector and isinstance(err, Exception) and (detail := _worker_death(err, collector)) is not None:
             stop = WorkerDied(run.root, trainer.frames, checkpoint_frames, detail)
-            try:
-                if collector is not None:
-                    if _takes_timeout(collector.shutdown):
-                        collector.shutdown(timeout=10, raise_on_error=False)
-                    else:
-                        collector.shutdown()
-            except Exception:
-                pass
+            if collector is not None:
+                _shut_down_dead(collector)
             collector = None
-            _end_children()
         else:
             raise
     finally:
         for close in (lambda: bar is not None and bar.close(), lambda: collector is not None and collector.shutdown(),
-                      csv_f.close, writer.close):
+                      log.close):
             try:
                 close()
             except Exception:
