@@ -143,8 +143,7 @@ def _telling_failure(ray, actors: list, err: BaseException) -> BaseException:
     """Of several failed actors, one whose error says why. When every worker fails to start, the
     first failure to reach us may be a worker that *aborted* after raising (SAPIEN aborts at exit after
     a failed Vulkan start): its ``ActorDiedError`` has no cause, while the others' carry the error."""
-    def says_why(e: BaseException) -> bool:
-        return getattr(e, "cause", None) is not None or "RenderDeviceError" in str(e)
+    from imap.faults import says_why
 
     if says_why(err):
         return err

@@ -46,3 +46,12 @@ def point(name: str) -> None:
     if what == "exit":
         os._exit(70)
     os.kill(os.getpid(), getattr(signal, what or "SIGTERM"))
+
+
+def says_why(err: BaseException) -> bool:
+    """Whether a worker's failure carries its reason: a Ray error with the remote exception as its
+    ``cause`` (an actor whose task raised), or a render-device failure named in its text. An actor
+    that *aborted* (SAPIEN aborts at exit after a failed Vulkan start) dies without either. The one
+    rule of the Ray collector's start-up (:mod:`imap.distributed`: which of several failures to
+    report) and of the trainer's dead-worker message (:mod:`imap.rl.stops`: report the cause)."""
+    return getattr(err, "cause", None) is not None or "RenderDeviceError" in str(err)

@@ -224,3 +224,22 @@ def test_an_entry_point_called_in_process_gives_the_signals_back(tmp_path):
     with pytest.raises(SystemExit):
         train_main([NAV, "train.frames=0", f"run_dir={tmp_path / 'r'}"])
     assert {s: signal.getsignal(s) for s in before} == before
+
+
+def test_a_dead_worker_is_reported_by_its_own_error_when_it_has_one():
+    """One 'says why' rule (imap.faults.says_why) for the trainer's message and the Ray start-up."""
+    from imap.faults import says_why
+    from imap.rl.stops import _worker_death
+
+    class ActorDiedError(Exception):
+        def __init__(self, msg, cause=None):
+            super().__init__(msg)
+            self.cause = cause
+
+    bare = ActorDiedError("The actor died unexpectedly before finishing this task. More text")
+    told = ActorDiedError("The actor died because of an error raised in its creation task",
+                          cause=RuntimeError("RenderDeviceError: no Vulkan device\ndetails"))
+    assert not says_why(bare) and says_why(told)
+    assert _worker_death(bare) == "ActorDiedError: The actor died unexpectedly before finishing this task"
+    assert _worker_death(told) == "ActorDiedError: RuntimeError: RenderDeviceError: no Vulkan device"
+    assert _worker_death(ValueError("a learner bug")) is None

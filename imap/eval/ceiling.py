@@ -36,10 +36,8 @@ mostly the faces objects rest on (bottoms and, with the turned put, the face tha
 
 from __future__ import annotations
 
-import json
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 

@@ -362,10 +362,15 @@ def _save_shard(s: EvalSettings, jobs: list[Job], results: list[dict]) -> None:
 _SHARDS: dict[tuple, dict] = {}  # shards read in this process (checked before the run, used in it)
 
 
-def _load_shard(d: Path, s: EvalSettings) -> dict:
-    path = Path(d) / SHARD_FILE
+def _check_finished(d) -> None:
+    """Refuse an ``--include`` whose run has not finished (it still holds ``INCOMPLETE``)."""
     if (Path(d) / INCOMPLETE_FILE).is_file():
         raise ValueError(f"--include {d}: that run did not finish (it holds {INCOMPLETE_FILE}): rerun it")
+
+
+def _load_shard(d: Path, s: EvalSettings) -> dict:
+    path = Path(d) / SHARD_FILE
+    _check_finished(d)
     if not path.is_file():
         raise FileNotFoundError(f"--include {d}: not a finished {s.protocol} run ({path.name} is missing)")
     st = path.stat()
@@ -393,9 +398,8 @@ def _load_shard(d: Path, s: EvalSettings) -> dict:
 def check_includes(s: EvalSettings) -> None:
     """Read and check every ``--include`` of ``s`` (same protocol, seed, episodes, config; not cut)
     before anything is written or removed: the CLI calls this before it prepares ``--out``."""
-    for d in s.include:
-        if (Path(d) / INCOMPLETE_FILE).is_file():
-            raise ValueError(f"--include {d}: that run did not finish (it holds {INCOMPLETE_FILE}): rerun it")
+    for d in s.include:  # also the legacy coverage outputs, which _load_shard never reads
+        _check_finished(d)
     if s.protocol == "coverage":
         legacy = [d for d in s.include if not (Path(d) / SHARD_FILE).is_file()]
         T = s.steps

@@ -74,6 +74,12 @@ def _worker_death(err: BaseException, collector=None) -> str | None:
         text = str(e).strip()
         name, msg = type(e).__name__, (text.splitlines()[0].split(". ")[0] if text else "")
         if name in _DEATHS:
+            from imap.faults import says_why
+
+            cause = getattr(e, "cause", None)
+            if says_why(e) and isinstance(cause, BaseException):  # the worker's own error says why it died
+                why = (str(cause).strip().splitlines() or [""])[0]
+                return f"{name}: {type(cause).__name__}: {why}" if why else f"{name}: {type(cause).__name__}"
             return f"{name}: {msg}" if msg else name
         if isinstance(e, (EOFError, BrokenPipeError, ConnectionResetError)):
             return f"{name}: the pipe to a worker closed"

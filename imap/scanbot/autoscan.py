@@ -383,7 +383,6 @@ class AutoscanPolicy(GridWalkingPolicy):
 
     # ------------------------------------------------------------------ the state machine
     def _act_one(self, world, st: _EnvState, mask: np.ndarray, held: int) -> int:
-        a = world.agent
         cell = self.grid_cell(world)
         if st.pending_move is not None:  # the last action was move_ahead: did it arrive?
             if cell != st.pending_move and cell == st.last_cell:
