@@ -96,6 +96,9 @@ def test_state_is_reset_at_episode_start_step_by_step_and_in_sequences():
     assert not torch.allclose(step_out[1, 3], step_out[0, 3])
 
 
+_CUE_HW = 20  # image size of the cue task (the trainer takes it from env.camera)
+
+
 class _CueEnv(EnvBase):
     """A cue to remember: step 0 shows a red or a green image, then ``gap`` grey steps, then a blue
     query; choosing action 0 (red) or 1 (green) at the query pays 1 if it matches the cue, and the
@@ -106,21 +109,21 @@ class _CueEnv(EnvBase):
         self.n, self.gap = n, gap
         self.gen = torch.Generator().manual_seed(seed)
         self.observation_spec = Composite(
-            {keys.RGB: Bounded(0, 255, shape=(n, 3, 80, 80), dtype=torch.uint8),
-             keys.AFFORDANCE: Bounded(0, 1, shape=(n, 2, 80, 80), dtype=torch.uint8)}, shape=(n,))
+            {keys.RGB: Bounded(0, 255, shape=(n, 3, _CUE_HW, _CUE_HW), dtype=torch.uint8),
+             keys.AFFORDANCE: Bounded(0, 1, shape=(n, 2, _CUE_HW, _CUE_HW), dtype=torch.uint8)}, shape=(n,))
         self.action_spec = Categorical(7, shape=(n,))
         self.reward_spec = Unbounded(shape=(n, 1))
         self.cue = torch.zeros(n, dtype=torch.long)
         self.t = torch.zeros(n, dtype=torch.long)
 
     def _image(self):
-        rgb = torch.full((self.n, 3, 80, 80), 128, dtype=torch.uint8)
+        rgb = torch.full((self.n, 3, _CUE_HW, _CUE_HW), 128, dtype=torch.uint8)
         first, query = self.t == 0, self.t == self.gap + 1
         rgb[first] = 0
         rgb[first, self.cue[first]] = 255  # red (channel 0) or green (channel 1)
         rgb[query] = 0
         rgb[query, 2] = 255
-        return TensorDict({keys.RGB: rgb, keys.AFFORDANCE: torch.zeros(self.n, 2, 80, 80, dtype=torch.uint8)},
+        return TensorDict({keys.RGB: rgb, keys.AFFORDANCE: torch.zeros(self.n, 2, _CUE_HW, _CUE_HW, dtype=torch.uint8)},
                           [self.n])
 
     def _reset(self, td):
@@ -147,7 +150,7 @@ class _CueEnv(EnvBase):
         self.gen.manual_seed(int(seed or 0))
 
 
-def _train_on_cues(memory: str, tmp_path) -> float:
+def _train_on_cues(memory: str, tmp_path, batches: int = 30, log=None) -> float:
     """PPO through the trainer's own update on the cue task; the share of queries answered right in
     the last batches."""
     from torchrl.collectors import Collector
@@ -156,20 +159,23 @@ def _train_on_cues(memory: str, tmp_path) -> float:
 
     over = ["env.scenes=tiny_kitchen", "env.num_envs=16", "env.num_workers=1", "train.steps_per_env=40",
             "train.minibatch=160", "train.epochs=4", "train.lr=1e-3", "train.sequence=10", "model.hidden=32",
-            "model.head_hidden=32", "model.channels=[8]", "model.kernels=[8]", "model.strides=[8]",
-            f"model.memory={memory}", "model.memory_size=16", "train.entropy_coef=0.003"]
+            "model.head_hidden=32", "model.channels=[8]", "model.kernels=[5]", "model.strides=[5]",
+            f"model.memory={memory}", "model.memory_size=16", "train.entropy_coef=0.003",
+            f"env.camera.width={_CUE_HW}", f"env.camera.height={_CUE_HW}"]
     tr = Trainer(load_config(CONF / "interact_nav.yaml", over), RunPaths(tmp_path))
     env = TransformedEnv(_CueEnv(16, seed=1), InitTracker())
     if memory == "gru":
         env.append_transform(memory_primer(16))
     check_env_specs(env)
-    collector = Collector(env, tr.modules.collect_policy, frames_per_batch=640, total_frames=640 * 20)
+    collector = Collector(env, tr.modules.collect_policy, frames_per_batch=640, total_frames=640 * batches)
     scores = []
     try:
         for batch in collector:
             nxt = batch.get("next")
             done = nxt.get(keys.DONE).squeeze(-1)
             scores.append(float(nxt.get(keys.REWARD).squeeze(-1)[done].mean()))
+            if log is not None:
+                log(len(scores), scores[-1])
             tr.update(batch)
             collector.update_policy_weights_()
     finally:
@@ -182,7 +188,7 @@ def test_the_gru_learns_a_cue_that_the_cnn_cannot(tmp_path):
     gru = _train_on_cues("gru", tmp_path / "gru")
     cnn = _train_on_cues("none", tmp_path / "cnn")
     assert cnn < 0.7, cnn  # a memoryless policy: at best one query in two
-    assert gru > 0.85, gru  # ~0.95 after 20 batches (0.16 at the start)
+    assert gru > 0.85, gru  # 0.97 over batches 26-30 (0.15 at the start, 0.5 until batch ~20)
 
 
 @pytest.mark.slow
