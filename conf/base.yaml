@@ -35,7 +35,8 @@ env:
 reward:                  # imap.transforms.InteractionNavigationReward: the one place the reward is weighted
   alpha: 1.0             # weight of R_int (new interactions)
   beta: 0.2              # weight of R_nav (new cells)
-  voxel_gain: 0.0        # weight of newly observed object voxels (needs mapping)
+  voxel_gain: 0.0        # weight of newly observed voxels (needs mapping)
+  voxel_key: voxel_gain  # which: voxel_gain (objects and furniture parts) or object_voxel_gain (movable objects only)
 
 mapping:                 # per-object TSDF mapping as a transform (imap.transforms.PanopticMapping)
   enabled: false         # run it (it also runs whenever reward.voxel_gain > 0)

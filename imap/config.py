@@ -195,6 +195,8 @@ _POSITIVE = ("train.lr", "train.clip", "train.max_grad_norm", "loss.rho_bar", "l
              "collector.cpus_per_worker")
 _NON_NEGATIVE = ("train.entropy_coef", "train.critic_coef", "ppo.entropy_coeff", "ppo.critic_coeff")
 MEMORIES = ("none", "gru")
+VOXEL_KEYS = ("voxel_gain", "object_voxel_gain")
+"""``reward.voxel_key``: what ``reward.voxel_gain`` weights (:class:`imap.transforms.PanopticMapping`'s outputs)."""
 """``model.memory``: the paper's reactive CNN, or a GRU after it (:func:`imap.models.policy.make_policy`)."""
 DEVICES = ("cpu",)
 """Devices the trainer runs on: collection renders with SAPIEN on the CPU and the learner runs there
@@ -264,6 +266,9 @@ def validate(cfg) -> None:
                           f"train.steps_per_env = {envs} x {steps} = {envs * steps}: a larger minibatch never fills, "
                           "so no update would run")
     each(("model.memory",), lambda v: v in MEMORIES, f"one of {', '.join(MEMORIES)}")
+    each(("reward.voxel_key",), lambda v: v in VOXEL_KEYS,
+         f"one of {', '.join(VOXEL_KEYS)} (the mapping transform's gains: objects and furniture parts, or "
+         "movable objects only)")
     (has_mem, memory), (has_q, seq) = _get(cfg, "model.memory"), _get(cfg, "train.sequence")
     if has_mem and memory != "none" and has_q and has_s and has_m:
         if steps % seq or mb % seq:

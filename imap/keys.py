@@ -46,6 +46,7 @@ OBSERVED_VOXELS = "observed_voxels"  # int64 (max_ids,), observed surface voxels
 COMPLETENESS = "completeness"  # float32 (max_ids,), fraction of each id's ground-truth mesh observed; NaN: never evaluated
 MAP_OBSERVED_VOXELS = "map_observed_voxels"  # int64 (1,), observed voxels of all object and part submaps
 VOXEL_GAIN = "voxel_gain"  # float32 (1,), object and part voxels newly observed this step
+OBJECT_VOXEL_GAIN = "object_voxel_gain"  # float32 (1,), voxels of movable objects newly observed this step
 
 # written by imap.transforms.QualityMap, read by the ScanBot macro env
 QUALITY_MAP = "quality_map"  # float32 (C, S, S) in [0, 1], the egocentric crop of the top-down quality map

@@ -23,7 +23,8 @@ def test_the_schema_restates_the_code_defaults():
     """conf/base.yaml and the classes it configures agree, so a missing section means the same as base.yaml."""
     base = to_container(load_config(CONF / "base.yaml"))
     reward = InteractionNavigationReward()
-    assert base["reward"] == {"alpha": reward.alpha, "beta": reward.beta, "voxel_gain": reward.voxel_gain}
+    assert base["reward"] == {"alpha": reward.alpha, "beta": reward.beta, "voxel_gain": reward.voxel_gain,
+                              "voxel_key": reward.voxel_key}
     mapping = mapping_options(base["mapping"])
     assert mapping["enabled"] is False and mapping["completeness_every"] == PanopticMapping().completeness_every
     for k, v in mapping["mapper"].items():

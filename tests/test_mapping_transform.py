@@ -87,6 +87,24 @@ def test_voxel_gain_reward():
     env.close()
 
 
+def test_object_voxel_gain_counts_movable_objects_only():
+    """object_voxel_gain is the step's increase of the movable objects' observed voxels (furniture
+    parts left out), and the reward weights it when reward.voxel_key says so."""
+    from imap.keys import OBJECT_VOXEL_GAIN, OBSERVED_VOXELS
+
+    env = TransformedEnv(KitchenEnv(TINY, num_envs=None, seed=1), PanopticMapping()).append_transform(
+        InteractionNavigationReward(0.0, 0.0, voxel_gain=0.5, voxel_key=OBJECT_VOXEL_GAIN))
+    td = env.rollout(12)
+    objects = [i.id for i in env.base_env.kitchens[0].infos[1:] if i.kind == "object"]
+    seen = td["next", OBSERVED_VOXELS][:, objects].sum(-1).to(torch.float32)
+    want = torch.diff(seen, prepend=td[OBSERVED_VOXELS][:1, objects].sum(-1).to(torch.float32))
+    torch.testing.assert_close(td["next", OBJECT_VOXEL_GAIN].squeeze(-1), want)
+    torch.testing.assert_close(td["next", "reward"], 0.5 * td["next", OBJECT_VOXEL_GAIN])
+    assert float(td["next", OBJECT_VOXEL_GAIN].sum()) > 0
+    assert (td["next", OBJECT_VOXEL_GAIN] <= td["next", VOXEL_GAIN]).all()
+    env.close()
+
+
 def test_serial_env_keeps_one_mapper_per_worker():
     env = SerialEnv(2, _make)
     check_env_specs(env)

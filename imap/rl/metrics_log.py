@@ -18,7 +18,7 @@ METRIC_FIELDS = ["frames", "batch", "time_s", "fps", "collect_fps", "update_fps"
                  "eval_return", "eval_object_coverage", "eval_position_coverage", "feasible_mass",
                  # what the policy does with interaction (see Trainer.action_stats) and the two reward terms
                  "take_chosen", "take_feasible", "take_chosen_if_feasible", "put_feasible", "put_chosen_if_feasible",
-                 "adv_take_if_feasible", "adv_other_if_take_feasible", "reward_int", "reward_nav",
+                 "adv_take_if_feasible", "adv_other_if_take_feasible", "reward_int", "reward_nav", "reward_voxel",
                  # the machine: torch threads of the update and CPU cores other processes used meanwhile
                  "threads", "cpu_others"]
 

@@ -283,7 +283,8 @@ class Trainer:
         """How the batch used the interaction actions: the share of steps that chose ``take``, that
         could have taken (the action mask), P(take | feasible), the same for ``put``; the mean
         advantage of taking against doing something else where taking was feasible; and the mean
-        weighted reward terms per step (``alpha * new_interaction``, ``beta * new_cell``)."""
+        weighted reward terms per step (``alpha * new_interaction``, ``beta * new_cell``,
+        ``voxel_gain * <voxel_key>``)."""
         names = self._actions
         a = batch.get(keys.ACTION).reshape(-1)
         out = {}
@@ -291,6 +292,9 @@ class Trainer:
         r = self.cfg.reward
         out["reward_int"] = float(r.alpha) * float(nxt.get(keys.NEW_INTERACTION).float().mean())
         out["reward_nav"] = float(r.beta) * float(nxt.get(keys.NEW_CELL).float().mean())
+        voxel_key = str(r.get("voxel_key", keys.VOXEL_GAIN))
+        if float(r.voxel_gain) > 0 and voxel_key in nxt.keys():
+            out["reward_voxel"] = float(r.voxel_gain) * float(nxt.get(voxel_key).float().mean())
         if "take" not in names or keys.ACTION_MASK not in batch.keys():
             return out
         mask = batch.get(keys.ACTION_MASK).reshape(a.numel(), -1)

@@ -14,6 +14,9 @@ key                       dtype, shape            meaning
                                                   NaN for ids never evaluated)
 ``map_observed_voxels``   int64 (1,)              total over objects and parts
 ``voxel_gain``            float32 (1,)            newly observed object + part voxels this step
+``object_voxel_gain``     float32 (1,)            newly observed voxels of movable objects this step (no
+                                                  furniture parts: at 1 cm a door or drawer front is
+                                                  thousands of voxels, an object tens to hundreds)
                                                   (the paper's direct mapping reward)
 ========================  ======================  ===========================================
 
@@ -37,7 +40,7 @@ from torchrl.envs.transforms import Transform
 
 from imap import keys
 from imap.transforms._base import reset_mask
-from imap.keys import COMPLETENESS, MAP_OBSERVED_VOXELS, OBSERVED_VOXELS, VOXEL_GAIN
+from imap.keys import COMPLETENESS, MAP_OBSERVED_VOXELS, OBJECT_VOXEL_GAIN, OBSERVED_VOXELS, VOXEL_GAIN
 from imap.mapping import Frame, MappingConfig, ObjectStates, PanopticMapper
 from imap.mapping.metrics import CompletenessMonitor
 
@@ -78,7 +81,7 @@ class PanopticMapping(Transform):
     def __init__(self, config: MappingConfig | Mapping[str, Any] | None = None, completeness_every: int = 0,
                  record_dir: str | Path | None = None, mesh_every: int = 10, record_label: str | None = None):
         super().__init__(in_keys=[keys.RGB, keys.DEPTH, keys.INSTANCE, keys.K, keys.T_WORLD_CAM, keys.T_WORLD_OBJ],
-                         out_keys=[OBSERVED_VOXELS, COMPLETENESS, MAP_OBSERVED_VOXELS, VOXEL_GAIN])
+                         out_keys=[OBSERVED_VOXELS, COMPLETENESS, MAP_OBSERVED_VOXELS, VOXEL_GAIN, OBJECT_VOXEL_GAIN])
         self.map_config = mapping_config(config)
         if not isinstance(completeness_every, int) or completeness_every < 0:
             raise ValueError(f"completeness_every must be an integer >= 0, got {completeness_every!r}")
@@ -127,6 +130,7 @@ class PanopticMapping(Transform):
                 self._sinks[i] = MapRecorder(self.record_dir, mesh_every=self.mesh_every,
                                              trajectory_color=policy_rgb(self.record_label))
         self._mappers[i].reset()
+        self._last_observed[i][:] = 0  # a new map: every voxel seen from now on is new
         self._steps[i] = 0
         self._completeness[i][:] = np.nan
         self._monitors[i].reset()
@@ -156,13 +160,14 @@ class PanopticMapping(Transform):
         observed = np.zeros((n, max_ids), dtype=np.int64)
         totals = np.zeros((n, 1), dtype=np.int64)
         gains = np.zeros((n, 1), dtype=np.float32)
+        object_gains = np.zeros((n, 1), dtype=np.float32)
         for i in range(n):
             if only is not None and not only[i]:
                 observed[i], totals[i, 0] = self._last_observed[i], self._last_total[i]
                 continue
             kitchen = base.kitchens[i]  # the ground truth: each id's kind, pose and mesh
             frame = Frame(np.ascontiguousarray(rgb[i].transpose(1, 2, 0)), depth[i, 0], inst[i, 0], K[i], T_cam[i])
-            totals[i, 0], gains[i, 0] = self._integrate(i, kitchen, frame, T_obj[i], observed[i])
+            totals[i, 0], gains[i, 0], object_gains[i, 0] = self._integrate(i, kitchen, frame, T_obj[i], observed[i])
             if self.completeness_every and self._steps[i] % self.completeness_every == 0:
                 self._score(i, kitchen, T_obj[i])
             if self.record_dir is not None and self._sinks[i] is not None:
@@ -172,19 +177,26 @@ class PanopticMapping(Transform):
         td.set(COMPLETENESS, torch.from_numpy(np.stack([self._completeness[i] for i in range(n)])).reshape(*shape, max_ids))
         td.set(MAP_OBSERVED_VOXELS, torch.from_numpy(totals).reshape(*shape, 1))
         td.set(VOXEL_GAIN, torch.from_numpy(gains).reshape(*shape, 1))
+        td.set(OBJECT_VOXEL_GAIN, torch.from_numpy(object_gains).reshape(*shape, 1))
         return td
 
-    def _integrate(self, i: int, kitchen, frame: Frame, T_world_obj: np.ndarray, observed: np.ndarray) -> tuple[int, float]:
-        """Fuse env ``i``'s frame; fills ``observed`` (per id) and returns (total observed, new voxels)."""
+    def _integrate(self, i: int, kitchen, frame: Frame, T_world_obj: np.ndarray,
+                   observed: np.ndarray) -> tuple[int, float, float]:
+        """Fuse env ``i``'s frame; fills ``observed`` (per id) and returns (total observed, new voxels
+        of objects and parts, new voxels of movable objects)."""
         if self._states[i][0] is not kitchen:  # ids and kinds per kitchen, poses per step
-            self._states[i] = (kitchen, ObjectStates({info.id: _KIND[info.kind] for info in kitchen.infos[1:]}))
+            objects = np.array([f.id for f in kitchen.infos[1:] if f.kind == "object" and f.id < observed.shape[0]],
+                               dtype=np.int64)
+            self._states[i] = (kitchen, ObjectStates({info.id: _KIND[info.kind] for info in kitchen.infos[1:]}), objects)
         result = self._mappers[i].integrate(frame, self._states[i][1].update(T_world_obj))
         for oid, r in result["objects"].items():
             if oid < observed.shape[0]:
                 observed[oid] = r["observed_voxels"]
+        objects = self._states[i][2]
+        object_gain = float(np.maximum(observed[objects] - self._last_observed[i][objects], 0).sum())
         self._last_observed[i], self._last_total[i] = observed.copy(), int(result["observed_voxels"])
         self._steps[i] += 1
-        return int(result["observed_voxels"]), float(result["new_voxels"])
+        return int(result["observed_voxels"]), float(result["new_voxels"]), object_gain
 
     def _score(self, i: int, kitchen, T_world_obj: np.ndarray) -> None:
         """Completeness of every observed object and part of env ``i`` against its ground-truth mesh
@@ -223,6 +235,7 @@ class PanopticMapping(Transform):
         observation_spec[COMPLETENESS] = Unbounded(B + (max_ids,), dtype=torch.float32, device=observation_spec.device)
         observation_spec[MAP_OBSERVED_VOXELS] = Unbounded(B + (1,), dtype=torch.int64, device=observation_spec.device)
         observation_spec[VOXEL_GAIN] = Unbounded(B + (1,), dtype=torch.float32, device=observation_spec.device)
+        observation_spec[OBJECT_VOXEL_GAIN] = Unbounded(B + (1,), dtype=torch.float32, device=observation_spec.device)
         return observation_spec
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
