@@ -54,6 +54,8 @@ model:
   hidden: 512
   head_hidden: 512
   masked_actions: false  # sample from MaskedCategorical over action_mask
+  arch: imap             # imap: ReLU after every conv, ReLU heads; original: the original code's SB3 network (no ReLU
+                         # after conv3, a shared 512 Tanh layer, Tanh heads, orthogonal init; imap/models/policy.py)
   memory: none           # none: the paper's reactive CNN; gru: a GRU (TorchRL GRUModule) between the CNN and the
                          # heads, its state carried from step to step and reset at episode start (conf/model/gru.yaml)
   memory_size: 256       # the GRU's hidden state (memory: gru)

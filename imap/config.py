@@ -266,6 +266,8 @@ def validate(cfg) -> None:
                           f"train.steps_per_env = {envs} x {steps} = {envs * steps}: a larger minibatch never fills, "
                           "so no update would run")
     each(("model.memory",), lambda v: v in MEMORIES, f"one of {', '.join(MEMORIES)}")
+    each(("model.arch",), lambda v: v in ("imap", "original"),
+         "one of imap, original (the original code's SB3 network, imap/models/policy.py)")
     each(("reward.voxel_key",), lambda v: v in VOXEL_KEYS,
          f"one of {', '.join(VOXEL_KEYS)} (the mapping transform's gains: objects and furniture parts, or "
          "movable objects only)")

@@ -27,7 +27,8 @@ TINY = ["env.scenes=tiny_kitchen", "env.num_envs=2", "env.num_workers=1", "train
 # keys added to conf/base.yaml since the recording (with the default that keeps the old behaviour)
 ADDED_SINCE = {("env", "affordance_novel"): False, ("env", "placement"): "spread", ("env", "lying_fraction"): 0.0,
                ("env", "put_yaw"): "kept", ("model", "memory"): "none", ("model", "memory_size"): 256,
-               ("train", "sequence"): 32, ("reward", "voxel_key"): "voxel_gain"}
+               ("train", "sequence"): 32, ("reward", "voxel_key"): "voxel_gain",
+               ("model", "arch"): "imap"}
 # configs added since the recording: (the recorded config they extend, the keys they change)
 NEW_CONFIGS = {"interact_nav_novel": ("interact_nav", {("name",): "interact_nav_novel",
                                                        ("env", "affordance_novel"): True})}

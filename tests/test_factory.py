@@ -37,6 +37,7 @@ def test_the_schema_restates_the_code_defaults():
         else:
             assert getattr(world, k) == v, k
     assert sections(base)["model"] == {"masked_actions": False, "memory": "none", "memory_size": 256}
+    assert base["model"]["arch"] == "imap"
     from imap.rl.checkpoint import LEGACY_MODEL  # what a config saved before model.memory means
 
     assert {k: base["model"][k] for k in LEGACY_MODEL} == LEGACY_MODEL

@@ -211,3 +211,30 @@ def test_rollout_mode_writes_images(tmp_path):
     assert out.returncode == 0, out.stderr[-1500:]
     png = tmp_path / "interact_nav__rollout" / "rollout.png"
     assert png.exists() and png.stat().st_size > 10_000
+
+
+def test_original_arch_is_the_sb3_network_of_the_original_code():
+    """model.arch=original: CustomCNN (no ReLU after conv3) + SB3 net_arch=[512, dict(vf=[512], pi=[512])]
+    with Tanh, orthogonal init (action layer gain 0.01), zero biases; 1,443,976 parameters at 5x80x80, 7 actions."""
+    from torch import nn
+
+    m = make_policy(5, (80, 80), 7, {"arch": "original"}, obs_key=None)
+    n_params = sum(p.numel() for p in m.parameters())
+    assert n_params == (5 * 32 * 64 + 32) + (32 * 64 * 16 + 64) + (64 * 32 * 9 + 32) + (1152 * 512 + 512) \
+        + (512 * 512 + 512) + (512 * 512 + 512 + 512 * 7 + 7) + (512 * 512 + 512 + 512 + 1) == 1_443_976
+    net = m.trunk.module
+    layers = [type(x).__name__ for x in net.trunk.cnn.conv] + [type(x).__name__ for x in net.trunk.cnn.fc] \
+        + [type(x).__name__ for x in net.shared]
+    assert layers == ["Conv2d", "ReLU", "Conv2d", "ReLU", "Conv2d", "Flatten", "Linear", "ReLU", "Linear", "Tanh"]
+    assert [type(x).__name__ for x in m.actor_head.module] == ["Linear", "Tanh", "Linear"]
+    assert [type(x).__name__ for x in m.value_head.module] == ["Linear", "Tanh", "Linear"]
+    for lin in [x for x in m.parameters() if x.dim() == 1]:
+        assert torch.count_nonzero(lin) == 0  # zero biases
+    w = m.actor_head.module[2].weight  # orthogonal rows (7 x 512) with gain 0.01
+    torch.testing.assert_close(w @ w.T, 1e-4 * torch.eye(7), atol=1e-6, rtol=0)
+    imap = make_policy(5, (80, 80), 7, obs_key=None)
+    assert isinstance(imap.trunk.module.cnn.conv[5], nn.ReLU)  # imap's own keeps its ReLU after conv3
+    td = m.policy(__import__("tensordict").TensorDict(
+        {"rgb": torch.randint(0, 256, (2, 3, 80, 80), dtype=torch.uint8),
+         "affordance": torch.randint(0, 2, (2, 2, 80, 80), dtype=torch.uint8)}, [2]))
+    assert td["logits"].shape == (2, 7) and td["hidden"].abs().max() <= 1.0  # the shared layer's Tanh

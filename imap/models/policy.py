@@ -1,8 +1,12 @@
-"""The paper's actor-critic: a Nature-DQN style CNN trunk shared by an actor and a critic head.
+"""The actor-critic: a Nature-DQN style CNN trunk shared by an actor and a critic head.
 
-Default architecture (from the original code): Conv(C→32, k8, s4)+ReLU, Conv(32→64, k4, s2)+ReLU,
-Conv(64→32, k3, s1)+ReLU, flatten (1152 at 80x80), Linear→512+ReLU; actor head 512→512→actions,
-critic head 512→512→1.
+``model.arch: imap`` (the default, every shipped policy): Conv(C→32, k8, s4)+ReLU, Conv(32→64, k4,
+s2)+ReLU, Conv(64→32, k3, s1)+ReLU, flatten (1152 at 80x80), Linear→512+ReLU; actor head
+512→512 (ReLU)→actions, critic head 512→512 (ReLU)→1; PyTorch's default initialisation. This is
+*not* the original's network: ``model.arch: original`` is (cmakcay/interaction-mapping
+``models/CustomCNN.py``: no ReLU after the third conv, then Linear→512+ReLU; ``trainer.py``: SB3's
+``CnnPolicy`` with ``net_arch=[512, dict(vf=[512], pi=[512])]``, i.e. a shared Linear 512 + Tanh,
+heads 512 + Tanh, SB3's orthogonal initialisation; see :data:`ARCHS`).
 
 The trunk writes ``"hidden"``; the actor and critic heads read it, so a PPO minibatch runs the trunk
 once (the actor computes it with gradients, the critic head reuses it). ``"hidden"`` must therefore
@@ -43,14 +47,16 @@ class NatureCNN(nn.Module):
     """
 
     def __init__(self, in_channels: int, image_hw: tuple[int, int], channels=(32, 64, 32), kernels=(8, 4, 3),
-                 strides=(4, 2, 1), hidden: int = 512):
+                 strides=(4, 2, 1), hidden: int = 512, last_relu: bool = True):
         super().__init__()
         if not (len(channels) == len(kernels) == len(strides)) or not channels:
             raise ValueError(f"model.channels/kernels/strides must be non-empty lists of equal length, got "
                              f"{list(channels)}, {list(kernels)}, {list(strides)}")
         layers, c = [], in_channels
-        for out, k, s in zip(channels, kernels, strides):
-            layers += [nn.Conv2d(c, out, k, s), nn.ReLU()]
+        for i, (out, k, s) in enumerate(zip(channels, kernels, strides)):
+            layers.append(nn.Conv2d(c, out, k, s))
+            if last_relu or i < len(channels) - 1:  # the original's CustomCNN has none after its last conv
+                layers.append(nn.ReLU())
             c = out
         self.conv = nn.Sequential(*layers, nn.Flatten())
         with torch.no_grad():
@@ -88,8 +94,38 @@ class PixelTrunk(nn.Module):
         return self.cnn(x)
 
 
-def _head(hidden: int, width: int, out: int) -> nn.Module:
-    return nn.Sequential(nn.Linear(hidden, width), nn.ReLU(), nn.Linear(width, out))
+def _head(hidden: int, width: int, out: int, act: type[nn.Module] = nn.ReLU) -> nn.Module:
+    return nn.Sequential(nn.Linear(hidden, width), act(), nn.Linear(width, out))
+
+
+class SharedLayer(nn.Module):
+    """A trunk followed by one shared Linear + Tanh (the original's SB3 ``net_arch=[512, ...]``)."""
+
+    def __init__(self, trunk: nn.Module, n_in: int, n_out: int):
+        super().__init__()
+        self.trunk = trunk
+        self.shared = nn.Sequential(nn.Linear(n_in, n_out), nn.Tanh())
+
+    def forward(self, *inputs: torch.Tensor) -> torch.Tensor:
+        return self.shared(self.trunk(*inputs))
+
+
+def _orthogonal_(module: nn.Module, gain: float) -> None:
+    """SB3's ``ActorCriticPolicy.init_weights``: orthogonal weights of every Linear/Conv2d, zero biases."""
+    for m in module.modules():
+        if isinstance(m, (nn.Linear, nn.Conv2d)):
+            nn.init.orthogonal_(m.weight, gain=gain)
+            if m.bias is not None:
+                m.bias.data.fill_(0.0)
+
+
+ARCHS = ("imap", "original")
+"""``model.arch``: ``imap`` (ReLU after every conv, ReLU heads, PyTorch's default initialisation) or
+``original``: cmakcay/interaction-mapping's network — ``models/CustomCNN.py`` (no ReLU after the
+third conv, Linear→512 + ReLU) under SB3's ``CnnPolicy`` with ``net_arch=[512, dict(vf=[512],
+pi=[512])]`` (``trainer.py``): a shared Linear 512 + Tanh, then 512 + Tanh heads, SB3's
+orthogonal initialisation (gain √2 for the extractor and the MLP, 0.01 for the action layer, 1
+for the value layer; zero biases)."""
 
 
 @dataclass
@@ -153,25 +189,36 @@ def make_policy(in_channels: int, image_hw: tuple[int, int], n_actions: int, mod
     ``affordance`` directly (:class:`PixelTrunk`), which the trainer uses for speed.
     """
     cfg = {"channels": (32, 64, 32), "kernels": (8, 4, 3), "strides": (4, 2, 1), "hidden": 512, "head_hidden": 512,
-           "masked_actions": False, "memory": "none", "memory_size": 256, **(model_cfg or {})}
+           "masked_actions": False, "memory": "none", "memory_size": 256, "arch": "imap", **(model_cfg or {})}
     if cfg["memory"] not in ("none", "gru"):
         raise ValueError(f"model.memory must be none or gru, got {cfg['memory']!r}")
-    cnn = NatureCNN(in_channels, image_hw, cfg["channels"], cfg["kernels"], cfg["strides"], cfg["hidden"])
+    if cfg["arch"] not in ARCHS:
+        raise ValueError(f"model.arch must be one of {', '.join(ARCHS)}, got {cfg['arch']!r}")
+    original = cfg["arch"] == "original"
+    cnn = NatureCNN(in_channels, image_hw, cfg["channels"], cfg["kernels"], cfg["strides"], cfg["hidden"],
+                    last_relu=not original)
     recurrent = cfg["memory"] == "gru"
     cnn_out = EMBEDDING if recurrent else HIDDEN
-    if obs_key is None:
-        trunk = TensorDictModule(PixelTrunk(cnn), in_keys=[keys.RGB, keys.AFFORDANCE], out_keys=[cnn_out])
-    else:
-        trunk = TensorDictModule(cnn, in_keys=[obs_key], out_keys=[cnn_out])
+    net = PixelTrunk(cnn) if obs_key is None else cnn
     features = cfg["hidden"]
+    if original:  # SB3's shared layer of net_arch=[512, dict(...)]: its width is the heads'
+        net, features = SharedLayer(net, features, cfg["head_hidden"]), cfg["head_hidden"]
+    in_keys = [keys.RGB, keys.AFFORDANCE] if obs_key is None else [obs_key]
+    trunk = TensorDictModule(net, in_keys=in_keys, out_keys=[cnn_out])
     if recurrent:
-        features = int(cfg["memory_size"])
-        gru = GRUModule(input_size=cfg["hidden"], hidden_size=features,
+        gru = GRUModule(input_size=features, hidden_size=int(cfg["memory_size"]),
                         in_keys=[EMBEDDING, RECURRENT_STATE, IS_INIT], out_keys=[HIDDEN, ("next", RECURRENT_STATE)])
+        features = int(cfg["memory_size"])
         trunk = TensorDictSequential(trunk, gru)
-    actor_head = TensorDictModule(_head(features, cfg["head_hidden"], n_actions), in_keys=[HIDDEN],
-                                  out_keys=[LOGITS])
-    value_head = TensorDictModule(_head(features, cfg["head_hidden"], 1), in_keys=[HIDDEN], out_keys=[STATE_VALUE])
+    act = nn.Tanh if original else nn.ReLU
+    actor_net, value_net = _head(features, cfg["head_hidden"], n_actions, act), _head(features, cfg["head_hidden"], 1, act)
+    if original:
+        _orthogonal_(net, 2 ** 0.5)
+        for head, gain in ((actor_net, 0.01), (value_net, 1.0)):
+            _orthogonal_(head[0], 2 ** 0.5)
+            _orthogonal_(head[2], gain)
+    actor_head = TensorDictModule(actor_net, in_keys=[HIDDEN], out_keys=[LOGITS])
+    value_head = TensorDictModule(value_net, in_keys=[HIDDEN], out_keys=[STATE_VALUE])
     if cfg["masked_actions"]:
         dist_keys, dist_cls = {"logits": LOGITS, "mask": keys.ACTION_MASK}, MaskedCategorical
     else:

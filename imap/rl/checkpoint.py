@@ -257,7 +257,7 @@ def set_rng_state(state: dict) -> None:
 
 # --------------------------------------------------------------------------- policies
 NETWORK_KEYS = ("model",)
-LEGACY_MODEL = {"memory": "none", "memory_size": 256}
+LEGACY_MODEL = {"memory": "none", "memory_size": 256, "arch": "imap"}
 """``model`` options added after the first runs, with the values the network of those runs had."""
 """Config sections that fix the network's parameters: a run resumes only with the same ones."""
 
