@@ -3,7 +3,9 @@
 # This file is its own schema (not conf/base.yaml): only the keys below are valid.
 name: scanbot_global
 seed: 0
-out: runs/scanbot_global        # checkpoints/latest.pt and metrics.csv go here
+out: runs/scanbot_global        # the run directory: checkpoints/latest.pt and metrics.csv go here
+resume: false                   # true: continue the run in out (exactly); false: out must hold no run
+progress: true                  # a tqdm bar over the updates
 env:
   scenes: train                 # scenes of the low-level KitchenEnv
   num_envs: 2                   # macro envs (each one KitchenEnv), stepped in turn

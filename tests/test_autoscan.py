@@ -179,17 +179,30 @@ def test_global_env_specs_and_macro_steps():
         env.close()
 
 
+_TINY_GLOBAL = ["env.scenes=tiny_kitchen", "env.num_envs=1", "env.macro_steps=20", "env.max_low_steps=40",
+                "ppo.rollout=3", "ppo.epochs=1", "ppo.minibatch=2", "progress=false"]
+
+
 def test_tiny_global_training_and_checkpoint_policy(tmp_path):
+    """Two updates in one go and one update then a resume give the same rows and weights (the run
+    directory of the main trainer: atomic checkpoints carrying their row, exact resume); the
+    checkpoint drives the autoscan policy; a second start into the same directory is refused."""
     from imap.scanbot.train_global import CONFIG, main as train_main
 
-    out = tmp_path / "sg"
-    train_main([str(CONFIG), f"out={out}", "env.scenes=tiny_kitchen", "env.num_envs=1",
-                "env.macro_steps=20", "env.max_low_steps=40", "ppo.updates=2", "ppo.rollout=3", "ppo.epochs=1",
-                "ppo.minibatch=2"])
+    out, split = tmp_path / "sg", tmp_path / "split"
+    train_main([str(CONFIG), f"out={out}", "ppo.updates=2", *_TINY_GLOBAL])
     import csv
 
     rows = list(csv.DictReader(open(out / "metrics.csv")))
     assert len(rows) == 2
     assert all(math.isfinite(float(r[k])) for r in rows for k in ("loss_objective", "loss_critic", "loss_entropy"))
+    train_main([str(CONFIG), f"out={split}", "ppo.updates=1", *_TINY_GLOBAL])
+    with pytest.raises(SystemExit, match="already holds a ScanBot run.*resume=true"):
+        train_main([str(CONFIG), f"out={split}", "ppo.updates=2", *_TINY_GLOBAL])
+    train_main([str(CONFIG), f"out={split}", "ppo.updates=2", "resume=true", *_TINY_GLOBAL])
+    assert list(csv.DictReader(open(split / "metrics.csv"))) == rows
+    a, b = (torch.load(d / "checkpoints" / "latest.pt", weights_only=True) for d in (out, split))
+    assert a["updates"] == b["updates"] == 2 and (split / "checkpoints" / "latest.prev.pt").exists()
+    assert all(torch.equal(a["net"][k], b["net"][k]) for k in a["net"])
     policy, actions, _ = _run("tiny_kitchen", 40, global_checkpoint=str(out / "checkpoints" / "latest.pt"))
     assert policy.state[0].roi_log and policy.state[0].roi_log[0]["kind"] == "learned"

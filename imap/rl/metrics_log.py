@@ -44,19 +44,19 @@ def _read_rows(path: Path) -> list[dict]:
     return rows
 
 
-def _csv_row(row: dict) -> dict:
-    return {k: row.get(k, "") for k in METRIC_FIELDS}
+def _csv_row(row: dict, fields=METRIC_FIELDS) -> dict:
+    return {k: row.get(k, "") for k in fields}
 
 
-def _restore_metrics(path: Path, frames: int, ckpt_row: dict | None) -> dict | None:
+def _restore_metrics(path: Path, frames: int, ckpt_row: dict | None, fields=METRIC_FIELDS) -> dict | None:
     """Make ``metrics.csv`` end at the checkpoint of ``frames``: drop later rows, add the checkpoint's
     own row if a kill lost it; returns that row (for TensorBoard), ``None`` if neither has it."""
     rows = [r for r in _read_rows(path) if int(r["frames"]) <= frames]
     have = next((r for r in rows if int(r["frames"]) == frames), None)
     if have is None and ckpt_row is not None:
-        rows.append(_csv_row(ckpt_row))
+        rows.append(_csv_row(ckpt_row, fields))
     buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=METRIC_FIELDS, extrasaction="ignore")
+    w = csv.DictWriter(buf, fieldnames=fields, extrasaction="ignore")
     w.writeheader()
     w.writerows(rows)
     _atomic_text(path, buf.getvalue())
@@ -82,20 +82,24 @@ class MetricsLog:
 
     On a resume (``resuming``) the CSV has been cut back to the checkpoint by :func:`_restore_metrics`;
     TensorBoard is purged from that step on and given the checkpoint's row (``row_at_checkpoint``)
-    again, so both hold the same rows, each once."""
+    again, so both hold the same rows, each once. ``fields``: the CSV's columns; ``tensorboard=False``:
+    the CSV only (the ScanBot trainer)."""
 
-    def __init__(self, root: Path, frames: int, resuming: bool, row_at_checkpoint: dict | None = None):
-        from torch.utils.tensorboard import SummaryWriter
-
+    def __init__(self, root: Path, frames: int, resuming: bool, row_at_checkpoint: dict | None = None,
+                 fields=METRIC_FIELDS, tensorboard: bool = True):
         root = Path(root)
-        self.csv_path = root / "metrics.csv"
-        self.writer = SummaryWriter(str(root / "tb"), purge_step=frames if resuming else None)
-        if row_at_checkpoint is not None:
-            _tb_row(self.writer, row_at_checkpoint, frames)
-        self.writer.flush()
+        self.csv_path, self.fields = root / "metrics.csv", list(fields)
+        self.writer = None
+        if tensorboard:
+            from torch.utils.tensorboard import SummaryWriter
+
+            self.writer = SummaryWriter(str(root / "tb"), purge_step=frames if resuming else None)
+            if row_at_checkpoint is not None:
+                _tb_row(self.writer, row_at_checkpoint, frames)
+            self.writer.flush()
         new_file = not self.csv_path.exists()
         self.f = open(self.csv_path, "a", newline="")
-        self.w = csv.DictWriter(self.f, fieldnames=METRIC_FIELDS)
+        self.w = csv.DictWriter(self.f, fieldnames=self.fields)
         if new_file:
             self.w.writeheader()
             self.f.flush()
@@ -103,12 +107,14 @@ class MetricsLog:
     def write(self, row: dict, frames: int) -> None:
         """One batch's row: on disk (fsynced) before TensorBoard, so a kill -9 loses no TensorBoard
         point that metrics.csv has."""
-        self.w.writerow(_csv_row(row))
+        self.w.writerow(_csv_row(row, self.fields))
         self.f.flush()
         os.fsync(self.f.fileno())
-        _tb_row(self.writer, row, frames)
-        self.writer.flush()
+        if self.writer is not None:
+            _tb_row(self.writer, row, frames)
+            self.writer.flush()
 
     def close(self) -> None:
         self.f.close()
-        self.writer.close()
+        if self.writer is not None:
+            self.writer.close()

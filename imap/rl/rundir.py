@@ -140,9 +140,9 @@ def _warn(msg: str) -> None:
     print(f"warning: {msg}", file=sys.stderr, flush=True)
 
 
-def load_latest(run: RunPaths) -> tuple[dict, Path]:
+def load_latest(run: RunPaths, policy: bool = True) -> tuple[dict, Path]:
     """The newest readable checkpoint of ``run``: ``latest.pt``, else (with a one-line warning)
-    ``latest.prev.pt``.
+    ``latest.prev.pt``; ``policy``: it must be an imap policy checkpoint (``False``: any, e.g. ScanBot's).
 
     Raises:
         FileNotFoundError: neither exists. CheckpointError: neither is readable.
@@ -153,7 +153,7 @@ def load_latest(run: RunPaths) -> tuple[dict, Path]:
     problems = [] if run.latest.exists() else [f"{run.latest} is missing"]
     for path in existing:
         try:
-            ckpt = load_checkpoint(path, policy=True)
+            ckpt = load_checkpoint(path, policy=policy)
         except CheckpointError as err:
             problems.append(str(err))
             continue

@@ -149,3 +149,15 @@ def _stop_on_signals():
     finally:
         for s, h in previous.items():
             signal.signal(s, h)
+
+
+def _shut_down_dead(collector) -> None:
+    """Shut down a collector one of whose workers died, without waiting on it, and end the rest."""
+    try:
+        if _takes_timeout(collector.shutdown):
+            collector.shutdown(timeout=10, raise_on_error=False)
+        else:
+            collector.shutdown()
+    except Exception:
+        pass
+    _end_children()

@@ -37,92 +37,35 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from omegaconf import OmegaConf
 from tensordict import TensorDict
-from torchrl.collectors import Collector, MultiSyncCollector
-from torchrl.weight_update import SharedMemWeightSyncScheme
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.objectives import ClipPPOLoss
-from tqdm import tqdm
 
 from imap import keys
-from imap.config import ConfigError, to_container, validate
-from imap.factory import TRAINING_EXCLUDE, build_env, env_factory, world_options
+from imap.config import ConfigError, to_container
+from imap.factory import TRAINING_EXCLUDE, build_env, world_options
 from imap.keys import EMBEDDING, HIDDEN, LOGITS
 from imap.models.policy import PolicyModules  # noqa: F401 (annotations)
 from imap.rl.advantage import estimate_advantages
 from imap.rl.checkpoint import check_same_network, load_state, rng_state, save_checkpoint, set_rng_state
+from imap.rl.checks import COLLECTOR_BACKENDS, MASK_CORRECTIONS, collector_backend, mask_correction, preflight  # noqa: F401
+from imap.rl.collect import make_collector
 from imap.rl.cpu import CpuMonitor, available_cpus
+from imap.rl.diagnostics import action_stats, episode_stats
 from imap.rl.metrics_log import METRIC_FIELDS, MetricsLog, _csv_row, _read_rows, _restore_metrics  # noqa: F401
 from imap.rl.modules import build_modules, obs_shape as _obs_shape  # noqa: F401 (re-exported)
 from imap.rl.ppo import ppo_update
+from imap.rl.progress import Progress
 from imap.rl.rundir import (COMMANDS_FILE, RunDirError, RunLock, RunPaths, _check_writable, _record_command,  # noqa: F401
                             _record_resume, _save_config, load_latest, migrate_config, new_run_dir, resume_config)
-from imap.rl.stops import (TrainingInterrupted, WorkerDied, _end_children, _stop_on_signals, _takes_timeout,  # noqa: F401
-                           _worker_death, _workers_ignore_sigint)
+from imap.rl.stops import (TrainingInterrupted, WorkerDied, _end_children, _shut_down_dead, _stop_on_signals,  # noqa: F401
+                           _takes_timeout, _worker_death, _workers_ignore_sigint)
 from imap.rl.vtrace import feasible_mass
-
-MASK_CORRECTIONS = ("none", "vtrace")
-COLLECTOR_BACKENDS = ("local", "ray")
-
 
 FORMAT = "imap-train/2"
 """Training checkpoint format: tensors and plain data only (loads with ``weights_only=True``)."""
 
 atomic_save = save_checkpoint  # the name this module used before imap.rl.checkpoint existed
-
-
-def preflight(cfg) -> None:
-    """Every check that needs no simulator: run before a run directory exists, so a bad config
-    leaves nothing behind.
-
-    Raises:
-        ConfigError: a value out of range or inconsistent, a bad env/mapping option, an unknown scene.
-    """
-    validate(cfg)
-    mask_correction(cfg)
-    collector_backend(cfg)
-    from imap.envs.kitchen_env import world_config
-    from imap.sim.scenes import resolve_scenes
-    from imap.factory import mapping_options
-    from imap.transforms.mapping import mapping_config
-
-    for section, check in (("env", lambda: world_config(world_options(cfg.env))),
-                           ("train.eval_scenes", lambda: resolve_scenes(to_container(cfg.train)["eval_scenes"])),
-                           ("mapping", lambda: mapping_config(mapping_options(cfg.mapping)["mapper"]))):
-        try:
-            check()
-        except (ValueError, TypeError) as err:
-            raise ConfigError(f"config section {section}: {str(err).splitlines()[0]}") from None
-
-
-def mask_correction(cfg) -> str:
-    """``loss.mask_correction`` of ``cfg``, checked: ``none`` or ``vtrace`` (which needs masking)."""
-    corr = str(OmegaConf.select(cfg, "loss.mask_correction", default="none"))
-    if corr not in MASK_CORRECTIONS:
-        raise ConfigError(f"loss.mask_correction must be one of {', '.join(MASK_CORRECTIONS)}, got {corr!r}")
-    if corr == "vtrace" and not bool(cfg.model.masked_actions):
-        raise ConfigError("loss.mask_correction=vtrace corrects for sampling from the masked policy, so it needs "
-                          "model.masked_actions=true (without masking, behaviour and target policy are the same: "
-                          "use loss.mask_correction=none)")
-    for key in ("rho_bar", "c_bar"):
-        if corr == "vtrace" and not float(cfg.loss[key]) > 0:
-            raise ConfigError(f"loss.{key} must be positive, got {cfg.loss[key]}")
-    return corr
-
-
-def collector_backend(cfg) -> str:
-    """``collector.backend`` of ``cfg``, checked: ``local``, or ``ray`` (which needs the dist extra)."""
-    backend = str(OmegaConf.select(cfg, "collector.backend", default="local"))
-    if backend not in COLLECTOR_BACKENDS:
-        raise ConfigError(f"collector.backend must be one of {', '.join(COLLECTOR_BACKENDS)}, got {backend!r}")
-    if backend == "ray":
-        from imap.distributed import require_ray
-
-        require_ray("collector.backend=ray")
-        if not float(cfg.collector.cpus_per_worker) > 0:
-            raise ConfigError(f"collector.cpus_per_worker must be positive, got {cfg.collector.cpus_per_worker}")
-    return backend
 
 
 class Trainer:
@@ -200,43 +143,8 @@ class Trainer:
 
     # ------------------------------------------------------------------ collection
     def make_collector(self, total_frames: int):
-        cfg, t = self.cfg, self.cfg.train
-        n_envs, n_workers = int(cfg.env.num_envs), int(cfg.env.num_workers)
-        per = n_envs // n_workers  # validated: a multiple (imap.config.validate)
-        frames_per_batch = n_envs * int(t.steps_per_env)
-        # a fresh seed per (run seed, batch): resumed runs do not replay the episodes already seen
-        base_seed = int(cfg.seed) * 100_003 + self.batches * 1_009
-        # each worker, and each kitchen in it, cycles through its own share of the scenes, so that
-        # scene caches hold them all (a rebuild costs ~0.2 s); together they cover every scene
-        from imap.sim.scenes import resolve_scenes
-
-        names = resolve_scenes(to_container(cfg.env)["scenes"])
-        shares = [names[w::n_workers] if len(names) >= n_envs else names for w in range(n_workers)]
-        from imap.mapping import REWARD_ONLY  # workers map only what the reward reads (same voxel_gain)
-
-        factories = [env_factory(cfg, num_envs=per, seed=base_seed + 7919 * i, env={"scenes": shares[i]},
-                                 exclude=TRAINING_EXCLUDE, partition_scenes=True, mapper=REWARD_ONLY)
-                     for i in range(n_workers)]
-        if collector_backend(cfg) == "ray":
-            # the same factories and policy as below, in Ray actors on any node; the learner stays here
-            from imap.distributed import ImapRayCollector
-
-            return ImapRayCollector(factories, self.modules.collect_policy, frames_per_batch=frames_per_batch,
-                                    total_frames=total_frames, address=cfg.collector.address,
-                                    cpus=float(cfg.collector.cpus_per_worker))
-        if n_workers == 1:
-            return Collector(factories[0], self.modules.collect_policy,
-                             frames_per_batch=frames_per_batch, total_frames=total_frames)
-        threads = self.threads
-        # atomic: workers copy the weights on update_policy_weights_(), never read them mid-step
-        with _workers_ignore_sigint():
-            collector = MultiSyncCollector(factories, self.modules.collect_policy, frames_per_batch=frames_per_batch,
-                                           total_frames=total_frames, cat_results="stack",
-                                           weight_sync_schemes={"policy": SharedMemWeightSyncScheme(atomic=True)})
-        # the collector lowers this process's torch threads to leave cores to its workers; in a
-        # synchronous collector the workers are idle while we update, so take the cores back
-        torch.set_num_threads(threads)
-        return collector
+        """The collector of this run's config (:func:`imap.rl.collect.make_collector`), seeded by the batches so far."""
+        return make_collector(self.cfg, self.modules.collect_policy, self.batches, total_frames, self.threads)
 
     # ------------------------------------------------------------------ update
     def advantages(self, batch: TensorDict) -> None:
@@ -280,51 +188,10 @@ class Trainer:
         return logs
 
     def action_stats(self, batch: TensorDict) -> dict:
-        """How the batch used the interaction actions: the share of steps that chose ``take``, that
-        could have taken (the action mask), P(take | feasible), the same for ``put``; the mean
-        advantage of taking against doing something else where taking was feasible; and the mean
-        weighted reward terms per step (``alpha * new_interaction``, ``beta * new_cell``,
-        ``voxel_gain * <voxel_key>``)."""
-        names = self._actions
-        a = batch.get(keys.ACTION).reshape(-1)
-        out = {}
-        nxt = batch.get("next")
-        r = self.cfg.reward
-        out["reward_int"] = float(r.alpha) * float(nxt.get(keys.NEW_INTERACTION).float().mean())
-        out["reward_nav"] = float(r.beta) * float(nxt.get(keys.NEW_CELL).float().mean())
-        voxel_key = str(r.get("voxel_key", keys.VOXEL_GAIN))
-        if float(r.voxel_gain) > 0 and voxel_key in nxt.keys():
-            out["reward_voxel"] = float(r.voxel_gain) * float(nxt.get(voxel_key).float().mean())
-        if "take" not in names or keys.ACTION_MASK not in batch.keys():
-            return out
-        mask = batch.get(keys.ACTION_MASK).reshape(a.numel(), -1)
-        adv = getattr(self, "last_advantage", None)  # of this batch, in the same (env, step) order
-        adv = adv.reshape(-1) if adv is not None and adv.numel() == a.numel() else None
-        for n in ("take", "put"):
-            i = names.index(n)
-            chosen, feas = a == i, mask[:, i]
-            if n == "take":
-                out["take_chosen"] = float(chosen.float().mean())
-            out[f"{n}_feasible"] = float(feas.float().mean())
-            if feas.any():
-                out[f"{n}_chosen_if_feasible"] = float(chosen[feas].float().mean())
-            if n == "take" and adv is not None:
-                if (feas & chosen).any():
-                    out["adv_take_if_feasible"] = float(adv[feas & chosen].mean())
-                if (feas & ~chosen).any():
-                    out["adv_other_if_take_feasible"] = float(adv[feas & ~chosen].mean())
-        return out
+        """:func:`imap.rl.diagnostics.action_stats` of ``batch`` with the last update's advantages."""
+        return action_stats(batch, self._actions, self.cfg.reward, getattr(self, "last_advantage", None))
 
-    @staticmethod
-    def episode_stats(batch: TensorDict) -> dict:
-        done = batch.get(("next", keys.DONE)).squeeze(-1)
-        if not done.any():
-            return {"episodes": 0}
-        nxt = batch.get("next")
-        return {"episodes": int(done.sum()),
-                "episode_return": float(nxt.get(keys.EPISODE_REWARD)[done].mean()),
-                "object_coverage": float(nxt.get(keys.OBJECT_COVERAGE)[done].mean()),
-                "position_coverage": float(nxt.get(keys.POSITION_COVERAGE)[done].mean())}
+    episode_stats = staticmethod(episode_stats)
 
     # ------------------------------------------------------------------ evaluation
     def evaluate(self) -> dict:
@@ -411,49 +278,71 @@ def _start(trainer: Trainer, run: RunPaths, resuming: bool) -> MetricsLog:
     return MetricsLog(run.root, trainer.frames, resuming, row_at_checkpoint)
 
 
-class _Progress:
-    """The tqdm bar of a run: frames, fps, return, OC, PC, and one line when other processes share
-    the cores (the update then uses fewer threads, see :mod:`imap.rl.cpu`)."""
+class _Clock:
+    """Wall times of the loop: the run's training time (continuing across resumes) and each
+    batch's collection and update rates."""
 
-    def __init__(self, total: int, initial: int, enabled: bool):
-        self.bar = tqdm(total=total, initial=initial, unit="frame", disable=not enabled, dynamic_ncols=True)
-        self.warned = False
+    def __init__(self, time_before: float):
+        self.time_before, self.start = time_before, time.perf_counter()
+        self.prev = self.collected = self.start
 
-    def show(self, n: int, row: dict, last: dict, load) -> None:
-        self.bar.update(n)
-        post = dict(fps=f"{row['fps']:.0f}", ret=f"{last['episode_return']:.2f}",
-                    OC=f"{last['object_coverage']:.2f}", PC=f"{last['position_coverage']:.2f}")
-        if load.oversubscribed:
-            post["shared"] = f"{load.others:.1f}/{load.cpus} cores"
-            if not self.warned:
-                self.warned = True
-                self.bar.write(f"imap-train: other processes use {load.others:.1f} of {load.cpus} cores: training "
-                               f"is slower than on a quiet machine (update threads lowered to {row['threads']}; "
-                               f"'threads' and 'cpu_others' in metrics.csv)")
-        self.bar.set_postfix(**post)
-
-    def close(self) -> None:
-        self.bar.close()
+    def rates(self, n: int) -> dict:
+        """The row's timings of a batch of ``n`` frames, collected at ``self.collected``, updated now."""
+        now = time.perf_counter()
+        return {"fps": n / (now - self.prev), "collect_fps": n / max(self.collected - self.prev, 1e-9),
+                "update_fps": n / max(now - self.collected, 1e-9)}
 
 
-def _shut_down_dead(collector) -> None:
-    """Shut down a collector one of whose workers died, without waiting on it, and end the rest."""
-    try:
-        if _takes_timeout(collector.shutdown):
-            collector.shutdown(timeout=10, raise_on_error=False)
-        else:
-            collector.shutdown()
-    except Exception:
-        pass
-    _end_children()
+def _learn(trainer: Trainer, batch: TensorDict, monitor: CpuMonitor, clock: _Clock):
+    """One update on a collected batch; the frames, batches and time advanced; the batch's metrics
+    row (without evaluation) and the CPU load seen during its collection."""
+    lr = trainer.set_learning_rate()
+    # an update's threads on cores that other processes also use wait for each other at every
+    # barrier: use only the cores others left free during the collection (imap.rl.cpu)
+    load = monitor.sample()
+    torch.set_num_threads(monitor.threads(trainer.threads, load))
+    stats = trainer.update(batch)
+    stats.update(trainer.action_stats(batch), threads=torch.get_num_threads(), cpu_others=round(load.others, 2))
+    torch.set_num_threads(trainer.threads)
+    n = batch.numel()
+    rates = clock.rates(n)
+    trainer.frames, trainer.batches = trainer.frames + n, trainer.batches + 1
+    trainer.time_s = clock.time_before + (time.perf_counter() - clock.start)
+    ep = trainer.episode_stats(batch)
+    trainer.last.update({k: ep[k] for k in trainer.last if k in ep})
+    return {"frames": trainer.frames, "batch": trainer.batches, "time_s": round(trainer.time_s, 2), **rates, "lr": lr,
+            "episodes": ep["episodes"], **trainer.last, **stats}, load
+
+
+def _evaluate_and_save(trainer: Trainer, run: RunPaths, row: dict, next_eval: float) -> tuple[float, bool]:
+    """Evaluate when the run reaches ``next_eval`` (or its end), adding the figures to ``row``; save
+    ``latest.pt`` (with ``row``) every ``train.checkpoint_every`` batches, at the end and when the
+    evaluation improved (then ``best.pt`` too). Returns the next evaluation's frames and whether a
+    checkpoint was written."""
+    t = trainer.cfg.train
+    total, every = int(t.frames), int(t.eval_every)
+    improved = False
+    if trainer.frames >= min(next_eval, total):
+        row.update(ev := trainer.evaluate())
+        next_eval += every if every > 0 else 0
+        if improved := ev["eval_return"] > trainer.best_eval:
+            trainer.best_eval = ev["eval_return"]
+    # the checkpoint carries its row: a kill between the two loses neither (see _restore_metrics);
+    # best.pt is always a copy of a latest.pt, so it is a state the run really passed through
+    saved = improved or trainer.batches % int(t.checkpoint_every) == 0 or trainer.frames >= total
+    if saved:
+        state = trainer.state(row)
+        save_checkpoint(state, run.latest, keep_previous=True)
+        if improved:
+            save_checkpoint(state, run.best)
+    return next_eval, saved
 
 
 def _train(cfg, run: RunPaths, resuming: bool, progress: bool, interrupted: list[int], at: dict) -> RunPaths:
     """The training loop: collect a batch, update, push the weights, log, evaluate, checkpoint."""
     trainer = Trainer(cfg, run)
     log = _start(trainer, run, resuming)
-    checkpoint_frames = trainer.frames if resuming else None
-    at.update(frames=trainer.frames, checkpoint=checkpoint_frames)
+    at.update(frames=trainer.frames, checkpoint=trainer.frames if resuming else None)
     total, every = int(cfg.train.frames), int(cfg.train.eval_every)  # eval_every 0: only at the end
     if total <= trainer.frames:
         log.close()
@@ -463,61 +352,30 @@ def _train(cfg, run: RunPaths, resuming: bool, progress: bool, interrupted: list
     in_collector = True  # an error now comes from the collector (its workers), not the learner
     try:
         collector = trainer.make_collector(total - trainer.frames)
-        in_collector = False
-        bar = _Progress(total, trainer.frames, progress)
+        bar = Progress(total, trainer.frames, progress)
         next_eval = (trainer.frames // every + 1) * every if every > 0 else math.inf
-        monitor, time_before = CpuMonitor(), trainer.time_s
-        t_start = t_prev = time.perf_counter()
-        in_collector = True
+        monitor, clock = CpuMonitor(), _Clock(trainer.time_s)
         for batch in collector:
-            in_collector = False
-            t_collected = time.perf_counter()
-            lr = trainer.set_learning_rate()
-            # an update's threads on cores that other processes also use wait for each other at every
-            # barrier: use only the cores others left free during the collection (imap.rl.cpu)
-            load = monitor.sample()
-            torch.set_num_threads(monitor.threads(trainer.threads, load))
-            stats = trainer.update(batch)
-            stats.update(trainer.action_stats(batch), threads=torch.get_num_threads(), cpu_others=round(load.others, 2))
-            torch.set_num_threads(trainer.threads)
-            t_updated, n = time.perf_counter(), batch.numel()
-            trainer.frames, trainer.batches = trainer.frames + n, trainer.batches + 1
-            trainer.time_s = time_before + (t_updated - t_start)
+            in_collector, clock.collected = False, time.perf_counter()
+            row, load = _learn(trainer, batch, monitor, clock)
             at["frames"] = trainer.frames
             in_collector = True
             collector.update_policy_weights_()
             in_collector = False
-            ep = trainer.episode_stats(batch)
-            trainer.last.update({k: ep[k] for k in trainer.last if k in ep})
-            row = {"frames": trainer.frames, "batch": trainer.batches, "time_s": round(trainer.time_s, 2),
-                   "fps": n / (t_updated - t_prev), "collect_fps": n / max(t_collected - t_prev, 1e-9),
-                   "update_fps": n / max(t_updated - t_collected, 1e-9), "lr": lr,
-                   "episodes": ep["episodes"], **trainer.last, **stats}
-            improved = False
-            if trainer.frames >= min(next_eval, total):
-                row.update(ev := trainer.evaluate())
-                next_eval += every if every > 0 else 0
-                if improved := ev["eval_return"] > trainer.best_eval:
-                    trainer.best_eval = ev["eval_return"]
-            # the checkpoint carries its row: a kill between the two loses neither (see _restore_metrics);
-            # best.pt is always a copy of a latest.pt, so it is a state the run really passed through
-            if improved or trainer.batches % int(cfg.train.checkpoint_every) == 0 or trainer.frames >= total:
-                state = trainer.state(row)
-                save_checkpoint(state, run.latest, keep_previous=True)
-                at["checkpoint"] = checkpoint_frames = trainer.frames
-                if improved:
-                    save_checkpoint(state, run.best)
+            next_eval, saved = _evaluate_and_save(trainer, run, row, next_eval)
+            if saved:
+                at["checkpoint"] = trainer.frames
             log.write(row, trainer.frames)
-            bar.show(n, row, trainer.last, load)
-            t_prev = time.perf_counter()
+            bar.show(batch.numel(), row, trainer.last, load)
+            clock.prev = time.perf_counter()
             if trainer.frames >= total:
                 break
             in_collector = True
     except BaseException as err:
         if interrupted:
-            stop = TrainingInterrupted(run.root, trainer.frames, checkpoint_frames, interrupted[0])
+            stop = TrainingInterrupted(run.root, trainer.frames, at["checkpoint"], interrupted[0])
         elif in_collector and isinstance(err, Exception) and (detail := _worker_death(err, collector)) is not None:
-            stop = WorkerDied(run.root, trainer.frames, checkpoint_frames, detail)
+            stop = WorkerDied(run.root, trainer.frames, at["checkpoint"], detail)
             if collector is not None:
                 _shut_down_dead(collector)
             collector = None

@@ -161,6 +161,14 @@ class GlobalScanEnv(EnvBase):
     def _set_seed(self, seed: int | None) -> None:
         self.rng = torch.Generator().manual_seed(int(seed or 0))
 
+    def reseed(self, seed: int) -> None:
+        """Seed every kitchen's episodes and every autoscan policy's generator from ``seed``, so that
+        what follows depends only on ``seed`` (the trainer calls it per update: a resume replays
+        exactly what an uninterrupted run does)."""
+        for i, (low, policy) in enumerate(zip(self.lows, self.policies)):
+            low.set_seed(int(seed) + 7919 * i)
+            policy.rng = np.random.default_rng(int(seed) + i)
+
     def close(self, *args, **kwargs) -> None:
         for e in self.lows:
             e.close()

@@ -1,8 +1,10 @@
 """PPO for ScanBot's global ROI policy on :class:`~imap.scanbot.global_env.GlobalScanEnv`.
 
-``python -m imap.scanbot.train_global conf/scanbot_global.yaml [key=value ...]`` writes
+``python -m imap.scanbot.train_global conf/scanbot_global.yaml [key=value ...]`` writes, in the run
+directory ``out`` (:mod:`imap.rl.rundir`, as the main trainer: locked, checkpoints atomic),
 ``<out>/checkpoints/latest.pt`` (load it with ``AutoscanPolicy(global_checkpoint=...)``) and
-``<out>/metrics.csv`` (a row per update, flushed as it is written). TorchRL ``ClipPPOLoss`` + ``GAE``;
+``<out>/metrics.csv`` (a row per update, fsynced, committed with the checkpoint); ``resume=true``
+continues an interrupted run exactly. TorchRL ``ClipPPOLoss`` + ``GAE``;
 actor and critic are separate :class:`~imap.scanbot.learned_roi.GlobalNet` CNNs on the quality-map
 crop; the actor samples from a ``MaskedCategorical`` over the feasible ROI blocks. Each update collects
 ``ppo.rollout`` macro steps per env from a fresh reset, then runs the PPO update of the main trainer
@@ -12,7 +14,6 @@ the update, gradient norm clipped to :data:`MAX_GRAD_NORM`).
 
 from __future__ import annotations
 
-import csv
 import sys
 from pathlib import Path
 
@@ -22,10 +23,14 @@ from torch import nn
 from torchrl.modules import MaskedCategorical, ProbabilisticActor, ValueOperator
 from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
+from tqdm import tqdm
 
 from imap import keys
 from imap.config import load_config, to_container
+from imap.rl.checkpoint import CheckpointError, rng_state, save_checkpoint, set_rng_state
+from imap.rl.metrics_log import MetricsLog, _restore_metrics
 from imap.rl.ppo import ppo_update
+from imap.rl.rundir import RunDirError, RunLock, RunPaths, _check_writable, load_latest
 from imap.scanbot.global_env import GlobalScanEnv
 from imap.scanbot.learned_roi import GlobalNet
 
@@ -60,12 +65,51 @@ def make_modules(cfg, channels: int):
     return actor_net, actor, critic
 
 
+def _state(cfg, actor_net, critic, opt, channels: int, row: dict) -> dict:
+    """The checkpoint: the global net in the form :func:`~imap.scanbot.learned_roi.load_global_policy`
+    reads, plus what a resume needs (critic, optimiser, RNG states, the metrics row it commits)."""
+    return {"kind": "scanbot_global", "net": actor_net.state_dict(), "channels": int(channels),
+            "blocks": int(cfg.env.blocks), "width": int(cfg.model.width), "config": to_container(cfg),
+            "updates": int(row["update"]), "frames": int(row["frames"]), "critic": critic.state_dict(),
+            "optim": opt.state_dict(), "rng": rng_state(), "row": dict(row)}
+
+
 def train(cfg) -> list[dict]:
-    """Run PPO; returns the metric rows (also written to ``<out>/metrics.csv``, one per update)."""
+    """Run PPO in the run directory ``cfg.out``; returns the metric rows of this call (also in
+    ``<out>/metrics.csv``, one per update).
+
+    The run directory is the main trainer's (:class:`~imap.rl.rundir.RunPaths`): a lock keeps a
+    second process out, ``checkpoints/latest.pt`` (with ``latest.prev.pt``) is written atomically
+    after every update together with its metrics row, and ``resume=true`` continues from it exactly
+    (each update's episodes are seeded from ``seed`` and the update, :meth:`GlobalScanEnv.reseed`).
+
+    Raises:
+        RunDirError: the directory is in use, not writable, or holds a run and ``resume`` is not set.
+    """
     torch.manual_seed(int(cfg.seed))
-    out = Path(cfg.out)
-    (out / "checkpoints").mkdir(parents=True, exist_ok=True)
-    env = make_env(cfg)
+    run = RunPaths(Path(cfg.out))
+    resuming = bool(cfg.get("resume", False))
+    if not resuming and (run.latest.exists() or run.previous.exists()):
+        raise RunDirError(f"{run.root} already holds a ScanBot run ({run.latest.name}); pass resume=true to "
+                          "continue it or choose another out=")
+    try:
+        (run.root / "checkpoints").mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise RunDirError(f"cannot create run directory {run.root}: {err.strerror}; set out= to a writable "
+                          "directory") from None
+    lock = RunLock(run.root)
+    try:
+        _check_writable(run.root)
+        env = make_env(cfg)
+        try:
+            return _train(cfg, run, env, resuming)
+        finally:
+            env.close()
+    finally:
+        lock.release()
+
+
+def _train(cfg, run: RunPaths, env: GlobalScanEnv, resuming: bool) -> list[dict]:
     channels = env.observation_spec[keys.QUALITY_MAP].shape[-3]
     actor_net, actor, critic = make_modules(cfg, channels)
     p = cfg.ppo
@@ -73,40 +117,55 @@ def train(cfg) -> list[dict]:
                        critic_coeff=float(p.critic_coeff), normalize_advantage=True)
     gae = GAE(gamma=float(p.gamma), lmbda=float(p.lmbda), value_network=critic, average_gae=False)
     opt = torch.optim.Adam(loss.parameters(), lr=float(p.lr))
-    rows, frames = [], 0
-    with open(out / "metrics.csv", "w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=METRICS)
-        writer.writeheader()
-        try:
-            for u in range(int(p.updates)):
-                with torch.no_grad():
-                    batch = env.rollout(int(p.rollout), actor, break_when_any_done=False)
-                    gae(batch)
-                flat = batch.reshape(-1)
-                frames += flat.numel()
-                gen = torch.Generator().manual_seed(int(cfg.seed) * 31 + u)
-                logs = ppo_update(loss, opt, loss.parameters(), flat, epochs=int(p.epochs), minibatch=int(p.minibatch),
-                                  max_grad_norm=MAX_GRAD_NORM, generator=gen)
-                rows.append({"update": u + 1, "frames": frames, "low_steps": int(env._low_steps.sum()),
-                             "reward_mean": float(batch["next", keys.REWARD].mean()),
-                             **{k: logs[k] for k in METRICS[4:]}})
-                writer.writerow(rows[-1])
-                f.flush()
-                print(" ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in rows[-1].items()),
-                      flush=True)
-                torch.save({"kind": "scanbot_global", "net": actor_net.state_dict(), "channels": int(channels),
-                            "blocks": int(cfg.env.blocks), "width": int(cfg.model.width), "config": to_container(cfg),
-                            "updates": u + 1, "frames": frames}, out / "checkpoints" / "latest.pt")
-        finally:
-            env.close()
+    start, frames, row = 0, 0, None
+    if resuming and (run.latest.exists() or run.previous.exists()):
+        ckpt, used = load_latest(run, policy=False)
+        if ckpt.get("kind") != "scanbot_global" or "optim" not in ckpt:
+            raise RunDirError(f"{used} is not a resumable ScanBot checkpoint (an older one keeps no optimiser); "
+                              "train again into another out=")
+        actor_net.load_state_dict(ckpt["net"])
+        critic.load_state_dict(ckpt["critic"])
+        opt.load_state_dict(ckpt["optim"])
+        set_rng_state(ckpt["rng"])
+        start, frames = int(ckpt["updates"]), int(ckpt["frames"])
+        row = _restore_metrics(run.metrics, frames, ckpt.get("row"), fields=METRICS)
+    log = MetricsLog(run.root, frames, resuming, row, fields=METRICS, tensorboard=False)
+    rows = []
+    try:
+        for u in tqdm(range(start, int(p.updates)), initial=start, total=int(p.updates), unit="update",
+                      disable=not bool(cfg.get("progress", True))):
+            env.reseed(int(cfg.seed) * 100_003 + u * 1_009)
+            with torch.no_grad():
+                batch = env.rollout(int(p.rollout), actor, break_when_any_done=False)
+                gae(batch)
+            flat = batch.reshape(-1)
+            frames += flat.numel()
+            gen = torch.Generator().manual_seed(int(cfg.seed) * 31 + u)
+            logs = ppo_update(loss, opt, loss.parameters(), flat, epochs=int(p.epochs), minibatch=int(p.minibatch),
+                              max_grad_norm=MAX_GRAD_NORM, generator=gen)
+            rows.append({"update": u + 1, "frames": frames, "low_steps": int(env._low_steps.sum()),
+                         "reward_mean": float(batch["next", keys.REWARD].mean()),
+                         **{k: logs[k] for k in METRICS[4:]}})
+            # the checkpoint carries its row, then the row goes to metrics.csv: a kill between the
+            # two loses neither (a resume restores the row from the checkpoint)
+            save_checkpoint(_state(cfg, actor_net, critic, opt, channels, rows[-1]), run.latest, keep_previous=True)
+            log.write(rows[-1], frames)
+    finally:
+        log.close()
     return rows
 
 
 def main(argv=None) -> None:
     argv = list(sys.argv[1:] if argv is None else argv)
     path = Path(argv.pop(0)) if argv and "=" not in argv[0] else CONFIG
-    cfg = load_config(path, argv, schema=path)  # the file is its own schema (not conf/base.yaml)
-    train(cfg)
+    try:
+        cfg = load_config(path, argv, schema=path)  # the file is its own schema (not conf/base.yaml)
+        train(cfg)
+    except (ValueError, RunDirError, CheckpointError) as err:  # ConfigError is a ValueError
+        raise SystemExit(f"imap.scanbot.train_global: {str(err).splitlines()[0]}") from None
+    except KeyboardInterrupt:
+        raise SystemExit("imap.scanbot.train_global: interrupted; resume with resume=true "
+                         "(the last checkpoint is intact)") from None
 
 
 if __name__ == "__main__":

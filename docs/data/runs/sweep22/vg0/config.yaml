@@ -4,6 +4,13 @@ device: cpu
 run_dir: /work/main/runs/sweep22
 resume: null
 env:
+  enclosed_fraction: 0.0
+  affordance_in_reach: false
+  reward_puts: true
+  affordance_novel: false
+  placement: clutter
+  lying_fraction: 0.7
+  put_yaw: turned
   scenes: train
   interaction: true
   open_close: false
@@ -16,13 +23,6 @@ env:
     fovy_deg: 90.0
     eye_height: 1.5
   reach: 1.5
-  enclosed_fraction: 0.0
-  affordance_in_reach: false
-  reward_puts: true
-  affordance_novel: false
-  placement: clutter
-  lying_fraction: 0.7
-  put_yaw: turned
   move_step: 0.25
   rotate_deg: 30.0
   look_deg: 15.0
@@ -39,6 +39,9 @@ mapping:
     background_voxel_size: 0.05
     min_distance_world: 0.5
 model:
+  memory: none
+  memory_size: 256
+  arch: imap
   channels:
   - 32
   - 64
@@ -54,8 +57,6 @@ model:
   hidden: 512
   head_hidden: 512
   masked_actions: false
-  memory: none
-  memory_size: 256
 train:
   frames: 153600
   steps_per_env: 256

@@ -1,0 +1,64 @@
+"""The training config's checks that need no simulator (:func:`preflight`): run before a run
+directory exists, so a bad config leaves nothing behind."""
+
+from __future__ import annotations
+
+from omegaconf import OmegaConf
+
+from imap.config import ConfigError, to_container, validate
+from imap.factory import world_options
+
+MASK_CORRECTIONS = ("none", "vtrace")
+COLLECTOR_BACKENDS = ("local", "ray")
+
+
+def preflight(cfg) -> None:
+    """Every check that needs no simulator.
+
+    Raises:
+        ConfigError: a value out of range or inconsistent, a bad env/mapping option, an unknown scene.
+    """
+    validate(cfg)
+    mask_correction(cfg)
+    collector_backend(cfg)
+    from imap.envs.kitchen_env import world_config
+    from imap.factory import mapping_options
+    from imap.sim.scenes import resolve_scenes
+    from imap.transforms.mapping import mapping_config
+
+    for section, check in (("env", lambda: world_config(world_options(cfg.env))),
+                           ("train.eval_scenes", lambda: resolve_scenes(to_container(cfg.train)["eval_scenes"])),
+                           ("mapping", lambda: mapping_config(mapping_options(cfg.mapping)["mapper"]))):
+        try:
+            check()
+        except (ValueError, TypeError) as err:
+            raise ConfigError(f"config section {section}: {str(err).splitlines()[0]}") from None
+
+
+def mask_correction(cfg) -> str:
+    """``loss.mask_correction`` of ``cfg``, checked: ``none`` or ``vtrace`` (which needs masking)."""
+    corr = str(OmegaConf.select(cfg, "loss.mask_correction", default="none"))
+    if corr not in MASK_CORRECTIONS:
+        raise ConfigError(f"loss.mask_correction must be one of {', '.join(MASK_CORRECTIONS)}, got {corr!r}")
+    if corr == "vtrace" and not bool(cfg.model.masked_actions):
+        raise ConfigError("loss.mask_correction=vtrace corrects for sampling from the masked policy, so it needs "
+                          "model.masked_actions=true (without masking, behaviour and target policy are the same: "
+                          "use loss.mask_correction=none)")
+    for key in ("rho_bar", "c_bar"):
+        if corr == "vtrace" and not float(cfg.loss[key]) > 0:
+            raise ConfigError(f"loss.{key} must be positive, got {cfg.loss[key]}")
+    return corr
+
+
+def collector_backend(cfg) -> str:
+    """``collector.backend`` of ``cfg``, checked: ``local``, or ``ray`` (which needs the dist extra)."""
+    backend = str(OmegaConf.select(cfg, "collector.backend", default="local"))
+    if backend not in COLLECTOR_BACKENDS:
+        raise ConfigError(f"collector.backend must be one of {', '.join(COLLECTOR_BACKENDS)}, got {backend!r}")
+    if backend == "ray":
+        from imap.distributed import require_ray
+
+        require_ray("collector.backend=ray")
+        if not float(cfg.collector.cpus_per_worker) > 0:
+            raise ConfigError(f"collector.cpus_per_worker must be positive, got {cfg.collector.cpus_per_worker}")
+    return backend

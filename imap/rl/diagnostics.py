@@ -1,0 +1,56 @@
+"""What a batch says about the policy, for the metrics row: episode ends (return, OC, PC) and how
+the interaction actions were used."""
+
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDict
+
+from imap import keys
+
+
+def episode_stats(batch: TensorDict) -> dict:
+    """Episodes that ended in ``batch``: their count and mean return, object and position coverage."""
+    done = batch.get(("next", keys.DONE)).squeeze(-1)
+    if not done.any():
+        return {"episodes": 0}
+    nxt = batch.get("next")
+    return {"episodes": int(done.sum()),
+            "episode_return": float(nxt.get(keys.EPISODE_REWARD)[done].mean()),
+            "object_coverage": float(nxt.get(keys.OBJECT_COVERAGE)[done].mean()),
+            "position_coverage": float(nxt.get(keys.POSITION_COVERAGE)[done].mean())}
+
+
+def action_stats(batch: TensorDict, actions: tuple[str, ...], reward, advantage: torch.Tensor | None) -> dict:
+    """How the batch used the interaction actions: the share of steps that chose ``take``, that
+    could have taken (the action mask), P(take | feasible), the same for ``put``; the mean
+    advantage (``advantage``: the update's, in the batch's (env, step) order) of taking against
+    doing something else where taking was feasible; and the mean weighted reward terms per step
+    (``alpha * new_interaction``, ``beta * new_cell``, ``voxel_gain * <voxel_key>``; ``reward``: the
+    config's section)."""
+    a = batch.get(keys.ACTION).reshape(-1)
+    out = {}
+    nxt = batch.get("next")
+    out["reward_int"] = float(reward.alpha) * float(nxt.get(keys.NEW_INTERACTION).float().mean())
+    out["reward_nav"] = float(reward.beta) * float(nxt.get(keys.NEW_CELL).float().mean())
+    voxel_key = str(reward.get("voxel_key", keys.VOXEL_GAIN))
+    if float(reward.voxel_gain) > 0 and voxel_key in nxt.keys():
+        out["reward_voxel"] = float(reward.voxel_gain) * float(nxt.get(voxel_key).float().mean())
+    if "take" not in actions or keys.ACTION_MASK not in batch.keys():
+        return out
+    mask = batch.get(keys.ACTION_MASK).reshape(a.numel(), -1)
+    adv = advantage.reshape(-1) if advantage is not None and advantage.numel() == a.numel() else None
+    for n in ("take", "put"):
+        i = actions.index(n)
+        chosen, feas = a == i, mask[:, i]
+        if n == "take":
+            out["take_chosen"] = float(chosen.float().mean())
+        out[f"{n}_feasible"] = float(feas.float().mean())
+        if feas.any():
+            out[f"{n}_chosen_if_feasible"] = float(chosen[feas].float().mean())
+        if n == "take" and adv is not None:
+            if (feas & chosen).any():
+                out["adv_take_if_feasible"] = float(adv[feas & chosen].mean())
+            if (feas & ~chosen).any():
+                out["adv_other_if_take_feasible"] = float(adv[feas & ~chosen].mean())
+    return out
