@@ -28,6 +28,11 @@ env:
                            # back of a few surfaces, sinks and high shelves favoured (imap/sim/clutter.py; conf/clutter/)
   lying_fraction: 0.0      # share of the objects that can lie stably placed upside down / on their side
   put_yaw: kept            # kept: yaw relative to the agent kept from take to put (the original); turned: half round
+  put_receptacles: surface # what a put reward is keyed by: surface (each receptacle surface) or counter_run
+                           # (the original's AI2-THOR CounterTop: a wall's counter-module tops are one)
+  affordance_channels: imap  # imap (take: pickupable but not held; put: open receptacle surfaces) or original
+                           # (envs/thor.py: take incl. the held object; put: whole non-pickupable receptacles)
+  movement: continuous     # continuous, or grid: snap to the reached 0.25 m cell's centre after move_ahead (the original)
   move_step: 0.25
   rotate_deg: 30.0
   look_deg: 15.0

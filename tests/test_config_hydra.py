@@ -28,7 +28,9 @@ TINY = ["env.scenes=tiny_kitchen", "env.num_envs=2", "env.num_workers=1", "train
 ADDED_SINCE = {("env", "affordance_novel"): False, ("env", "placement"): "spread", ("env", "lying_fraction"): 0.0,
                ("env", "put_yaw"): "kept", ("model", "memory"): "none", ("model", "memory_size"): 256,
                ("train", "sequence"): 32, ("reward", "voxel_key"): "voxel_gain",
-               ("model", "arch"): "imap"}
+               ("model", "arch"): "imap", ("env", "put_receptacles"): "surface",
+               ("env", "affordance_channels"): "imap", ("env", "movement"): "continuous"}
+SCANBOT_ADDED = {"resume": False, "progress": True}
 # configs added since the recording: (the recorded config they extend, the keys they change)
 NEW_CONFIGS = {"interact_nav_novel": ("interact_nav", {("name",): "interact_nav_novel",
                                                        ("env", "affordance_novel"): True})}
@@ -39,6 +41,9 @@ def _canonical(cfg, added=ADDED_SINCE) -> str:
     checked to hold its default)."""
     d = to_container(cfg)
     d.pop("collector", None)
+    if "ppo" in d:  # scanbot_global: top-level keys added since (its trainer's run directory)
+        for key, default in SCANBOT_ADDED.items():
+            assert d.pop(key) == default, key
     for (section, key), default in added.items():
         if key in d.get(section, {}):  # (scanbot_global has a schema of its own)
             assert d[section].pop(key) == default, (section, key)

@@ -255,6 +255,27 @@ class Kitchen:
         self.object_index = np.full(n, -1, dtype=np.int64)
         for o in self.objects:
             self.object_index[o.id] = o.index
+        self.surface_owner = np.array([s.owner for s in self.surfaces], dtype=np.int64)  # object id per surface
+
+    def counter_runs(self) -> np.ndarray:
+        """Receptacle index per surface at AI2-THOR's granularity: the tops of the counter modules
+        (door and drawer cabinets) along one wall — same facing, same distance from the wall, same
+        height — share one index, as one ``CounterTop`` spans a counter run; every other surface
+        (sink basin, stove top, oven, shelf board, drawer, table, a bowl) has its own. Fixtures do
+        not move, so this holds for the kitchen's lifetime."""
+        keys: dict[tuple, int] = {}
+        out = np.empty(len(self.surfaces), dtype=np.int64)
+        for s in self.surfaces:
+            fixture, _, name = s.name.rpartition("/")
+            if name == "top" and fixture.split("_")[0] in ("cabinet", "drawers") and not s.on_object:
+                T = s.T_world_surface
+                facing = int(np.round(np.arctan2(T[1, 0], T[0, 0]) / (np.pi / 2))) % 4  # x: out of the wall
+                off = float(T[:2, 0] @ T[:2, 3])  # the top's distance along its facing
+                key = ("run", facing, round(off / 0.05), round(float(T[2, 3]) / 0.02))
+            else:
+                key = ("surface", s.index)
+            out[s.index] = keys.setdefault(key, len(keys))
+        return out
 
     @property
     def num_ids(self) -> int:

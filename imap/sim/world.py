@@ -29,13 +29,17 @@ NAV_ACTIONS = ("move_ahead", "rotate_left", "rotate_right", "look_up", "look_dow
 INTERACT_ACTIONS = ("take", "put")
 OPEN_CLOSE_ACTIONS = ("open", "close")
 PUT_YAWS = ("kept", "turned")
+PUT_RECEPTACLES = ("surface", "counter_run")
+AFFORDANCE_CHANNELS = ("imap", "original")
+MOVEMENTS = ("continuous", "grid")
 TAKEABLE_SAMPLES = 64  # surface samples per object for the takeability check of a cluttered world
 
 
 # What the options above the line meant before they existed: checkpoints trained before them (the
 # shipped policies of 2026-12-13 and earlier) have no such keys in their config and act in this world.
 LEGACY_OPTIONS = {"enclosed_fraction": None, "affordance_in_reach": True, "reward_puts": False,
-                  "affordance_novel": False, "placement": "spread", "lying_fraction": 0.0, "put_yaw": "kept"}
+                  "affordance_novel": False, "placement": "spread", "lying_fraction": 0.0, "put_yaw": "kept",
+                  "put_receptacles": "surface", "affordance_channels": "imap", "movement": "continuous"}
 
 
 @dataclass
@@ -87,6 +91,22 @@ class WorldConfig:
             the original) or ``"turned"``: ``take`` turns it half round in the hand, so the side that
             faced away from the agent (against the wall, behind its neighbours) faces the camera
             while carried and after the put.
+        put_receptacles: what one put reward is keyed by (``reward_puts``): ``"surface"`` (each
+            receptacle surface: a counter module's top, a shelf board, a drawer, an oven) or
+            ``"counter_run"`` (the original's AI2-THOR granularity: the tops of the counter modules
+            along one wall are one receptacle, as a ``CounterTop`` spans a counter run; every other
+            surface stays its own). The original keys by ``(action, objectId)``
+            (``envs/thor.py`` l. 136-143).
+        affordance_channels: ``"imap"`` (``take``: pickupable pixels except the held object's;
+            ``put``: pixels of open receptacle *surfaces*, plates and bowls included, except the
+            held object's) or ``"original"`` (``envs/thor.py`` l. 231-236: ``take`` marks every
+            pickupable pixel, the held object's included; ``put`` marks, ``elif``, whole
+            receptacles that are not pickupable and hold an open surface — plates and bowls only
+            in ``take``). Only the channels change: targets, mask and rewards do not.
+        movement: ``"continuous"`` (``move_ahead`` goes ``move_step`` along the heading) or
+            ``"grid"`` (then snaps to the centre of the reachable 0.25 m cell it ended in, as the
+            original teleports to the nearest reachable grid position after every ``MoveAhead``,
+            ``envs/thor.py`` l. 355-361).
         agent_radius: the agent's disc for collision with furniture (m).
         take_threshold / put_threshold / open_threshold: target thresholds (fractions).
         settle_steps: physics steps after ``put``/``open``/``close`` so objects come to rest.
@@ -113,6 +133,9 @@ class WorldConfig:
     placement: str = "spread"
     lying_fraction: float = 0.0
     put_yaw: str = "kept"
+    put_receptacles: str = "surface"
+    affordance_channels: str = "imap"
+    movement: str = "continuous"
     agent_radius: float = 0.2
     take_threshold: float = 0.3
     put_threshold: float = 0.1
@@ -151,6 +174,11 @@ class WorldConfig:
              f"placement must be one of {', '.join(PLACEMENTS)}, got {self.placement!r}"),
             (0.0 <= self.lying_fraction <= 1.0, f"lying_fraction must be in [0, 1], got {self.lying_fraction}"),
             (self.put_yaw in PUT_YAWS, f"put_yaw must be one of {', '.join(PUT_YAWS)}, got {self.put_yaw!r}"),
+            (self.put_receptacles in PUT_RECEPTACLES,
+             f"put_receptacles must be one of {', '.join(PUT_RECEPTACLES)}, got {self.put_receptacles!r}"),
+            (self.affordance_channels in AFFORDANCE_CHANNELS,
+             f"affordance_channels must be one of {', '.join(AFFORDANCE_CHANNELS)}, got {self.affordance_channels!r}"),
+            (self.movement in MOVEMENTS, f"movement must be one of {', '.join(MOVEMENTS)}, got {self.movement!r}"),
             (0 < self.agent_radius < 1, f"agent_radius must be in (0, 1) m, got {self.agent_radius}"),
             (all(0 < t < 1 for t in (self.take_threshold, self.put_threshold, self.open_threshold)),
              "take/put/open thresholds must be fractions in (0, 1)"),
@@ -273,7 +301,9 @@ class KitchenWorld:
         self.visited = np.zeros(k.grid.num_reachable, dtype=bool)
         self.visited[k.grid.cell_index[k.grid.cell_of(x, y)]] = True
         self.interacted = np.zeros(k.num_ids, dtype=bool)
-        self.put_onto = np.zeros(len(k.surfaces), dtype=bool)  # surfaces already put onto (reward_puts)
+        # receptacles already put onto (reward_puts): one per surface, or per counter run
+        self._put_key = k.counter_runs() if self.cfg.put_receptacles == "counter_run" else np.arange(len(k.surfaces))
+        self.put_onto = np.zeros(len(k.surfaces), dtype=bool)
         self.steps = 0
         self._surface_open = k.surface_open()
         self._open_parts = k.open_parts()
@@ -329,6 +359,8 @@ class KitchenWorld:
         if name == "move_ahead":
             nx, ny = self._ahead()
             success = self.kitchen.grid.is_free(nx, ny)
+            if success and cfg.movement == "grid":  # the original's snap back onto the grid
+                nx, ny = self.kitchen.grid.cell_center(*self.kitchen.grid.cell_of(nx, ny))
             if success:
                 a.x, a.y = nx, ny
         elif name == "rotate_left":
@@ -356,8 +388,9 @@ class KitchenWorld:
                 surface, T_world_obj = plan
                 self.hand.put(self.kitchen, surface, T_world_obj, cfg.settle_steps)
                 self._surface_open = self.kitchen.surface_open(self._open_parts)
-                new_interaction = float(cfg.reward_puts and not self.put_onto[surface])  # first put onto it
-                self.put_onto[surface] = True
+                key = self._put_key[surface]
+                new_interaction = float(cfg.reward_puts and not self.put_onto[key])  # first put onto it
+                self.put_onto[key] = True
         else:  # open / close
             opening = name == "open"
             oid = self._targets[name]
@@ -393,11 +426,17 @@ class KitchenWorld:
         channels: dict[str, np.ndarray] = {}
         targets = {"take": 0, "put": None, "open": 0, "close": 0}
         if cfg.interaction:
-            channels["take"] = k.pickupable[instance] & shown & not_held
             surf = k.shape_to_surface[pic.shape_ids]
+            if cfg.affordance_channels == "original":  # envs/thor.py l. 231-236: objects, not surfaces
+                channels["take"] = k.pickupable[instance] & shown
+                receptacle = np.zeros(k.num_ids, dtype=bool)
+                receptacle[k.surface_owner[self._surface_open]] = True
+                channels["put"] = (receptacle & ~k.pickupable)[instance] & shown
+            else:
+                channels["take"] = k.pickupable[instance] & shown & not_held
+                channels["put"] = np.concatenate([[False], self._surface_open])[surf + 1] & shown & not_held
             if cfg.affordance_novel:
                 channels["take"] &= ~self.interacted[instance]
-            channels["put"] = np.concatenate([[False], self._surface_open])[surf + 1] & shown & not_held
             if not held:
                 targets["take"] = self._cell.pick(instance, k.pickupable.copy(), reach_ids, cfg.take_threshold)
             else:
