@@ -1,8 +1,26 @@
-"""Gymnasium registration: ``gymnasium.make("imap/Kitchen-v0", config={...})``.
+"""Gymnasium registration: ``gymnasium.make("imap/Kitchen-v0", config={...}, alpha=..., beta=...)``.
 
-Importing :mod:`imap.envs` (or this module) registers the id. The gymnasium env wraps an
-unbatched :class:`~imap.envs.KitchenEnv` and returns numpy dictionaries, so Stable-Baselines3-style
-code can use it directly.
+Importing :mod:`imap.envs` (or this module) registers the id. The gymnasium env is one kitchen
+built by :func:`imap.factory.build_env` — the one place an env is built from a config — with the
+reward section given as keywords, so its reward is the training reward ``R_tot = alpha * R_int +
+beta * R_nav (+ voxel_gain * <voxel_key>)`` with the paper's weights by default (alpha 1, beta 0.2),
+and it returns numpy data, so Stable-Baselines3-style code can use it directly
+(``examples/sb3_ppo.py``).
+
+Observations (``observation=``):
+
+* ``"full"`` (default): a dict of every observation key of :class:`~imap.envs.KitchenEnv`
+  (``rgb``, ``affordance`` — 0/1 —, ``action_mask``, ``depth``, ``instance``, poses, ``K``, ...).
+* ``"policy"``: what a policy may see — ``image``, the paper's 5-channel uint8 image (RGB, then the
+  take and put channels as 0/255, as the original stacks them: an image box SB3 recognises) and
+  ``action_mask`` (``MultiBinary``); the ground truth (depth, instance, poses, ``K``) only in
+  ``info["ground_truth"]``.
+* ``"image"``: the ``image`` box alone (SB3's ``CnnPolicy``, the paper's setting).
+
+``info`` carries, every step, ``object_coverage`` and ``position_coverage`` (OC/PC so far, for SB3's
+``Monitor(info_keywords=...)``), the reward terms ``reward_int``, ``reward_nav`` (and
+``reward_voxel``), ``action_success`` and ``action_mask``; ``action_masks()`` answers sb3-contrib's
+``MaskablePPO``.
 
 TorchRL's own ``EnvBase.register_gym`` wrapper (0.15) does not seed gymnasium's ``np_random`` and
 returns rewards and flags as arrays, so it fails ``gymnasium.utils.env_checker.check_env``; this
@@ -17,6 +35,7 @@ float and string actions raise ``TypeError``. After ``terminated or truncated`` 
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Mapping
 
@@ -27,24 +46,39 @@ from torchrl.envs.libs.gym import _torchrl_to_gym_spec_transform
 from torchrl.envs.utils import step_mdp
 
 from imap import keys
-from imap.envs.kitchen_env import KitchenEnv
 from imap.sim.world import WorldConfig
 
 GYM_ID = "imap/Kitchen-v0"
+OBSERVATIONS = ("full", "policy", "image")
+REWARD_DEFAULTS = {"alpha": 1.0, "beta": 0.2, "voxel_gain": 0.0, "voxel_key": keys.VOXEL_GAIN}  # conf/base.yaml
+_GROUND_TRUTH = (keys.DEPTH, keys.INSTANCE, keys.K, keys.T_WORLD_CAM, keys.T_WORLD_OBJ, keys.HELD_OBJECT)
 
 
 class KitchenGymEnv(gymnasium.Env):
-    """A gymnasium view of one :class:`~imap.envs.KitchenEnv` (dict observations, discrete actions).
+    """A gymnasium view of one kitchen with imap's reward (dict or image observations, discrete actions).
+
+    Args:
+        config: env options (a mapping, e.g. ``{"scenes": "tiny_kitchen"}``, or a
+            :class:`~imap.sim.world.WorldConfig`).
+        render_mode: ``None`` or ``"rgb_array"``.
+        alpha, beta, voxel_gain, voxel_key: the reward section (``conf/base.yaml``'s defaults, the
+            paper's); ``voxel_gain > 0`` maps in the env (``mapping``: the mapping section).
+        observation: ``"full"``, ``"policy"`` or ``"image"`` (module docstring).
 
     Examples:
         >>> import gymnasium, imap.envs.gym                                            # doctest: +SKIP
-        >>> env = gymnasium.make("imap/Kitchen-v0", config={"scenes": "tiny_kitchen"})  # doctest: +SKIP
-        >>> obs, info = env.reset(seed=0)                                              # doctest: +SKIP
+        >>> env = gymnasium.make("imap/Kitchen-v0", config={"scenes": "tiny_kitchen"},  # doctest: +SKIP
+        ...                      observation="image")
+        >>> obs, info = env.reset(seed=0); obs.shape, info["object_coverage"]          # doctest: +SKIP
+        ((5, 80, 80), 0.0)
     """
 
     metadata = {"render_modes": ["rgb_array"]}
 
-    def __init__(self, config=None, render_mode: str | None = None, **kwargs):
+    def __init__(self, config=None, render_mode: str | None = None, *, alpha: float = REWARD_DEFAULTS["alpha"],
+                 beta: float = REWARD_DEFAULTS["beta"], voxel_gain: float = REWARD_DEFAULTS["voxel_gain"],
+                 voxel_key: str = REWARD_DEFAULTS["voxel_key"], observation: str = "full",
+                 mapping: Mapping | None = None, **kwargs):
         if config is not None and not isinstance(config, (Mapping, WorldConfig)):
             raise TypeError(f"config must be a mapping of env options (e.g. {{'scenes': {config!r}}}) or a "
                             f"WorldConfig, got {type(config).__name__} {config!r}")
@@ -54,22 +88,45 @@ class KitchenGymEnv(gymnasium.Env):
         if kwargs.get("num_envs", None) is not None:
             raise ValueError(f"imap/Kitchen-v0 is one unbatched env: num_envs={kwargs['num_envs']!r} is not an option; "
                              "use gymnasium.make_vec('imap/Kitchen-v0', num_envs=N, ...) for several")
-        for k in ("alpha", "beta"):
-            if k in kwargs and (isinstance(kwargs[k], bool) or not isinstance(kwargs[k], (int, float))
-                                or not math.isfinite(kwargs[k])):
-                raise ValueError(f"{k} must be a finite number, got {kwargs[k]!r}")
-        kwargs["num_envs"] = None
-        self.torchrl_env = KitchenEnv(config, **kwargs)
-        self.observation_space = _spaces_with_spec_dtypes(
-            _torchrl_to_gym_spec_transform(self.torchrl_env.observation_spec), self.torchrl_env.observation_spec)
-        self.action_space = gymnasium.spaces.Discrete(len(self.torchrl_env.actions))
+        kwargs.pop("num_envs", None)
+        for k, v in (("alpha", alpha), ("beta", beta), ("voxel_gain", voxel_gain)):
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise ValueError(f"{k} must be a finite number, got {v!r}")
+        if observation not in OBSERVATIONS:
+            raise ValueError(f"observation must be one of {', '.join(OBSERVATIONS)}, got {observation!r}")
+        from imap.factory import build_env
+
+        env = dataclasses.asdict(config) if isinstance(config, WorldConfig) else dict(config or {})
+        env.update(kwargs)  # env options as keywords (scenes=..., max_steps=...), as KitchenEnv takes them
+        self.reward = {"alpha": float(alpha), "beta": float(beta), "voxel_gain": float(voxel_gain),
+                       "voxel_key": voxel_key}
+        cfg = {"env": env, "reward": self.reward, "mapping": dict(mapping or {})}
+        # one kitchen (a batch of 1, squeezed here); no ActionMask: the mask is an observation
+        self.torchrl_env = build_env(cfg, num_envs=1, seed=0, masked_actions=False)
+        self.base = self.torchrl_env.base_env
+        self.observation_mode = observation
+        from torchrl.data import Composite
+
+        spec = self.torchrl_env.observation_spec[0]
+        full = Composite({k: spec[k] for k in spec.keys() if k in _OBS_KEYS}, shape=spec.shape)
+        self._full_space = _spaces_with_spec_dtypes(_torchrl_to_gym_spec_transform(full), full)
+        self.channels = len(self.base.cfg.affordances)
+        H, W = self._full_space[keys.RGB].shape[-2:]
+        image = gymnasium.spaces.Box(0, 255, (3 + self.channels, H, W), np.uint8)
+        n = len(self.base.actions)
+        self.observation_space = {"full": self._full_space, "image": image,
+                                  "policy": gymnasium.spaces.Dict({"image": image,
+                                                                   keys.ACTION_MASK: gymnasium.spaces.MultiBinary(n)})
+                                  }[observation]
+        self.action_space = gymnasium.spaces.Discrete(n)
         self.render_mode = render_mode
         self._td = None
 
     def _action(self, action) -> int:
         """``action`` as an index, or a TypeError/ValueError saying what is accepted."""
-        n = len(self.torchrl_env.actions)
-        valid = f"an integer in 0..{n - 1} ({', '.join(f'{i}={a}' for i, a in enumerate(self.torchrl_env.actions))})"
+        names = self.base.actions
+        n = len(names)
+        valid = f"an integer in 0..{n - 1} ({', '.join(f'{i}={a}' for i, a in enumerate(names))})"
         a = action
         if isinstance(a, (np.ndarray, torch.Tensor)) and a.ndim == 0:
             a = a.item()
@@ -79,38 +136,60 @@ class KitchenGymEnv(gymnasium.Env):
             raise ValueError(f"action must be {valid}, got {int(a)}")
         return int(a)
 
-    @staticmethod
-    def _numpy(td) -> dict:
-        return {k: v.numpy() for k, v in td.items() if k in _OBS_KEYS}
+    def _observe(self, td) -> tuple:
+        """(observation, info) of the squeezed tensordict ``td`` in this env's observation mode."""
+        full = {k: td.get(k).numpy() for k in self._full_space.spaces}
+        info = {"object_coverage": float(td.get(keys.OBJECT_COVERAGE)),
+                "position_coverage": float(td.get(keys.POSITION_COVERAGE)),
+                "action_success": bool(td.get(keys.ACTION_SUCCESS)), keys.ACTION_MASK: full[keys.ACTION_MASK]}
+        if keys.NEW_INTERACTION in td.keys():
+            r = self.reward
+            info["reward_int"] = r["alpha"] * float(td.get(keys.NEW_INTERACTION))
+            info["reward_nav"] = r["beta"] * float(td.get(keys.NEW_CELL))
+            if r["voxel_gain"] > 0 and r["voxel_key"] in td.keys():
+                info["reward_voxel"] = r["voxel_gain"] * float(td.get(r["voxel_key"]))
+        if self.observation_mode == "full":
+            return full, info
+        info["ground_truth"] = {k: full[k] for k in _GROUND_TRUTH}
+        image = np.concatenate([full[keys.RGB], full[keys.AFFORDANCE] * np.uint8(255)], axis=0)
+        if self.observation_mode == "image":
+            return image, info
+        return {"image": image, keys.ACTION_MASK: full[keys.ACTION_MASK].astype(np.int8)}, info
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
         if seed is not None:
             self.torchrl_env.set_seed(seed)
         self._td = self.torchrl_env.reset()
-        return self._numpy(self._td), {}
+        return self._observe(self._td[0])
 
     def step(self, action):
         if self._td is None:
             raise RuntimeError("call reset() before step()")
-        td = self._td.set(keys.ACTION, torch.as_tensor(self._action(action), dtype=torch.int64))
+        td = self._td.set(keys.ACTION, torch.full((1,), self._action(action), dtype=torch.int64))
         td = self.torchrl_env.step(td)
-        nxt = td.get("next")
-        obs = self._numpy(nxt)
+        nxt = td.get("next")[0]
+        obs, info = self._observe(nxt)
         reward = float(nxt.get(keys.REWARD).item())
         terminated = bool(nxt.get(keys.TERMINATED).item())
         truncated = bool(nxt.get(keys.TRUNCATED).item())
         self._td = step_mdp(td, keep_other=False)
-        return obs, reward, terminated, truncated, {}
+        return obs, reward, terminated, truncated, info
+
+    def action_masks(self) -> np.ndarray:
+        """The feasible actions now (sb3-contrib's ``MaskablePPO`` asks for them)."""
+        if self._td is None:
+            raise RuntimeError("call reset() before action_masks()")
+        return self._td.get(keys.ACTION_MASK)[0].numpy().astype(bool)
 
     def render(self):
         if self._td is None:
             return None
-        return np.ascontiguousarray(self._td.get(keys.RGB).numpy().transpose(1, 2, 0))
+        return np.ascontiguousarray(self._td.get(keys.RGB)[0].numpy().transpose(1, 2, 0))
 
     def close(self):
         # not ``is_closed``: TorchRL's EnvBase starts with it True, so the scenes were never closed
-        if not getattr(self.torchrl_env, "_closed", False):
+        if not getattr(self.base, "_closed", False):
             self.torchrl_env.close(raise_if_closed=False)
 
 
