@@ -83,6 +83,12 @@ stamp="$VENV/.imap-installed"
 want="$(sha256sum pyproject.toml | cut -d' ' -f1) [$EXTRAS]"
 if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ] || ! "$VPY" -c "import imap" 2>/dev/null; then
   log "installing imap[$EXTRAS] and its pinned dependencies"
+  # an older venv holds the CUDA `open3d` build: both own site-packages/open3d, so remove it first
+  if "$VPY" -m pip show -q open3d >/dev/null 2>&1; then
+    log "replacing open3d (CUDA build) with open3d-cpu"
+    "$VPY" -m pip uninstall -q -y open3d
+    "$VPY" -m pip install -q --force-reinstall --no-deps open3d-cpu==0.20.0
+  fi
   "$VPY" -m pip install -q -e ".[$EXTRAS]"
   echo "$want" > "$stamp"
 fi

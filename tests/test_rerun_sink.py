@@ -376,3 +376,57 @@ def test_replay_ends_its_viewer_on_sigterm_as_on_ctrl_c(tmp_path, sig):
         if proc.poll() is None:
             proc.kill()
     assert proc.returncode == 128 + getattr(signal, sig)
+
+
+def test_a_recording_cut_at_any_offset_is_read_or_refused_in_one_line(tmp_path, capsys):
+    """Issue 27's matrix: a recording cut at every kind of offset — empty, inside the 12-byte header,
+    right after it, inside a message's 16-byte frame, inside its payload, on a message boundary, just
+    before the footer — is read to its last whole message by ``imap-replay --check`` (exit 0, "CUT
+    SHORT" when there is no footer) or refused with one line (exit 1, no traceback); the complete
+    file reads as complete."""
+    import struct
+
+    sink = RerunSink(tmp_path, image_every=1, mesh_every=5, flush_every=3)
+    sink.begin_episode("whole", names={1: "Apple_1"}, kinds={1: "object"})
+    for step in range(8):
+        sink.log_step(step, np.zeros((H, W, 3), np.uint8), np.ones((H, W), np.float32), np.ones((H, W), np.int32),
+                      K, cam_pose(step), observed_voxels={1: step})
+    sink.end_episode()
+    data = sink.file.read_bytes()
+    bounds, off = [], 12  # message boundaries: the header is 12 bytes, each message [kind][length][payload]
+    while True:  # up to the footer message (a trailer follows it)
+        bounds.append(off)
+        kind, length = struct.unpack("<QQ", data[off:off + 16])
+        off += 16 + length
+        if kind == replay._FOOTER_KIND:
+            break
+    assert off <= len(data) and len(bounds) >= 3
+    first = bounds[1]
+    offsets = {"empty": 0, "in the magic": 2, "in the header": 8, "after the header": 12, "in a frame": first + 7,
+               "in a payload": first + 16 + 3, "on a boundary": bounds[2], "before the footer": bounds[-1],
+               "one byte short": len(data) - 1}
+    results = []
+    for what, n in offsets.items():
+        cut = tmp_path / f"cut_{n}.rrd"
+        cut.write_bytes(data[:n])
+        capsys.readouterr()
+        try:
+            rc = main(["--check", str(cut)])
+        except SystemExit as exit_:  # a message as the exit code: Python prints it, exit status 1
+            rc = exit_.code
+        out, err = capsys.readouterr()
+        if isinstance(rc, str):
+            rc, err = 1, err + rc
+        assert "Traceback" not in out + err, (what, out, err)
+        refused = rc == 1 and len(err.strip().splitlines()) == 1 and str(cut) in err and "not a readable" in err
+        read = rc == 0 and ("CUT SHORT" in out) == (n < off)  # cut in the trailer after the footer: whole
+        assert refused or read, (what, rc, out, err)
+        if n < bounds[1]:  # no whole header, or no whole message after it: nothing to read
+            assert refused, (what, rc, out, err)
+        if n >= bounds[-1]:  # the data flushed: it reads
+            assert read, (what, rc, out, err)
+        results.append((n, read))
+    assert [r for _, r in sorted(results)] == sorted(r for _, r in results)  # a longer cut never reads less
+    whole = tmp_path / "whole_copy.rrd"
+    whole.write_bytes(data)
+    assert main(["--check", str(whole)]) == 0 and "CUT SHORT" not in capsys.readouterr().out

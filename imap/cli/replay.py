@@ -164,7 +164,8 @@ def summarize_rrd(path: str | Path) -> dict:
         reader = RrdReader(src)
         stores = reader.recordings()
         if not stores:
-            raise ValueError("it holds no recording store")
+            raise ValueError(f"{path} is not a readable Rerun recording: it holds no recording store ({good} "
+                             "readable bytes; cut before its first data was flushed?)")
         entities: dict[str, dict] = {}
         timelines: set[str] = set()
         steps: list[int] = []
