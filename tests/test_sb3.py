@@ -82,3 +82,35 @@ def test_sb3_ppo_with_the_papers_settings_learns_on_tiny_kitchen():
     random = ex.episode_returns(None, "tiny_kitchen", 16, 100, 64, random=True)
     trained = ex.episode_returns(model, "tiny_kitchen", 16, 100, 64)
     assert trained.mean() > random.mean(), (trained.mean(), random.mean())
+
+
+def test_make_vec_is_one_batched_env_that_resets_in_the_same_step():
+    """``gymnasium.make_vec`` gives N kitchens in one batched KitchenEnv (not N envs); kitchen 0 of
+    it acts as the single env with the same seed; an ended episode is reset in the same step, its
+    last observation and OC/PC in ``final_obs`` / ``final_info``."""
+    from imap.envs.gym import KitchenVectorEnv
+
+    cfg = {"scenes": "tiny_kitchen", "max_steps": 6}
+    vec = gymnasium.make_vec("imap/Kitchen-v0", num_envs=2, config=cfg, observation="policy", beta=0.5)
+    one = gymnasium.make("imap/Kitchen-v0", config=cfg, observation="policy", beta=0.5)
+    try:
+        assert isinstance(vec, KitchenVectorEnv) and len(vec.base.worlds) == 2
+        assert vec.observation_space["image"].shape == (2, 5, 80, 80)
+        obs, info = vec.reset(seed=0)
+        o1, _ = one.reset(seed=0)
+        assert np.array_equal(obs["image"][0], o1["image"])
+        for t in range(6):
+            obs, r, term, trunc, info = vec.step(np.array([t % 3, 1]))
+            o1, r1, _, tr1, i1 = one.step(t % 3)
+            assert r[0] == pytest.approx(r1) and trunc[0] == tr1
+            if t < 5:
+                assert np.array_equal(obs["image"][0], o1["image"]) and "final_obs" not in info
+        assert trunc.all() and info["_final_obs"].all()
+        assert np.array_equal(info["final_obs"]["image"][0], o1["image"])  # the last frame, not the reset's
+        assert info["final_info"]["position_coverage"][0] == pytest.approx(i1["position_coverage"])
+        assert (info["position_coverage"] <= info["final_info"]["position_coverage"]).all()  # a fresh episode
+        vec.step(np.array([0, 0]))  # goes on without a reset call
+        with pytest.raises(ValueError, match="actions must be 2 integers in 0..6"):
+            vec.step(np.array([0, 9]))
+    finally:
+        vec.close(), one.close()

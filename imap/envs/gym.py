@@ -30,7 +30,9 @@ the boxes here take the dtype of the spec again.
 
 Actions are integers (Python ``int``, a numpy integer or a 0-d integer array/tensor); ``bool``,
 float and string actions raise ``TypeError``. After ``terminated or truncated`` (or ``close()``),
-``step`` raises until ``reset()``: there is no auto-reset (``gymnasium.make_vec`` gives several envs).
+``step`` raises until ``reset()``: there is no auto-reset. ``gymnasium.make_vec("imap/Kitchen-v0",
+num_envs=N, ...)`` gives :class:`KitchenVectorEnv`: N kitchens in one batched env, autoreset
+``SAME_STEP``.
 """
 
 from __future__ import annotations
@@ -89,6 +91,7 @@ class KitchenGymEnv(gymnasium.Env):
             raise ValueError(f"imap/Kitchen-v0 is one unbatched env: num_envs={kwargs['num_envs']!r} is not an option; "
                              "use gymnasium.make_vec('imap/Kitchen-v0', num_envs=N, ...) for several")
         kwargs.pop("num_envs", None)
+        batch = int(kwargs.pop("_num_envs", 1))  # KitchenVectorEnv: the same env with a batch of kitchens
         for k, v in (("alpha", alpha), ("beta", beta), ("voxel_gain", voxel_gain)):
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
                 raise ValueError(f"{k} must be a finite number, got {v!r}")
@@ -102,7 +105,7 @@ class KitchenGymEnv(gymnasium.Env):
                        "voxel_key": voxel_key}
         cfg = {"env": env, "reward": self.reward, "mapping": dict(mapping or {})}
         # one kitchen (a batch of 1, squeezed here); no ActionMask: the mask is an observation
-        self.torchrl_env = build_env(cfg, num_envs=1, seed=0, masked_actions=False)
+        self.torchrl_env = build_env(cfg, num_envs=batch, seed=0, masked_actions=False)
         self.base = self.torchrl_env.base_env
         self.observation_mode = observation
         from torchrl.data import Composite
@@ -138,23 +141,7 @@ class KitchenGymEnv(gymnasium.Env):
 
     def _observe(self, td) -> tuple:
         """(observation, info) of the squeezed tensordict ``td`` in this env's observation mode."""
-        full = {k: td.get(k).numpy() for k in self._full_space.spaces}
-        info = {"object_coverage": float(td.get(keys.OBJECT_COVERAGE)),
-                "position_coverage": float(td.get(keys.POSITION_COVERAGE)),
-                "action_success": bool(td.get(keys.ACTION_SUCCESS)), keys.ACTION_MASK: full[keys.ACTION_MASK]}
-        if keys.NEW_INTERACTION in td.keys():
-            r = self.reward
-            info["reward_int"] = r["alpha"] * float(td.get(keys.NEW_INTERACTION))
-            info["reward_nav"] = r["beta"] * float(td.get(keys.NEW_CELL))
-            if r["voxel_gain"] > 0 and r["voxel_key"] in td.keys():
-                info["reward_voxel"] = r["voxel_gain"] * float(td.get(r["voxel_key"]))
-        if self.observation_mode == "full":
-            return full, info
-        info["ground_truth"] = {k: full[k] for k in _GROUND_TRUTH}
-        image = np.concatenate([full[keys.RGB], full[keys.AFFORDANCE] * np.uint8(255)], axis=0)
-        if self.observation_mode == "image":
-            return image, info
-        return {"image": image, keys.ACTION_MASK: full[keys.ACTION_MASK].astype(np.int8)}, info
+        return _observe(self, td)
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
@@ -193,6 +180,92 @@ class KitchenGymEnv(gymnasium.Env):
             self.torchrl_env.close(raise_if_closed=False)
 
 
+def _observe(env, td) -> tuple:
+    """(observation, info) of ``td`` (one kitchen, or a batch: every array then has the batch first)
+    in ``env``'s observation mode (``env``: a :class:`KitchenGymEnv` or :class:`KitchenVectorEnv`)."""
+    full = {k: td.get(k).numpy() for k in env._full_space.spaces}
+    num = (lambda k: td.get(k).numpy().astype(np.float64).reshape(td.batch_size)) if td.batch_dims else \
+          (lambda k: float(td.get(k)))
+    info = {"object_coverage": num(keys.OBJECT_COVERAGE), "position_coverage": num(keys.POSITION_COVERAGE),
+            "action_success": td.get(keys.ACTION_SUCCESS).numpy().reshape(td.batch_size).astype(bool)
+            if td.batch_dims else bool(td.get(keys.ACTION_SUCCESS)), keys.ACTION_MASK: full[keys.ACTION_MASK]}
+    r = env.reward
+    info["reward_int"] = r["alpha"] * num(keys.NEW_INTERACTION)
+    info["reward_nav"] = r["beta"] * num(keys.NEW_CELL)
+    if r["voxel_gain"] > 0 and r["voxel_key"] in td.keys():
+        info["reward_voxel"] = r["voxel_gain"] * num(r["voxel_key"])
+    if env.observation_mode == "full":
+        return full, info
+    info["ground_truth"] = {k: full[k] for k in _GROUND_TRUTH}
+    image = np.concatenate([full[keys.RGB], full[keys.AFFORDANCE] * np.uint8(255)], axis=-3)
+    if env.observation_mode == "image":
+        return image, info
+    return {"image": image, keys.ACTION_MASK: full[keys.ACTION_MASK].astype(np.int8)}, info
+
+
+class KitchenVectorEnv(gymnasium.vector.VectorEnv):
+    """``gymnasium.make_vec("imap/Kitchen-v0", num_envs=N, ...)``: N kitchens in one batched
+    :class:`~imap.envs.KitchenEnv` (one process, one render pass per step; not N envs), with the
+    keywords of :class:`KitchenGymEnv`. Autoreset ``SAME_STEP``: a kitchen whose episode ended is
+    reset in the same ``step`` (TorchRL's ``step_and_maybe_reset``); its last observation is in
+    ``infos["final_obs"]`` (masked by ``infos["_final_obs"]``), ``infos["final_info"]`` holds its OC/PC."""
+
+    metadata = {"autoreset_mode": gymnasium.vector.AutoresetMode.SAME_STEP}
+
+    def __init__(self, num_envs: int = 1, config=None, *, alpha: float = REWARD_DEFAULTS["alpha"],
+                 beta: float = REWARD_DEFAULTS["beta"], voxel_gain: float = REWARD_DEFAULTS["voxel_gain"],
+                 voxel_key: str = REWARD_DEFAULTS["voxel_key"], observation: str = "full",
+                 mapping: Mapping | None = None, **kwargs):
+        if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
+            raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
+        kwargs.pop("render_mode", None)
+        one = KitchenGymEnv.__new__(KitchenGymEnv)  # the checks and spaces of one kitchen, built batched
+        KitchenGymEnv.__init__(one, config, alpha=alpha, beta=beta, voxel_gain=voxel_gain, voxel_key=voxel_key,
+                               observation=observation, mapping=mapping, _num_envs=num_envs, **kwargs)
+        self.one, self.torchrl_env, self.base = one, one.torchrl_env, one.base
+        self.reward, self.observation_mode, self._full_space = one.reward, one.observation_mode, one._full_space
+        self.num_envs = num_envs
+        self.single_observation_space, self.single_action_space = one.observation_space, one.action_space
+        self.observation_space = gymnasium.vector.utils.batch_space(one.observation_space, num_envs)
+        self.action_space = gymnasium.vector.utils.batch_space(one.action_space, num_envs)
+        self._td = None
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        if seed is not None:
+            self.torchrl_env.set_seed(seed)
+        self._td = self.torchrl_env.reset()
+        return _observe(self, self._td)
+
+    def step(self, actions):
+        if self._td is None:
+            raise RuntimeError("call reset() before step()")
+        a = np.asarray(actions)
+        if a.shape != (self.num_envs,) or not np.issubdtype(a.dtype, np.integer) or \
+                not ((a >= 0) & (a < self.single_action_space.n)).all():
+            raise ValueError(f"actions must be {self.num_envs} integers in 0..{self.single_action_space.n - 1}, "
+                             f"got {actions!r}")
+        self._td.set(keys.ACTION, torch.as_tensor(a, dtype=torch.int64))
+        td, self._td = self.torchrl_env.step_and_maybe_reset(self._td)
+        nxt = td.get("next")
+        done = (nxt.get(keys.TERMINATED) | nxt.get(keys.TRUNCATED)).reshape(-1).numpy()
+        obs, infos = _observe(self, self._td)
+        if done.any():
+            final_obs, final_info = _observe(self, nxt)
+            infos.update(final_obs=final_obs, _final_obs=done, final_info=final_info, _final_info=done)
+        # the step's own reward terms and success, not the reset's
+        _, step_info = _observe(self, nxt)
+        for k in ("reward_int", "reward_nav", "reward_voxel", "action_success"):
+            if k in step_info:
+                infos[k] = step_info[k]
+        reward = nxt.get(keys.REWARD).reshape(-1).numpy().astype(np.float64)
+        return (obs, reward, nxt.get(keys.TERMINATED).reshape(-1).numpy().copy(),
+                nxt.get(keys.TRUNCATED).reshape(-1).numpy().copy(), infos)
+
+    def close_extras(self, **kwargs):
+        self.one.close()
+
+
 def _spaces_with_spec_dtypes(space: gymnasium.spaces.Dict, spec) -> gymnasium.spaces.Dict:
     """Boxes with the dtype of their TorchRL spec (TorchRL 0.15 declares integer ``Bounded`` specs
     as float32 boxes, so gymnasium's checker warned that the uint8 ``rgb`` is not float32)."""
@@ -214,7 +287,7 @@ def _register() -> None:
                  keys.T_WORLD_OBJ, keys.HELD_OBJECT, keys.ACTION_SUCCESS, keys.NEW_INTERACTION, keys.NEW_CELL,
                  keys.INTERACTED_OBJECTS, keys.VISITED_CELLS, keys.REACHABLE_CELLS, keys.INTERACTABLE_OBJECTS}
     if GYM_ID not in gymnasium.registry:
-        gymnasium.register(GYM_ID, entry_point=_make)
+        gymnasium.register(GYM_ID, entry_point=_make, vector_entry_point=KitchenVectorEnv)
 
 
 def _make(**kwargs) -> KitchenGymEnv:
