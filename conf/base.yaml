@@ -101,6 +101,15 @@ collector:               # where the env workers run (docs/scaling.md); the lear
                          # null: start a private local one on 127.0.0.1 for this run
   cpus_per_worker: 1.0   # ray: CPUs each env worker reserves (it steps env.num_envs / env.num_workers envs)
 
+logger:                  # experiment trackers (imap/rl/trackers.py); metrics.csv (the record) and tb/ always
+  backends: [csv, tensorboard]  # add wandb and/or mlflow (the trackers extra): `+logger=wandb`, `+logger=mlflow`,
+                         # or logger.backends=[csv,tensorboard,wandb,mlflow]
+  project: imap          # W&B project / MLflow experiment
+  wandb:
+    offline: false       # true: W&B offline mode (sync later with `wandb sync`)
+  mlflow:
+    tracking_uri: null   # null: a file store in <run>/mlruns
+
 rollout:                 # `imap-train` without a trainer: a random-policy rollout that writes images
   steps: 60
   image_every: 10

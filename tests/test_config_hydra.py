@@ -41,6 +41,8 @@ def _canonical(cfg, added=ADDED_SINCE) -> str:
     checked to hold its default)."""
     d = to_container(cfg)
     d.pop("collector", None)
+    if "logger" in d:  # added since the recording, with the default that keeps the old behaviour
+        assert d.pop("logger")["backends"] == ["csv", "tensorboard"]
     if "ppo" in d:  # scanbot_global: top-level keys added since (its trainer's run directory)
         for key, default in SCANBOT_ADDED.items():
             assert d.pop(key) == default, key

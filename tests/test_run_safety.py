@@ -52,8 +52,11 @@ def _frames(root: Path) -> list[int]:
 def _tb(root: Path, tag: str) -> list[tuple[int, float]]:
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
+    from imap.rl.trackers import tag as grouped
+
     ea = EventAccumulator(str(root / "tb"), size_guidance={"scalars": 0})
     ea.Reload()
+    tag = grouped(tag)  # train/..., eval/..., perf/...
     return [(e.step, e.value) for e in ea.Scalars(tag)] if tag in ea.Tags()["scalars"] else []
 
 
@@ -307,7 +310,7 @@ def test_a_row_lost_between_checkpoint_and_csv_is_restored(run64, tmp_path):
     later = lines[-1].replace("64,4,", "80,5,", 1)
     (run / "metrics.csv").write_text("".join(lines[:-1]) + later + later[:40])
     with SummaryWriter(str(run / "tb")) as w:
-        w.add_scalar("loss_critic", 123.0, 80)
+        w.add_scalar("train/loss_critic", 123.0, 80)
     assert (80, 123.0) in _tb(run, "loss_critic")
     time.sleep(1.1)  # TensorBoard orders event files by their creation second
     train_main([NAV, f"resume={run}", "--no-progress"])

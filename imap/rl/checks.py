@@ -21,6 +21,9 @@ def preflight(cfg) -> None:
     validate(cfg)
     mask_correction(cfg)
     collector_backend(cfg)
+    from imap.rl.trackers import check_backends
+
+    check_backends(OmegaConf.select(cfg, "logger.backends", default=["csv", "tensorboard"]))
     from imap.envs.kitchen_env import world_config
     from imap.factory import mapping_options
     from imap.sim.scenes import resolve_scenes

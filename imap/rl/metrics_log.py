@@ -11,6 +11,7 @@ import os
 from pathlib import Path
 
 from imap.rl.rundir import _atomic_text
+from imap.rl.trackers import tag
 
 METRIC_FIELDS = ["frames", "batch", "time_s", "fps", "collect_fps", "update_fps", "loss_objective", "loss_critic",
                  "loss_entropy", "entropy", "kl_approx", "clip_fraction", "explained_variance", "lr",
@@ -74,20 +75,22 @@ def _tb_row(writer, row: dict, step: int) -> None:
         except (TypeError, ValueError):
             continue
         if math.isfinite(x):
-            writer.add_scalar(k, x, step)
+            writer.add_scalar(tag(k), x, step)
 
 
 class MetricsLog:
     """``metrics.csv`` and TensorBoard of a run, opened for appending at ``frames``.
 
     On a resume (``resuming``) the CSV has been cut back to the checkpoint by :func:`_restore_metrics`;
-    TensorBoard is purged from that step on and given the checkpoint's row (``row_at_checkpoint``)
+    TensorBoard (tags grouped ``train/``, ``eval/``, ``perf/``: :func:`imap.rl.trackers.tag`) is purged
+    from that step on and given the checkpoint's row (``row_at_checkpoint``)
     again, so both hold the same rows, each once. ``fields``: the CSV's columns; ``tensorboard=False``:
     the CSV only (the ScanBot trainer)."""
 
     def __init__(self, root: Path, frames: int, resuming: bool, row_at_checkpoint: dict | None = None,
-                 fields=METRIC_FIELDS, tensorboard: bool = True):
+                 fields=METRIC_FIELDS, tensorboard: bool = True, trackers=None):
         root = Path(root)
+        self.trackers = trackers  # imap.rl.trackers.Trackers: W&B / MLflow, after the CSV and TensorBoard
         self.csv_path, self.fields = root / "metrics.csv", list(fields)
         self.writer = None
         if tensorboard:
@@ -113,8 +116,12 @@ class MetricsLog:
         if self.writer is not None:
             _tb_row(self.writer, row, frames)
             self.writer.flush()
+        if self.trackers is not None:
+            self.trackers.write(row, frames)
 
     def close(self) -> None:
         self.f.close()
         if self.writer is not None:
             self.writer.close()
+        if self.trackers is not None:
+            self.trackers.close()

@@ -275,7 +275,10 @@ def _start(trainer: Trainer, run: RunPaths, resuming: bool) -> MetricsLog:
         _record_resume(run, ckpt["config"], trainer.cfg, trainer.frames, used)
     else:
         _save_config(run, trainer.cfg)
-    return MetricsLog(run.root, trainer.frames, resuming, row_at_checkpoint)
+    from imap.rl.trackers import Trackers
+
+    return MetricsLog(run.root, trainer.frames, resuming, row_at_checkpoint,
+                      trackers=Trackers(run.root, trainer.cfg, resuming))
 
 
 class _Clock:
