@@ -28,6 +28,22 @@ from omegaconf import DictConfig, ListConfig, OmegaConf
 from omegaconf.errors import ConfigKeyError, OmegaConfBaseException
 
 
+def dataclass_options(cls, items, what: str, hint: str = "") -> dict:
+    """``items`` (a mapping or ``None``) as keyword arguments of the dataclass ``cls``, checked: an
+    unknown key is a one-line ``ValueError`` naming ``what`` (``"env"``, ``"mapping"``, ...) and the
+    valid keys in field order, then ``hint``. The one dict → dataclass key check of imap
+    (``tests/test_layers.py`` fails on another written by hand)."""
+    import dataclasses
+
+    items = dict(items or {})
+    valid = [f.name for f in dataclasses.fields(cls)]
+    bad = [k for k in items if k not in valid]
+    if bad:
+        name = f"option {bad[0]!r}" if len(bad) == 1 else f"options {sorted(bad)}"
+        raise ValueError(f"unknown {what} {name}; valid: {', '.join(valid)}{hint}")
+    return items
+
+
 class ConfigError(ValueError):
     """A config could not be loaded: what was wrong and what is allowed."""
 

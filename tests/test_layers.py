@@ -7,6 +7,7 @@ the same layers.
 from __future__ import annotations
 
 import ast
+import re
 from pathlib import Path
 
 import pytest
@@ -24,6 +25,7 @@ LAYERS: list[tuple[str, tuple[str, ...]]] = [
     ("env", ("imap.envs",)),
     ("transforms and models", ("imap.transforms", "imap.models")),
     ("assembly", ("imap.factory", "imap.policy_base", "imap.distributed")),
+    ("gymnasium", ("imap.gym",)),  # the gymnasium envs, built through imap.factory
     ("training", ("imap.rl",)),
     ("scanbot", ("imap.scanbot",)),
     ("evaluation", ("imap.eval",)),
@@ -157,3 +159,17 @@ def test_no_key_literal_where_keys_were_written_by_hand(module):
             if isinstance(a, ast.Constant) and a.value in values:
                 found.append(a.value)
     assert not found, f"{module} spells keys as literals: {sorted(set(found))}"
+
+
+def test_no_dict_to_dataclass_key_check_is_written_by_hand():
+    """Issue 25: unknown keys of a dataclass-backed section are refused in one place,
+    :func:`imap.config.dataclass_options`; a set of a dataclass's field names built elsewhere is a
+    second checker (imap/factory.py's one tells old configs' mapper keys apart: a migration)."""
+    allowed = {"imap/config.py", "imap/factory.py"}
+    found = []
+    for name, path in MODULES.items():
+        rel = str(path.relative_to(IMAP.parent))
+        for i, line in enumerate(path.read_text().splitlines(), 1):
+            if re.search(r"f\.name for f in (dataclasses\.)?fields\(", line) and rel not in allowed:
+                found.append(f"{rel}:{i}: {line.strip()}")
+    assert not found, found

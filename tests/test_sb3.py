@@ -88,7 +88,7 @@ def test_make_vec_is_one_batched_env_that_resets_in_the_same_step():
     """``gymnasium.make_vec`` gives N kitchens in one batched KitchenEnv (not N envs); kitchen 0 of
     it acts as the single env with the same seed; an ended episode is reset in the same step, its
     last observation and OC/PC in ``final_obs`` / ``final_info``."""
-    from imap.envs.gym import KitchenVectorEnv
+    from imap.gym import KitchenVectorEnv
 
     cfg = {"scenes": "tiny_kitchen", "max_steps": 6}
     vec = gymnasium.make_vec("imap/Kitchen-v0", num_envs=2, config=cfg, observation="policy", beta=0.5)

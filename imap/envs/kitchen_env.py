@@ -55,20 +55,14 @@ def world_config(config: WorldConfig | Mapping[str, Any] | None = None, **overri
     else:
         cfg = WorldConfig()
         items = {**dict(config or {}), **overrides}
-    valid = {f.name for f in dataclasses.fields(WorldConfig)}
-    cam_valid = {f.name for f in dataclasses.fields(CameraConfig)}
-    for key, value in items.items():
-        if key not in valid:
-            raise ValueError(f"unknown env option {key!r}; valid options: {', '.join(sorted(valid))}")
+    from imap.config import dataclass_options
+
+    for key, value in dataclass_options(WorldConfig, items, "env").items():
         if key == "camera":
             if isinstance(value, CameraConfig):
                 cam = value
             else:
-                value = dict(value)
-                bad = set(value) - cam_valid
-                if bad:
-                    raise ValueError(f"unknown camera option(s) {sorted(bad)}; valid: {', '.join(sorted(cam_valid))}")
-                cam = dataclasses.replace(cfg.camera, **value)
+                cam = dataclasses.replace(cfg.camera, **dataclass_options(CameraConfig, value, "camera"))
             cfg.camera = cam
         else:
             if key == "scenes" and not isinstance(value, str):

@@ -157,12 +157,9 @@ def quality_map_config(cfg: QualityMapConfig | Mapping[str, Any] | None = None) 
     if isinstance(cfg, QualityMapConfig):
         out = dataclasses.replace(cfg)
     else:
-        items = dict(cfg or {})
-        valid = [f.name for f in dataclasses.fields(QualityMapConfig)]
-        bad = set(items) - set(valid)
-        if bad:
-            raise ValueError(f"unknown quality map option(s) {sorted(bad)}; valid: {', '.join(valid)}")
-        out = QualityMapConfig(**items)
+        from imap.config import dataclass_options
+
+        out = QualityMapConfig(**dataclass_options(QualityMapConfig, cfg, "quality map"))
     if isinstance(out.categories, list):
         out.categories = tuple(out.categories)
     if isinstance(out.height_band, list):

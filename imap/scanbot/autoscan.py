@@ -31,7 +31,7 @@ floor plan and its exact grid pose (``world.agent``); unlike it, it does not int
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 from typing import Any, Mapping
 
 import numpy as np
@@ -101,11 +101,9 @@ class AutoscanConfig:
 
     @classmethod
     def from_mapping(cls, m: Mapping[str, Any] | None) -> "AutoscanConfig":
-        valid = {f.name for f in fields(cls)}
-        bad = set(m or {}) - valid
-        if bad:
-            raise ValueError(f"unknown autoscan option(s) {sorted(bad)}; valid: {', '.join(sorted(valid))}")
-        return cls(**dict(m or {}))
+        from imap.config import dataclass_options
+
+        return cls(**dataclass_options(cls, m, "autoscan"))
 
     def map_config(self) -> QualityMapConfig:
         cfg = QualityMapConfig(cell=self.map_cell, extent=self.map_extent)

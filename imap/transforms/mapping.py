@@ -28,7 +28,6 @@ Optionally every episode is written to ``<record_dir>/<episode>.rrd`` with
 
 from __future__ import annotations
 
-import dataclasses
 from pathlib import Path
 from typing import Any, Mapping
 
@@ -51,12 +50,9 @@ def mapping_config(cfg: MappingConfig | Mapping[str, Any] | None) -> MappingConf
     """A :class:`MappingConfig` from a dataclass or a mapping (unknown keys raise ``ValueError``)."""
     if isinstance(cfg, MappingConfig):
         return cfg
-    items = dict(cfg or {})
-    valid = {f.name for f in dataclasses.fields(MappingConfig)}
-    bad = set(items) - valid
-    if bad:
-        raise ValueError(f"unknown mapping option(s) {sorted(bad)}; valid: {', '.join(sorted(valid))}")
-    return MappingConfig(**items)
+    from imap.config import dataclass_options
+
+    return MappingConfig(**dataclass_options(MappingConfig, cfg, "mapping"))
 
 
 class PanopticMapping(Transform):
