@@ -6,12 +6,11 @@ from __future__ import annotations
 
 import csv
 import io
-import math
 import os
 from pathlib import Path
 
 from imap.rl.rundir import _atomic_text
-from imap.rl.trackers import tag
+from imap.rl.trackers import scalars
 
 METRIC_FIELDS = ["frames", "batch", "time_s", "fps", "collect_fps", "update_fps", "loss_objective", "loss_critic",
                  "loss_entropy", "entropy", "kl_approx", "clip_fraction", "explained_variance", "lr",
@@ -67,15 +66,8 @@ def _restore_metrics(path: Path, frames: int, ckpt_row: dict | None, fields=METR
 
 
 def _tb_row(writer, row: dict, step: int) -> None:
-    for k, v in row.items():
-        if k in ("frames", "batch"):
-            continue
-        try:
-            x = float(v)
-        except (TypeError, ValueError):
-            continue
-        if math.isfinite(x):
-            writer.add_scalar(tag(k), x, step)
+    for name, x in scalars(row).items():
+        writer.add_scalar(name, x, step)
 
 
 class MetricsLog:

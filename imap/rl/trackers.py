@@ -33,6 +33,21 @@ def tag(name: str) -> str:
     return f"perf/{name}" if name in PERF else f"train/{name}"
 
 
+def scalars(row: dict) -> dict[str, float]:
+    """The finite numbers of a metrics row under their tracker tags (``frames``, ``batch``: the step)."""
+    out = {}
+    for k, v in row.items():
+        if k in ("frames", "batch"):
+            continue
+        try:
+            x = float(v)
+        except (TypeError, ValueError):
+            continue
+        if math.isfinite(x):
+            out[tag(k)] = x
+    return out
+
+
 def check_backends(backends) -> list[str]:
     """``logger.backends``, checked: known names whose packages are installed (one-line ValueError)."""
     from imap.config import ConfigError
@@ -112,16 +127,7 @@ class Trackers:
     def write(self, row: dict, frames: int) -> None:
         if not self.loggers:
             return
-        values = {}
-        for k, v in row.items():
-            if k in ("frames", "batch"):
-                continue
-            try:
-                x = float(v)
-            except (TypeError, ValueError):
-                continue
-            if math.isfinite(x):
-                values[tag(k)] = x
+        values = scalars(row)
         for lg in self.loggers:
             lg.log_metrics(values, step=int(frames))
 
