@@ -1,4 +1,4 @@
-"""Geometry shared by every layer (numpy only): surface sampling of triangle meshes.
+"""Geometry shared by every layer (numpy only): 4x4 pose helpers and surface sampling of triangle meshes.
 
 The base layer of imap's geometry (docs/architecture.md): the simulator's visibility checks
 (:mod:`imap.sim.visibility`) and the mapping metrics (:mod:`imap.mapping.metrics`) sample the same
@@ -29,3 +29,50 @@ def sample_mesh_points(V: np.ndarray, F: np.ndarray, n: int, seed: int = 0) -> n
     r2 = rng.random(n)
     w0, w1, w2 = 1.0 - r1, r1 * (1.0 - r2), r1 * r2
     return w0[:, None] * a[tri] + w1[:, None] * b[tri] + w2[:, None] * c[tri]
+
+
+def translation(x: float = 0.0, y: float = 0.0, z: float = 0.0) -> np.ndarray:
+    """A 4x4 pure translation."""
+    T = np.eye(4)
+    T[:3, 3] = (x, y, z)
+    return T
+
+
+def rot_z(yaw: float) -> np.ndarray:
+    """A 4x4 rotation about z by ``yaw`` radians."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    T = np.eye(4)
+    T[:2, :2] = [[c, -s], [s, c]]
+    return T
+
+
+def rot_y(angle: float) -> np.ndarray:
+    """A 4x4 rotation about y by ``angle`` radians."""
+    c, s = np.cos(angle), np.sin(angle)
+    T = np.eye(4)
+    T[0, 0], T[0, 2], T[2, 0], T[2, 2] = c, s, -s, c
+    return T
+
+
+def rot_x(angle: float) -> np.ndarray:
+    """A 4x4 rotation about x by ``angle`` radians."""
+    c, s = np.cos(angle), np.sin(angle)
+    T = np.eye(4)
+    T[1, 1], T[1, 2], T[2, 1], T[2, 2] = c, -s, s, c
+    return T
+
+
+def look_at(eye, target, up=(0.0, 0.0, 1.0)) -> np.ndarray:
+    """4x4 pose of a SAPIEN camera entity (x forward, y left, z up) at ``eye`` looking at ``target``."""
+    eye = np.asarray(eye, np.float64)
+    fwd = np.asarray(target, np.float64) - eye
+    fwd /= np.linalg.norm(fwd)
+    up = np.asarray(up, np.float64)
+    if abs(float(fwd @ up)) > 0.999:
+        up = np.array([1.0, 0.0, 0.0]) if abs(fwd[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    left = np.cross(up, fwd)
+    left /= np.linalg.norm(left)
+    T = np.eye(4)
+    T[:3, :3] = np.stack([fwd, left, np.cross(fwd, left)], axis=1)
+    T[:3, 3] = eye
+    return T

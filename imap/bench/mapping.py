@@ -25,30 +25,8 @@ import time
 
 import numpy as np
 
+from imap.geometry import look_at, rot_y, rot_z, translation
 from imap.mapping import Frame, MappingConfig, ObjectState, PanopticMapper, primitive_mesh
-
-
-def look_at(eye, target, up=(0.0, 0.0, 1.0)) -> np.ndarray:
-    """4x4 pose of a SAPIEN camera entity (x forward, y left, z up) at ``eye`` looking at ``target``."""
-    eye = np.asarray(eye, np.float64)
-    fwd = np.asarray(target, np.float64) - eye
-    fwd /= np.linalg.norm(fwd)
-    up = np.asarray(up, np.float64)
-    if abs(float(fwd @ up)) > 0.999:
-        up = np.array([1.0, 0.0, 0.0]) if abs(fwd[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    left = np.cross(up, fwd)
-    left /= np.linalg.norm(left)
-    T = np.eye(4)
-    T[:3, :3] = np.stack([fwd, left, np.cross(fwd, left)], axis=1)
-    T[:3, 3] = eye
-    return T
-
-
-def _rot_y(a: float) -> np.ndarray:
-    c, s = np.cos(a), np.sin(a)
-    T = np.eye(4)
-    T[0, 0], T[0, 2], T[2, 0], T[2, 2] = c, s, -s, c
-    return T
 
 
 class PrimitiveScene:
@@ -82,7 +60,7 @@ class PrimitiveScene:
             hs = [floor_half, floor_half, 0.01]
             b.add_box_visual(half_size=hs, material=self._material([0.55, 0.5, 0.45]))
             self.floor_id = self._register(b.build_static(name="floor"), "background",
-                                           primitive_mesh("box", half_size=hs), np.eye(4) @ _translation(0, 0, -0.01))
+                                           primitive_mesh("box", half_size=hs), np.eye(4) @ translation(0, 0, -0.01))
 
     @staticmethod
     def _material(rgb):
@@ -102,7 +80,7 @@ class PrimitiveScene:
         """A kinematic box centred at ``position``; returns its instance id."""
         b = self.scene.create_actor_builder()
         b.add_box_visual(half_size=list(half_size), material=self._material(color))
-        T = _translation(*position) @ _rot_z(yaw)
+        T = translation(*position) @ rot_z(yaw)
         return self._register(b.build_kinematic(name=f"box{len(self.entities)}"), kind,
                               primitive_mesh("box", half_size=half_size), T)
 
@@ -111,14 +89,14 @@ class PrimitiveScene:
         b = self.scene.create_actor_builder()
         b.add_sphere_visual(radius=radius, material=self._material(color))
         return self._register(b.build_kinematic(name=f"sphere{len(self.entities)}"), kind,
-                              primitive_mesh("sphere", radius=radius), _translation(*position))
+                              primitive_mesh("sphere", radius=radius), translation(*position))
 
     def add_cylinder(self, radius: float, half_length: float, position, upright: bool = True,
                      color=(0.2, 0.3, 0.8), kind: str = "object") -> int:
         """A kinematic cylinder (axis = local x, stood up along world z when ``upright``)."""
         b = self.scene.create_actor_builder()
         b.add_cylinder_visual(radius=radius, half_length=half_length, material=self._material(color))
-        T = _translation(*position) @ (_rot_y(-np.pi / 2) if upright else np.eye(4))
+        T = translation(*position) @ (rot_y(-np.pi / 2) if upright else np.eye(4))
         return self._register(b.build_kinematic(name=f"cyl{len(self.entities)}"), kind,
                               primitive_mesh("cylinder", radius=radius, half_length=half_length), T)
 
@@ -148,19 +126,6 @@ class PrimitiveScene:
         cam.set_entity_pose(self._sapien.Pose(look_at(eye, target, up)))
         self.scene.update_render()
         return Frame.from_sapien_camera(cam)
-
-
-def _translation(x: float, y: float, z: float) -> np.ndarray:
-    T = np.eye(4)
-    T[:3, 3] = (x, y, z)
-    return T
-
-
-def _rot_z(a: float) -> np.ndarray:
-    c, s = np.cos(a), np.sin(a)
-    T = np.eye(4)
-    T[:2, :2] = [[c, -s], [s, c]]
-    return T
 
 
 def build_bench_scene() -> PrimitiveScene:

@@ -19,38 +19,9 @@ from typing import Literal
 
 import numpy as np
 
+from imap.geometry import rot_x, rot_y, rot_z, translation  # noqa: F401 (re-exported: the pose helpers)
+
 ShapeKind = Literal["box", "cylinder", "sphere", "mesh"]
-
-
-def translation(x: float = 0.0, y: float = 0.0, z: float = 0.0) -> np.ndarray:
-    """A 4x4 pure translation."""
-    T = np.eye(4)
-    T[:3, 3] = (x, y, z)
-    return T
-
-
-def rot_z(yaw: float) -> np.ndarray:
-    """A 4x4 rotation about z by ``yaw`` radians."""
-    c, s = np.cos(yaw), np.sin(yaw)
-    T = np.eye(4)
-    T[:2, :2] = [[c, -s], [s, c]]
-    return T
-
-
-def rot_y(angle: float) -> np.ndarray:
-    """A 4x4 rotation about y by ``angle`` radians."""
-    c, s = np.cos(angle), np.sin(angle)
-    T = np.eye(4)
-    T[0, 0], T[0, 2], T[2, 0], T[2, 2] = c, s, -s, c
-    return T
-
-
-def rot_x(angle: float) -> np.ndarray:
-    """A 4x4 rotation about x by ``angle`` radians."""
-    c, s = np.cos(angle), np.sin(angle)
-    T = np.eye(4)
-    T[1, 1], T[1, 2], T[2, 1], T[2, 2] = c, -s, s, c
-    return T
 
 
 def axis_z(T: np.ndarray | None = None) -> np.ndarray:
