@@ -430,3 +430,20 @@ def test_a_recording_cut_at_any_offset_is_read_or_refused_in_one_line(tmp_path, 
     whole = tmp_path / "whole_copy.rrd"
     whole.write_bytes(data)
     assert main(["--check", str(whole)]) == 0 and "CUT SHORT" not in capsys.readouterr().out
+
+
+def test_bad_replay_arguments_are_refused_before_the_heavy_imports():
+    """Issue 24: a bad --steps, --scene or --policy took 11-14 s to be refused (torch, SAPIEN first);
+    now each is one line before torch is imported."""
+    import sys
+
+    code = ("import sys\nfrom imap.cli.replay import main\n"
+            "for argv in (['--policy', 'random', '--steps', '0'], ['--policy', 'interact_nav', '--scene', 'nope'],"
+            " ['--policy', 'nope.pt']):\n"
+            "    try:\n        main(argv)\n    except SystemExit as e:\n        print(e)\n"
+            "print('torch loaded:', 'torch' in sys.modules)\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    lines = out.stdout.strip().splitlines()
+    assert lines[:3] == ["imap-replay: --steps must be >= 1, got 0", lines[1], lines[2]], out
+    assert lines[1].startswith("imap-replay: unknown scene 'nope'") and "no such checkpoint 'nope.pt'" in lines[2]
+    assert lines[3] == "torch loaded: False", out

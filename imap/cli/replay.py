@@ -391,7 +391,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _shipped(checkpoint: str) -> str:
     """A shipped policy's name (``interact_nav``) -> its file; anything else is returned as given."""
-    from imap.eval.policies import shipped_checkpoints
+    from imap.rl.checkpoint_files import shipped_checkpoints
 
     return str(shipped_checkpoints().get(checkpoint, checkpoint))
 
@@ -455,12 +455,14 @@ def main(argv: list[str] | None = None) -> int:
     if args.bag is not None and not args.checkpoint:
         raise SystemExit("imap-replay: --bag exports a newly recorded episode: give --policy CKPT (or random) too")
     if args.checkpoint:
-        from imap.rl.record import record_episode
+        from imap.rl.checkpoint_files import checkpoint_file
         from imap.sim.scenes import resolve_scenes
 
         recorder = None
-        try:
+        try:  # every check before the heavy imports (torch, SAPIEN): a bad argument is refused at once
             resolve_scenes(args.scene)
+            if args.checkpoint not in ("random", "frontier", "autoscan"):
+                checkpoint_file(args.checkpoint)
             if args.steps is not None and args.steps < 1:
                 raise ValueError(f"--steps must be >= 1, got {args.steps}")
             if args.checkpoint in ("frontier", "autoscan"):
@@ -471,6 +473,8 @@ def main(argv: list[str] | None = None) -> int:
             out = Path(args.out or Path(args.runs_dir) / "replays" / args.scene)
             _check_out_dir(out)  # before the episode runs, not after it in the Rerun sink
             ckpt = None if args.checkpoint == "random" else _shipped(args.checkpoint)
+            from imap.rl.record import record_episode
+
             with _sigterm_as_exit():
                 args.file = str(record_episode(ckpt, args.scene, out, seed=args.seed, steps=args.steps,
                                                transforms=[recorder] if recorder is not None else ()))

@@ -34,7 +34,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-CHECKPOINT_DIR = Path(__file__).resolve().parent.parent / "checkpoints"
+from imap.rl.checkpoint_files import CHECKPOINT_DIR, checkpoint_file, shipped_checkpoints  # noqa: F401 (re-exported)
 """Where the policies shipped with imap live (``imap/checkpoints/<name>.pt``)."""
 
 
@@ -48,38 +48,6 @@ def previous_path(path: str | Path) -> Path:
     """Where :func:`save_checkpoint` keeps the file it replaced: ``latest.pt`` → ``latest.prev.pt``."""
     path = Path(path)
     return path.with_name(f"{path.stem}.prev{path.suffix}")
-
-
-def shipped_checkpoints() -> dict[str, Path]:
-    """The policies shipped with imap: ``{name: path}`` of ``imap/checkpoints/*.pt``."""
-    return {p.stem: p for p in sorted(CHECKPOINT_DIR.glob("*.pt"))}
-
-
-def checkpoint_file(spec: str | Path) -> Path:
-    """The checkpoint file named by ``spec``: a shipped policy name, a file, or a run directory
-    (its ``checkpoints/latest.pt``, the policy the run ended with, else ``checkpoints/best.pt``).
-
-    Not ``best.pt`` first: it is chosen by the evaluation return on the eval scenes, the scenes the
-    ``imap-eval`` protocols run on, so evaluating it there would select on the test set. Name
-    ``RUN/checkpoints/best.pt`` to evaluate it.
-
-    Raises:
-        FileNotFoundError: naming the accepted forms.
-    """
-    spec = str(spec)
-    shipped = shipped_checkpoints()
-    if spec in shipped:
-        return shipped[spec]
-    p = Path(spec)
-    if p.is_dir():
-        for cand in (p / "checkpoints" / "latest.pt", p / "checkpoints" / "best.pt", p / "latest.pt", p / "best.pt"):
-            if cand.is_file():
-                return cand
-        raise FileNotFoundError(f"run directory {p} has no checkpoints/latest.pt or checkpoints/best.pt")
-    if p.is_file():
-        return p
-    raise FileNotFoundError(f"no such checkpoint {spec!r}: not a file, not a run directory and not a shipped policy "
-                            f"({', '.join(shipped) or 'none in ' + str(CHECKPOINT_DIR)})")
 
 
 # --------------------------------------------------------------------------- writing
