@@ -447,3 +447,21 @@ def test_bad_replay_arguments_are_refused_before_the_heavy_imports():
     assert lines[:3] == ["imap-replay: --steps must be >= 1, got 0", lines[1], lines[2]], out
     assert lines[1].startswith("imap-replay: unknown scene 'nope'") and "no such checkpoint 'nope.pt'" in lines[2]
     assert lines[3] == "torch loaded: False", out
+
+
+def test_a_taken_web_port_is_one_line_before_any_address(tmp_path, capsys):
+    """Issue 24: a taken --web-port printed an "Open:" address, then Rerun's own ANSI warning, exit 1."""
+    import socket
+
+    sink = RerunSink(tmp_path)
+    path = sink.begin_episode("port", names={1: "Apple_1"}, kinds={1: "object"})
+    sink.log_step(0, np.zeros((H, W, 3), np.uint8), np.ones((H, W), np.float32), np.ones((H, W), np.int32),
+                  K, cam_pose(0), observed_voxels={1: 1})
+    sink.end_episode()
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        with pytest.raises(SystemExit, match=f"--web-port {port} is in use on 127.0.0.1.*choose another"):
+            main([str(path), "--web", "--web-port", str(port)])
+    assert "Open:" not in capsys.readouterr().out

@@ -253,6 +253,20 @@ def viewer_command(path: str | Path | None, web: bool, web_port: int = 9090, grp
     return cmd + [str(path)]
 
 
+def check_port_free(port: int, bind: str, option: str) -> None:
+    """Refuse (one line, before anything is printed or started) a ``port`` that another process holds
+    on ``bind``; the Rerun viewer would print its own ANSI warning and exit 1 after our address."""
+    import socket
+
+    family = socket.AF_INET6 if ":" in bind else socket.AF_INET
+    with socket.socket(family, socket.SOCK_STREAM) as sock:
+        try:
+            sock.bind((bind, int(port)))
+        except OSError as err:
+            raise SystemExit(f"imap-replay: {option} {port} is in use on {bind} ({err.strerror}); "
+                             f"choose another with {option} N") from None
+
+
 def web_url(web_port: int = 9090, recording_url: str | None = None, host: str = "127.0.0.1",
             grpc_port: int = 9876) -> str:
     """The browser address of the web viewer of :func:`viewer_command` (``web=True``), opening
@@ -514,6 +528,9 @@ def main(argv: list[str] | None = None) -> int:
         path = repaired_copy(path, tmp.name)
 
     web = (not has_display()) if args.web is None else args.web
+    if web:
+        check_port_free(args.web_port, args.bind, "--web-port")
+        check_port_free(args.grpc_port, args.bind, "--grpc-port")
     cmd = viewer_command(path, web=web, web_port=args.web_port, grpc_port=args.grpc_port, bind=args.bind)
     server = None
     try:
