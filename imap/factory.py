@@ -116,7 +116,8 @@ def sections(cfg: Mapping[str, Any] | None) -> dict:
 def build_env(cfg: Mapping[str, Any] | None = None, *, num_envs: int, seed: int, env: Mapping[str, Any] | None = None,
               mapping: Mapping[str, Any] | None = None, masked_actions: bool | None = None,
               exclude: tuple[str, ...] = (), record_dir: str | Path | None = None, mesh_every: int = 10,
-              partition_scenes: bool = False, mapper: Mapping[str, Any] | None = None) -> TransformedEnv:
+              partition_scenes: bool = False, mapper: Mapping[str, Any] | None = None,
+              record_label: str | None = None) -> TransformedEnv:
     """A KitchenEnv with imap's transforms, from the config ``cfg`` (see the module docstring).
 
     The chain (:func:`imap.transforms.make_transforms`, without the observation image: the policy
@@ -137,6 +138,7 @@ def build_env(cfg: Mapping[str, Any] | None = None, *, num_envs: int, seed: int,
         exclude: keys to drop at the end of the chain (e.g. :data:`TRAINING_EXCLUDE`).
         record_dir: write every episode's map there as a Rerun recording (mapping only).
         mesh_every: steps between the meshes of a recording.
+        record_label: the recorded policy's name (its colour in imap's figures colours the path).
         partition_scenes: give each kitchen its own share of the scenes (:class:`~imap.envs.KitchenEnv`).
         mapper: mapper options of this entry point laid over the config's ``mapping.mapper`` (training
             workers pass :data:`imap.mapping.REWARD_ONLY`: they map only what the reward reads).
@@ -171,7 +173,7 @@ def build_env(cfg: Mapping[str, Any] | None = None, *, num_envs: int, seed: int,
     panoptic = None
     if runs_mapping:
         panoptic = PanopticMapping({**map_opts["mapper"], **_plain(mapper)}, completeness_every=map_opts["completeness_every"],
-                                   record_dir=record_dir, mesh_every=mesh_every)
+                                   record_dir=record_dir, mesh_every=mesh_every, record_label=record_label)
     memory_size = s["model"]["memory_size"] if s["model"]["memory"] != "none" else None
     chain = make_transforms(s["reward"], observation=False, mapping=panoptic, masked_actions=masked,
                             exclude=tuple(exclude), memory_size=memory_size)

@@ -465,3 +465,23 @@ def test_a_taken_web_port_is_one_line_before_any_address(tmp_path, capsys):
         with pytest.raises(SystemExit, match=f"--web-port {port} is in use on 127.0.0.1.*choose another"):
             main([str(path), "--web", "--web-port", str(port)])
     assert "Open:" not in capsys.readouterr().out
+
+
+def test_a_recorded_policy_gets_its_own_colour(tmp_path):
+    """Issue 24: every recorded path was amber (record_label was never passed); imap-replay's
+    recordings now carry the policy's name to the recorder."""
+    from imap.factory import build_env, find_transform
+    from imap.rl.record import _label
+    from imap.transforms import PanopticMapping
+
+    run = tmp_path / "nav__0__20261222-010101"
+    (run / "checkpoints").mkdir(parents=True)
+    assert [_label(x) for x in ("interact_nav", "imap/checkpoints/nav.pt", run, run / "checkpoints" / "latest.pt",
+                                tmp_path / "mine.pt")] == ["interact_nav", "nav", "nav", "nav", "mine"]
+    env = build_env({"env": {"scenes": "tiny_kitchen"}}, num_envs=1, seed=0, mapping={"enabled": True},
+                    record_dir=tmp_path / "rec", record_label="nav")
+    try:
+        assert find_transform(env, PanopticMapping).record_label == "nav"
+        assert rs.policy_rgb("nav") != rs.policy_rgb(None)
+    finally:
+        env.close()

@@ -33,8 +33,9 @@ def record_episode(checkpoint: str | Path | None, scene: str, out_dir: str | Pat
     where = {"scenes": scene, **({} if steps is None else {"max_steps": int(steps)})}
     # mapping every frame whatever the config says (completeness is not scored in a recording);
     # a policy samples its own (masked) actions, and random actions span the whole action set
+    label = "random" if checkpoint is None else _label(checkpoint)
     env = build_env(cfg, num_envs=1, seed=seed, env=where, mapping={"enabled": True, "completeness_every": 0},
-                    masked_actions=False, record_dir=Path(out_dir), mesh_every=mesh_every)
+                    masked_actions=False, record_dir=Path(out_dir), mesh_every=mesh_every, record_label=label)
     for t in transforms:
         env.append_transform(t)
     base, mapping = env.base_env, find_transform(env, PanopticMapping)
@@ -45,3 +46,15 @@ def record_episode(checkpoint: str | Path | None, scene: str, out_dir: str | Pat
     finally:
         env.close()
     return paths[-1]
+
+
+def _label(checkpoint: str | Path) -> str:
+    """The policy's name for its colour: a shipped name as given, a run directory's config name (``nav``
+    of ``runs/nav__0__...``), else the file's stem."""
+    p = Path(checkpoint)
+    if p.is_dir():
+        return p.name.split("__")[0]
+    if p.suffix == ".pt" and p.parent.name == "checkpoints" and p.parent.parent.name:
+        run = p.parent.parent.name
+        return run.split("__")[0] if "__" in run else p.stem
+    return p.stem if p.suffix else str(checkpoint)
