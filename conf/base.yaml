@@ -1,7 +1,7 @@
 # Shared defaults of every imap config: the schema. A key that is not here is an error.
 name: base
 seed: 0
-device: cpu              # the only one: collection and learning run on the CPU (no GPU learner)
+device: cpu              # the learner's: cpu, cuda (cuda:N) or auto (cuda when there is one); collection stays on the CPU
 run_dir: runs            # runs go to ${run_dir}/<name>__<seed>__<timestamp>/
 resume: null             # a run directory to resume from
 

@@ -214,9 +214,9 @@ MEMORIES = ("none", "gru")
 VOXEL_KEYS = ("voxel_gain", "object_voxel_gain")
 """``reward.voxel_key``: what ``reward.voxel_gain`` weights (:class:`imap.transforms.PanopticMapping`'s outputs)."""
 """``model.memory``: the paper's reactive CNN, or a GRU after it (:func:`imap.models.policy.make_policy`)."""
-DEVICES = ("cpu",)
+DEVICES = ("cpu", "cuda", "auto")
 """Devices the trainer runs on: collection renders with SAPIEN on the CPU and the learner runs there
-too (no GPU learner is implemented, so ``device: cuda`` is refused rather than ignored)."""
+too."""
 _PLAIN_NAME = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.+-]*$")
 
 
@@ -257,8 +257,8 @@ def validate(cfg) -> None:
     each(_UNIT_INTERVAL, lambda v: is_num(v) and 0.0 <= v <= 1.0, "in [0, 1]")
     each(_POSITIVE, lambda v: is_num(v) and v > 0, "a positive number (> 0)")
     each(_NON_NEGATIVE, lambda v: is_num(v) and v >= 0, "a number >= 0")
-    each(("device",), lambda v: v in DEVICES,
-         f"one of {', '.join(DEVICES)} (the trainer collects and learns on the CPU; no GPU learner is implemented)")
+    each(("device",), lambda v: v in DEVICES or str(v).startswith("cuda:"),
+         f"one of {', '.join(DEVICES)} or cuda:N (the learner's device; collection stays on the CPU)")
     each(("name",), lambda v: bool(_PLAIN_NAME.match(str(v))) and str(v) not in (".", ".."),
          "a plain name (letters, digits, '_', '-', '.', '+'; no '/' or '..'): it names the run directory")
     each(("run_dir", "out"), lambda v: str(v).strip() != "", "a directory (not empty)")

@@ -132,8 +132,7 @@ def run64(tmp_path_factory) -> Path:
     (["train.frames=0"], "train.frames must be a positive integer"),
     (["train.frames=-5"], "train.frames must be a positive integer"),
     (["name=../../x"], "name must be a plain name"),
-    (["device=cuda"], "device must be one of cpu"),
-    (["device=banana"], "device must be one of cpu"),
+    (["device=banana"], "device must be one of cpu, cuda, auto or cuda:N"),
     (["env.num_envs=3", "env.num_workers=2"], "env.num_envs (3) must be a multiple of env.num_workers (2)"),
     (["reward.alpha=nan"], "reward.alpha must be a finite number"),  # Hydra's grammar: nan, inf (YAML's .nan is a string)
     (["resume="], "override 'resume=' has no value"),  # 4

@@ -238,3 +238,40 @@ def test_original_arch_is_the_sb3_network_of_the_original_code():
         {"rgb": torch.randint(0, 256, (2, 3, 80, 80), dtype=torch.uint8),
          "affordance": torch.randint(0, 2, (2, 2, 80, 80), dtype=torch.uint8)}, [2]))
     assert td["logits"].shape == (2, 7) and td["hidden"].abs().max() <= 1.0  # the shared layer's Tanh
+
+
+def test_a_separate_learner_trains_exactly_as_one_that_is_the_collectors_policy(tmp_path, monkeypatch):
+    """``device: cuda``'s path, on the CPU: the learner's modules and the policy the collector and the
+    evaluation run are separate (a CPU copy, as with a GPU learner), the learner's weights pushed to
+    the copy after every update. Two batches give the same weights, metrics and evaluation as the
+    shared modules — without the push the second batch would be collected by the old weights."""
+    from functools import partial
+
+    import imap.rl.trainer as trainer_mod
+    from imap.rl.modules import actor_copy
+
+    args = TINY + ["train.frames=128", "train.eval_every=128"]
+    shared = train(load_config(CONF / "nav.yaml", args + [f"run_dir={tmp_path / 'shared'}"]), progress=False)
+    monkeypatch.setattr(trainer_mod, "actor_copy", partial(actor_copy, separate=True))
+    pushes = []
+    real_push = trainer_mod.Trainer.push_weights
+    monkeypatch.setattr(trainer_mod.Trainer, "push_weights", lambda self: pushes.append(self.actor is not self.modules)
+                        or real_push(self))
+    split = train(load_config(CONF / "nav.yaml", args + [f"run_dir={tmp_path / 'split'}"]), progress=False)
+    assert pushes and all(pushes)
+    a, b = (torch.load(r.latest, weights_only=False) for r in (shared, split))
+    for part in a["modules"]:
+        assert all(torch.equal(a["modules"][part][k], b["modules"][part][k]) for k in a["modules"][part])
+    assert a["row"]["eval_return"] == b["row"]["eval_return"] and a["row"]["loss_critic"] == b["row"]["loss_critic"]
+
+
+def test_the_learner_device_is_checked_before_anything_runs():
+    from imap.rl.checks import learner_device
+
+    cfg = load_config(CONF / "nav.yaml", ["device=auto"])
+    assert learner_device(cfg) == torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if not torch.cuda.is_available():
+        with pytest.raises(ConfigError, match="device=cuda: torch sees no CUDA device.*use device=cpu or device=auto"):
+            learner_device(load_config(CONF / "nav.yaml", ["device=cuda"]))
+    with pytest.raises(ConfigError, match="device must be one of cpu, cuda, auto or cuda:N"):
+        load_config(CONF / "nav.yaml", ["device=tpu"])

@@ -20,7 +20,8 @@ in the same interleaved way; their ``train_fps`` are given as ratios over the pl
 Last line: ``{"bench": "train", "train_fps": ..., "collect_fps": ..., "update_fps": ...,
 "minutes_per_1M_frames": ...}``; with ``--ray`` also ``"ray": {the same for Ray}`` and
 ``"ray_over_local_collect_fps"``; with ``--memory`` ``"gru": {...}`` and ``"gru_over_cnn_train_fps"``;
-with ``--voxel-gain`` ``"voxel": {...}`` and ``"voxel_over_plain_train_fps"``.
+with ``--voxel-gain`` ``"voxel": {...}`` and ``"voxel_over_plain_train_fps"``; with ``--gpu`` (the learner
+on ``device=cuda``) ``"gpu": {...}`` and ``"gpu_over_cpu_update_fps"`` (``scripts/gpu_check.sh``).
 """
 
 from __future__ import annotations
@@ -90,6 +91,7 @@ def main(argv=None) -> dict:
     p.add_argument("--batches", type=int, default=3, help="measured batches (after one warm-up batch)")
     p.add_argument("--ray", action="store_true", help="also measure collector.backend=ray, side by side")
     p.add_argument("--memory", action="store_true", help="also measure model.memory=gru, side by side")
+    p.add_argument("--gpu", action="store_true", help="also measure the learner on device=cuda, side by side")
     p.add_argument("--voxel-gain", type=float, default=None, metavar="W",
                    help="also measure reward.voxel_gain=W (mapping in every env), side by side")
     args = p.parse_args(argv)
@@ -111,6 +113,15 @@ def main(argv=None) -> dict:
         from imap.config import validate
 
         validate(cfgs["gru"])  # train.sequence must divide the rollout and the minibatch
+    if args.gpu:
+        from imap.rl.checks import learner_device
+
+        cfgs["gpu"] = cfgs["local"].copy()
+        OmegaConf.update(cfgs["gpu"], "device", "cuda")
+        try:
+            learner_device(cfgs["gpu"])
+        except ValueError as err:
+            p.error(str(err))
     if args.voxel_gain is not None:
         cfgs["voxel"] = cfgs["local"].copy()
         OmegaConf.update(cfgs["voxel"], "reward.voxel_gain", float(args.voxel_gain))
@@ -122,13 +133,15 @@ def main(argv=None) -> dict:
         _print(f"ray   ({cfg.env.num_workers} Ray actors)     ", out["ray"])
         out["ray_over_local_collect_fps"] = round(out["ray"]["collect_fps"] / out["collect_fps"], 3)
         print(f"  Ray collection / local collection: {out['ray_over_local_collect_fps']:.2f}")
-    for name, label, key in (("gru", "model.memory=gru", "gru_over_cnn_train_fps"),
+    for name, label, key in (("gpu", "device=cuda (learner)", "gpu_over_cpu_update_fps"),
+                             ("gru", "model.memory=gru", "gru_over_cnn_train_fps"),
                              ("voxel", f"reward.voxel_gain={args.voxel_gain}", "voxel_over_plain_train_fps")):
         if name in rates:
             out[name] = rates[name]
             _print(f"{label:<24}", out[name])
-            out[key] = round(out[name]["train_fps"] / out["train_fps"], 3)
-            print(f"  {label} / {cfg.name}: {out[key]:.3f} of its training speed")
+            field = "update_fps" if name == "gpu" else "train_fps"
+            out[key] = round(out[name][field] / out[field], 3)
+            print(f"  {label} / {cfg.name}: {out[key]:.3f} of its {field.replace('_fps', '')} speed")
     print(json.dumps(out))
     return out
 

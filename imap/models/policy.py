@@ -170,6 +170,21 @@ class PolicyModules:
         # (PixelTrunk's AffordanceObservation has no parameters)
         return mods.parameters()
 
+    def to(self, device) -> "PolicyModules":
+        """Move every module to ``device`` (the composed policies share them) in place."""
+        for m in (self.trunk, self.actor_head, self.value_head):
+            m.to(device)
+        return self
+
+    @torch.no_grad()
+    def copy_weights_from(self, other: "PolicyModules") -> None:
+        """Copy ``other``'s parameters and buffers into these modules (any devices), in place: the
+        learner's weights into the collectors' CPU copy after each update."""
+        for name in ("trunk", "actor_head", "value_head"):
+            dst, src = getattr(self, name), getattr(other, name)
+            for a, b in zip(list(dst.parameters()) + list(dst.buffers()), list(src.parameters()) + list(src.buffers())):
+                a.copy_(b)
+
     def state_dict(self) -> dict:
         return {"trunk": self.trunk.state_dict(), "actor_head": self.actor_head.state_dict(),
                 "value_head": self.value_head.state_dict()}

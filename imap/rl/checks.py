@@ -19,6 +19,7 @@ def preflight(cfg) -> None:
         ConfigError: a value out of range or inconsistent, a bad env/mapping option, an unknown scene.
     """
     validate(cfg)
+    learner_device(cfg)
     mask_correction(cfg)
     collector_backend(cfg)
     from imap.rl.trackers import check_backends
@@ -36,6 +37,24 @@ def preflight(cfg) -> None:
             check()
         except (ValueError, TypeError) as err:
             raise ConfigError(f"config section {section}: {str(err).splitlines()[0]}") from None
+
+
+def learner_device(cfg):
+    """The learner's ``torch.device`` of ``device``: ``cpu``, ``cuda`` / ``cuda:N`` (refused in one line
+    where there is none), or ``auto`` (``cuda`` when one is available, else ``cpu``)."""
+    import torch
+
+    name = str(OmegaConf.select(cfg, "device", default="cpu"))
+    if name == "auto":
+        name = "cuda" if torch.cuda.is_available() else "cpu"
+    if name.startswith("cuda"):
+        if not torch.cuda.is_available():
+            raise ConfigError(f"device={name}: torch sees no CUDA device (torch {torch.__version__}, "
+                              f"cuda build {torch.version.cuda}); use device=cpu or device=auto")
+        index = torch.device(name).index
+        if index is not None and index >= torch.cuda.device_count():
+            raise ConfigError(f"device={name}: there are {torch.cuda.device_count()} CUDA devices")
+    return torch.device(name)
 
 
 def mask_correction(cfg) -> str:

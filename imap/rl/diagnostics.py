@@ -1,5 +1,5 @@
-"""What a batch says about the policy, for the metrics row: episode ends (return, OC, PC) and how
-the interaction actions were used."""
+"""What a batch says about the policy, for the metrics row: episode ends (return, OC, PC), how the
+interaction actions were used, and the periodic evaluation's fixed episodes."""
 
 from __future__ import annotations
 
@@ -54,3 +54,26 @@ def action_stats(batch: TensorDict, actions: tuple[str, ...], reward, advantage:
             if (feas & ~chosen).any():
                 out["adv_other_if_take_feasible"] = float(adv[feas & ~chosen].mean())
     return out
+
+
+def evaluate(cfg, policy) -> dict:
+    """Fixed episodes on ``train.eval_scenes``: the same episode seeds and the same action-sampling
+    seed every time, so evaluations differ only through ``policy``. Actions are sampled (the argmax
+    of an untrained or entropic discrete policy repeats one action forever)."""
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+    from imap.factory import TRAINING_EXCLUDE, build_env
+
+    t = cfg.train
+    env = build_env(cfg, num_envs=int(t.eval_episodes), seed=12345, env={"scenes": t.eval_scenes},
+                    exclude=TRAINING_EXCLUDE)
+    try:
+        with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM), torch.random.fork_rng():
+            torch.manual_seed(2024)
+            td = env.rollout(int(cfg.env.max_steps), policy, break_when_any_done=True)
+        last = td[..., -1].get("next")
+        return {"eval_return": float(last.get(keys.EPISODE_REWARD).mean()),
+                "eval_object_coverage": float(last.get(keys.OBJECT_COVERAGE).mean()),
+                "eval_position_coverage": float(last.get(keys.POSITION_COVERAGE).mean())}
+    finally:
+        env.close()

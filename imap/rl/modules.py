@@ -20,3 +20,19 @@ def build_modules(cfg) -> PolicyModules:
     """The paper's CNN actor-critic for ``cfg`` (its env decides inputs and actions, ``model`` the rest)."""
     c, hw, n = obs_shape(cfg)
     return make_policy(c, hw, n, to_container(cfg.model), obs_key=None)
+
+
+def actor_copy(modules: PolicyModules, cfg, device, separate: bool | None = None) -> PolicyModules:
+    """The policy the collectors and the evaluation run: ``modules`` themselves with a CPU learner,
+    else (or with ``separate``) a CPU copy with the same weights (TorchRL's collectors step CPU envs;
+    the trainer pushes the learner's weights to it after every update,
+    :meth:`imap.rl.trainer.Trainer.push_weights`). Building the copy leaves the global RNG as it was,
+    so a run samples the same actions whichever device learns."""
+    import torch
+
+    if not (device.type != "cpu" if separate is None else separate):
+        return modules
+    with torch.random.fork_rng():
+        actor = build_modules(cfg)
+    actor.load_state_dict(modules.state_dict())
+    return actor

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 from typing import Iterable
 
-import numpy as np
 import torch
 from tensordict import TensorDictBase
 from torchrl.modules import set_recurrent_mode
@@ -56,9 +55,9 @@ def ppo_update(loss: torch.nn.Module, optim: torch.optim.Optimizer, params: Iter
                          f"{tuple(data.batch_size)}")
     if not 1 <= mb <= n:
         raise ValueError(f"the minibatch ({mb}) must be between 1 and the batch size ({n})")
-    logs: dict[str, list[float]] = {}
+    logs: dict[str, list[torch.Tensor]] = {}  # kept on the data's device: no host sync per minibatch
     for _ in range(int(epochs)):
-        perm = torch.randperm(n, generator=generator)
+        perm = torch.randperm(n, generator=generator).to(data.device)
         for start in range(0, n - mb + 1, mb):
             with set_recurrent_mode(recurrent):
                 out = loss(data[perm[start : start + mb]])
@@ -69,5 +68,5 @@ def ppo_update(loss: torch.nn.Module, optim: torch.optim.Optimizer, params: Iter
             optim.step()
             for k in LOSS_LOGS:
                 if k in out.keys():
-                    logs.setdefault(k, []).append(float(out[k].detach().mean()))
-    return {k: float(np.mean(v)) for k, v in logs.items()}
+                    logs.setdefault(k, []).append(out[k].detach().mean())
+    return {k: float(torch.stack(v).double().mean()) for k, v in logs.items()}

@@ -13,19 +13,13 @@ from the masked policy, but the loss trains the unmasked policy: V-trace targets
 (:mod:`imap.rl.vtrace`) replace GAE and the PPO ratio is ``π_θ(a|s) / π_old_mask(a|s)``; see
 ``docs/masked_ppo.md``.
 
-A run directory holds ``config.yaml`` (the config in effect, rewritten when a resume changes it),
-``resumes.jsonl`` (one line per resume: when, from which checkpoint, what changed), ``metrics.csv``,
-``tb/`` (TensorBoard), ``checkpoints/latest.pt`` with the one before it, ``latest.prev.pt``, and
-``checkpoints/best.pt`` (best by evaluation return), all written atomically (:mod:`imap.rl.checkpoint`),
-and ``train.lock``: while a run trains, a second ``imap-train`` on the same directory is refused.
-
-``train(cfg, resume=run_dir)`` continues from ``latest.pt`` (or, when that file is corrupt,
-``latest.prev.pt``, with a one-line warning) with the frame count, optimiser, RNG states (torch,
-numpy, Python) and wall time restored. Each checkpoint carries the metrics row of its batch, so a
-checkpoint and its row are committed together: on resume, rows after the checkpoint are dropped,
-its own row is restored if a kill lost it, and TensorBoard is purged from that step on and given the
-row again. After any kill ``metrics.csv`` and TensorBoard hold the same rows, each once; at most the
-batches since the last checkpoint are redone. See ``docs/run_safety.md``.
+A run directory (:mod:`imap.rl.rundir`) holds the config, commands and resumes, ``metrics.csv`` and
+``tb/`` (:mod:`imap.rl.metrics_log`), the trackers (:mod:`imap.rl.trackers`), ``checkpoints/latest.pt``
+with ``latest.prev.pt`` and ``best.pt`` (:mod:`imap.rl.checkpoint`) and ``train.lock``.
+``train(cfg, resume=run_dir)`` continues exactly from ``latest.pt``: each checkpoint carries its
+metrics row, so after any kill ``metrics.csv`` and TensorBoard hold the same rows, each once. With
+``device: cuda`` the learner runs there and the collectors and evaluation run a CPU copy of the
+policy that receives the weights after every update. See ``docs/run_safety.md``.
 """
 
 from __future__ import annotations
@@ -38,22 +32,22 @@ from pathlib import Path
 import numpy as np
 import torch
 from tensordict import TensorDict
-from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.objectives import ClipPPOLoss
 
 from imap import keys
 from imap.config import ConfigError, to_container
-from imap.factory import TRAINING_EXCLUDE, build_env, world_options
+from imap.factory import world_options
 from imap.keys import EMBEDDING, HIDDEN, LOGITS
 from imap.models.policy import PolicyModules  # noqa: F401 (annotations)
 from imap.rl.advantage import estimate_advantages
 from imap.rl.checkpoint import check_same_network, load_state, rng_state, save_checkpoint, set_rng_state
-from imap.rl.checks import COLLECTOR_BACKENDS, MASK_CORRECTIONS, collector_backend, mask_correction, preflight  # noqa: F401
+from imap.rl.checks import (COLLECTOR_BACKENDS, MASK_CORRECTIONS, collector_backend, learner_device,  # noqa: F401
+                             mask_correction, preflight)
 from imap.rl.collect import make_collector
 from imap.rl.cpu import CpuMonitor, available_cpus
-from imap.rl.diagnostics import action_stats, episode_stats
+from imap.rl.diagnostics import action_stats, episode_stats, evaluate
 from imap.rl.metrics_log import METRIC_FIELDS, MetricsLog, _csv_row, _read_rows, _restore_metrics  # noqa: F401
-from imap.rl.modules import build_modules, obs_shape as _obs_shape  # noqa: F401 (re-exported)
+from imap.rl.modules import actor_copy, build_modules, obs_shape as _obs_shape  # noqa: F401 (re-exported)
 from imap.rl.ppo import ppo_update
 from imap.rl.progress import Progress
 from imap.rl.rundir import (COMMANDS_FILE, RunDirError, RunLock, RunPaths, _check_writable, _record_command,  # noqa: F401
@@ -82,7 +76,12 @@ class Trainer:
         import random
 
         random.seed(int(cfg.seed))
+        # the learner's modules on its device; the collectors and the evaluation run a CPU copy
+        # (``actor``) that receives the weights after every update (the same modules on the CPU)
+        self.device = learner_device(cfg)
         self.modules = build_modules(cfg)
+        self.actor = actor_copy(self.modules, cfg, self.device)
+        self.modules.to(self.device)
         # with the V-trace correction the loss trains the unmasked policy: its log-probability over
         # the stored (masked, behaviour) ``action_log_prob`` is the ratio π_θ / π_old_mask
         actor = self.modules.target_policy if self.correction == "vtrace" else self.modules.policy
@@ -107,7 +106,8 @@ class Trainer:
     def state(self, row: dict | None = None) -> dict:
         """Everything a resume needs, as tensors and plain data (``weights_only=True`` loads it);
         ``row`` is this batch's metrics row, committed with the checkpoint."""
-        return {"format": FORMAT, "modules": self.modules.state_dict(), "optim": self.optim.state_dict(),
+        # the CPU copy's weights (equal to the learner's after each update): checkpoints load on any machine
+        return {"format": FORMAT, "modules": self.actor.state_dict(), "optim": self.optim.state_dict(),
                 "frames": self.frames, "batches": self.batches, "best_eval": float(self.best_eval),
                 "time_s": float(self.time_s), "rng": rng_state(), "config": to_container(self.cfg),
                 "last": dict(self.last), "row": dict(row) if row is not None else None}
@@ -117,7 +117,8 @@ class Trainer:
         config differs from this trainer's (one-line :class:`~imap.rl.checkpoint.CheckpointError`)."""
         check_same_network(ckpt["config"], to_container(self.cfg), where)
         load_state(self.modules, ckpt["modules"], where)
-        self.optim.load_state_dict(ckpt["optim"])
+        self.push_weights()
+        self.optim.load_state_dict(ckpt["optim"])  # (its state follows the parameters' device)
         self.frames, self.batches, self.best_eval = int(ckpt["frames"]), int(ckpt["batches"]), float(ckpt["best_eval"])
         self.time_s = float(ckpt.get("time_s", 0.0))
         # an older checkpoint: torch_rng / numpy_rng
@@ -143,8 +144,15 @@ class Trainer:
 
     # ------------------------------------------------------------------ collection
     def make_collector(self, total_frames: int):
-        """The collector of this run's config (:func:`imap.rl.collect.make_collector`), seeded by the batches so far."""
-        return make_collector(self.cfg, self.modules.collect_policy, self.batches, total_frames, self.threads)
+        """The collector of this run's config (:func:`imap.rl.collect.make_collector`), seeded by the
+        batches so far, running the CPU copy of the policy."""
+        return make_collector(self.cfg, self.actor.collect_policy, self.batches, total_frames, self.threads)
+
+    def push_weights(self) -> None:
+        """The learner's weights into the CPU copy the collectors and the evaluation run (nothing to
+        do when the learner is on the CPU: they are the same modules)."""
+        if self.actor is not self.modules:
+            self.actor.copy_weights_from(self.modules)
 
     # ------------------------------------------------------------------ update
     def advantages(self, batch: TensorDict) -> None:
@@ -164,6 +172,8 @@ class Trainer:
         had there) and restarted from zeros where ``is_init`` marks an episode start inside it."""
         t = self.cfg.train
         batch = batch.exclude(HIDDEN, EMBEDDING, ("next", HIDDEN), ("next", EMBEDDING))
+        if batch.device != self.device:
+            batch = batch.to(self.device, non_blocking=True)
         T = batch.shape[-1]
         batch = batch.reshape(-1, T)
         self.advantages(batch)
@@ -178,13 +188,14 @@ class Trainer:
         else:
             data = batch.reshape(-1)
         logs: dict[str, float] = {}
-        self.last_advantage = data.get("advantage").detach().clone()  # (N,) before the update: action_stats
+        self.last_advantage = data.get("advantage").detach().to("cpu", copy=True)  # (N,) before the update
         if LOGITS in data.keys() and keys.ACTION_MASK in data.keys():
             # how much of the unmasked policy lies on feasible actions (with masking: ρ before truncation)
             logs["feasible_mass"] = float(feasible_mass(data.get(LOGITS), data.get(keys.ACTION_MASK)).mean())
         gen = torch.Generator().manual_seed(int(self.cfg.seed) * 31 + self.batches)
         logs.update(ppo_update(self.loss, self.optim, self.modules.parameters(), data, epochs=int(t.epochs),
                                minibatch=int(t.minibatch), max_grad_norm=float(t.max_grad_norm), generator=gen))
+        self.push_weights()
         return logs
 
     def action_stats(self, batch: TensorDict) -> dict:
@@ -195,22 +206,8 @@ class Trainer:
 
     # ------------------------------------------------------------------ evaluation
     def evaluate(self) -> dict:
-        """Fixed episodes on the evaluation scenes: the same episode seeds and the same action-sampling
-        seed every time, so evaluations differ only through the policy. Actions are sampled (the
-        argmax of an untrained or entropic discrete policy repeats one action forever)."""
-        cfg, t = self.cfg, self.cfg.train
-        env = build_env(cfg, num_envs=int(t.eval_episodes), seed=12345, env={"scenes": t.eval_scenes},
-                        exclude=TRAINING_EXCLUDE)
-        try:
-            with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM), torch.random.fork_rng():
-                torch.manual_seed(2024)
-                td = env.rollout(int(cfg.env.max_steps), self.modules.policy, break_when_any_done=True)
-            last = td[..., -1].get("next")
-            return {"eval_return": float(last.get(keys.EPISODE_REWARD).mean()),
-                    "eval_object_coverage": float(last.get(keys.OBJECT_COVERAGE).mean()),
-                    "eval_position_coverage": float(last.get(keys.POSITION_COVERAGE).mean())}
-        finally:
-            env.close()
+        """The fixed evaluation episodes of the CPU copy (:func:`imap.rl.diagnostics.evaluate`)."""
+        return evaluate(self.cfg, self.actor.policy)
 
 
 # --------------------------------------------------------------------------- training
