@@ -361,3 +361,22 @@ def test_a_refused_include_deletes_and_writes_nothing(tmp_path):
         with pytest.raises(SystemExit, match=r"jobs.pkl.gz is cut or not an imap-eval shard.*rerun"):
             eval_main(base + ["--include", str(tmp_path / "a"), "--out", str(tmp_path / "new")])
         assert not (tmp_path / "new").exists()
+
+
+def test_an_output_written_before_an_option_existed_still_pairs():
+    """Adding config keys (env.put_receptacles, reward.voxel_key, a logger section) made every earlier
+    imap-eval output "different episodes" for --include; the episodes are compared on env, mapping
+    and reward in today's schema, the options they predate at the values they had."""
+    from imap.config import load_config, to_container
+    from imap.eval.protocols import _episode_config
+
+    today = to_container(load_config(ROOT / "conf" / "clutter" / "nav.yaml"))
+    old = json.loads(json.dumps(today))
+    for k in ("put_receptacles", "affordance_channels", "movement"):
+        old["env"].pop(k)
+    old["reward"].pop("voxel_key")
+    old.pop("logger")
+    old["train"]["frames"] = 5
+    assert _episode_config(old) == _episode_config(today)
+    old["env"]["placement"] = "spread"
+    assert _episode_config(old) != _episode_config(today)

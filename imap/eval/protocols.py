@@ -351,6 +351,21 @@ def _shard_settings(s: EvalSettings) -> dict:
     return d
 
 
+_EPISODE_SECTIONS = ("env", "mapping", "reward")
+
+
+def _episode_config(config: dict | None) -> dict:
+    """What of a shard's config decides its episodes and their figures: its ``env``, ``mapping`` and
+    ``reward`` sections in today's schema (options they predate get the values they had,
+    :func:`imap.rl.rundir.migrate_config`); the rest (trackers, collectors, paths, the learner's
+    device, training settings) touches no episode. So an output written before an option existed
+    still pairs with one written after."""
+    from imap.rl.rundir import migrate_config
+
+    c = migrate_config(dict(config)) if config else {}
+    return {k: c[k] for k in _EPISODE_SECTIONS if k in c}
+
+
 def _save_shard(s: EvalSettings, jobs: list[Job], results: list[dict]) -> None:
     tmp = s.out_dir / f".{SHARD_FILE}.tmp"  # written whole, then renamed: never a cut shard
     with gzip.open(tmp, "wb", compresslevel=1) as f:  # the arrays are mostly zeros
@@ -388,7 +403,8 @@ def _load_shard(d: Path, s: EvalSettings) -> dict:
     if not isinstance(shard, dict) or not {"settings", "jobs", "results"} <= set(shard):
         raise ValueError(f"--include {d}: {path.name} is not an imap-eval shard; rerun that evaluation")
     want, have = _shard_settings(s), shard["settings"]
-    diff = {k: (have.get(k), v) for k, v in want.items() if have.get(k) != v}
+    same = lambda k, a, b: _episode_config(a) == _episode_config(b) if k == "config" else a == b  # noqa: E731
+    diff = {k: (have.get(k), v) for k, v in want.items() if not same(k, have.get(k), v)}
     if diff:
         raise ValueError(f"--include {d}: different episodes, cannot be compared: "
                          + "; ".join(f"{k} {a!r} there vs {b!r} here" for k, (a, b) in diff.items()))

@@ -195,8 +195,9 @@ def resume_config(run_dir: str | Path, overrides=(), schema: str | Path | None =
 
 def migrate_config(saved: dict) -> dict:
     """A run's saved config in today's schema, meaning what it meant when the run started: env
-    options it predates get their old values (:data:`imap.sim.world.LEGACY_OPTIONS`), and the
-    mapper's options, once beside ``mapping.enabled``, move to ``mapping.mapper``."""
+    options it predates get their old values (:data:`imap.sim.world.LEGACY_OPTIONS`, the model's
+    :data:`imap.rl.checkpoint.LEGACY_MODEL`, ``reward.voxel_key: voxel_gain``), and the mapper's
+    options, once beside ``mapping.enabled``, move to ``mapping.mapper``."""
     from imap.factory import mapping_options
     from imap.sim.world import LEGACY_OPTIONS
 
@@ -208,6 +209,8 @@ def migrate_config(saved: dict) -> dict:
         cfg["model"] = {**LEGACY_MODEL, **(cfg.get("model") or {})}
     if "mapping" in cfg:
         cfg["mapping"] = mapping_options(cfg["mapping"])
+    if "reward" in cfg:  # before reward.voxel_key existed the gain counted every voxel
+        cfg["reward"] = {"voxel_key": "voxel_gain", **(cfg.get("reward") or {})}
     return cfg
 
 
