@@ -251,11 +251,9 @@ class KitchenVectorEnv(gymnasium.vector.VectorEnv):
         nxt = td.get("next")
         done = (nxt.get(keys.TERMINATED) | nxt.get(keys.TRUNCATED)).reshape(-1).numpy()
         obs, infos = _observe(self, self._td)
+        final_obs, step_info = _observe(self, nxt)  # the step's own frame and figures, not the reset's
         if done.any():
-            final_obs, final_info = _observe(self, nxt)
-            infos.update(final_obs=final_obs, _final_obs=done, final_info=final_info, _final_info=done)
-        # the step's own reward terms and success, not the reset's
-        _, step_info = _observe(self, nxt)
+            infos.update(final_obs=final_obs, _final_obs=done, final_info=step_info, _final_info=done)
         for k in ("reward_int", "reward_nav", "reward_voxel", "action_success"):
             if k in step_info:
                 infos[k] = step_info[k]

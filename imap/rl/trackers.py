@@ -144,13 +144,8 @@ class Trackers:
                 pass
 
 
-def _flat(d: dict, prefix: str = "") -> dict:
-    """``{"train.lr": 1e-4, ...}``: MLflow takes flat string-keyed parameters."""
-    out = {}
-    for k, v in d.items():
-        key = f"{prefix}{k}"
-        if isinstance(v, dict):
-            out.update(_flat(v, key + "."))
-        else:
-            out[key] = v if isinstance(v, (int, float, str, bool)) or v is None else str(v)
-    return out
+def _flat(d: dict) -> dict:
+    """``{"train.lr": 1e-4, ...}`` (:func:`imap.rl.checkpoint._flat`), values MLflow takes (lists as text)."""
+    from imap.rl.checkpoint import _flat as flat
+
+    return {k: v if isinstance(v, (int, float, str, bool)) or v is None else str(v) for k, v in flat(d).items()}
