@@ -243,6 +243,9 @@ def test_kill_9_second_process_and_ctrl_c_lose_and_duplicate_nothing(tmp_path):
     first = subprocess.Popen(args, cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     try:
         run = wait_for(first, 32)
+        # frozen, not yet killed: it keeps its lock and PID while the check below runs, and it cannot
+        # train on past 96 frames on a slow machine meanwhile (CI once saw 112)
+        os.kill(first.pid, signal.SIGSTOP)
         # 2: a second imap-train on the same directory is refused with the first one's PID
         msg = _fail(train_main, [NAV, f"resume={run}", "--no-progress"])
         assert f"is in use by another imap-train (pid {first.pid})" in msg
