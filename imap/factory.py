@@ -44,7 +44,7 @@ from torchrl.envs import TransformedEnv
 
 from imap import keys
 from imap.envs import KitchenEnv
-from imap.transforms import PanopticMapping, make_transforms
+from imap.transforms import PanopticMapping, RecordingSeries, make_transforms
 
 #: Large arrays that no training step reads (the policy sees ``rgb`` and ``affordance``): dropped
 #: before they reach the collector.
@@ -124,7 +124,8 @@ def build_env(cfg: Mapping[str, Any] | None = None, *, num_envs: int, seed: int,
     builds it from ``rgb`` and ``affordance``): ``InitTracker``, ``PanopticMapping`` (when mapping
     runs), ``InteractionNavigationReward`` (the ``reward`` section), ``CoverageMetrics``,
     ``RewardSum``, ``ExcludeTransform(*exclude)``, the recurrent state's primer (``model.memory:
-    gru``), ``ActionMask`` (``masked_actions``).
+    gru``), ``ActionMask`` (``masked_actions``); with ``record_dir``, last, ``RecordingSeries``
+    (the episode's OC, PC, completeness and reward into each recording).
 
     Args:
         cfg: a whole config or any part of it (``env``, ``reward``, ``mapping``, ``model`` sections).
@@ -177,6 +178,8 @@ def build_env(cfg: Mapping[str, Any] | None = None, *, num_envs: int, seed: int,
     memory_size = s["model"]["memory_size"] if s["model"]["memory"] != "none" else None
     chain = make_transforms(s["reward"], observation=False, mapping=panoptic, masked_actions=masked,
                             exclude=tuple(exclude), memory_size=memory_size)
+    if panoptic is not None and record_dir is not None:
+        chain.append(RecordingSeries(panoptic))  # OC, PC, completeness, reward into the recordings
     base = KitchenEnv({**s["env"], **_plain(env)}, num_envs=num_envs, seed=seed, partition_scenes=partition_scenes)
     return TransformedEnv(base, chain)
 

@@ -32,6 +32,33 @@ def instance_colors(instance: np.ndarray, seed: int = 0) -> np.ndarray:
     return palette[instance]
 
 
+#: the colour of each affordance channel in recordings and videos (channels not named here: white)
+AFFORDANCE_RGB = {"take": (40, 230, 60), "put": (40, 150, 255), "open": (255, 170, 30), "close": (235, 50, 210)}
+
+
+def affordance_overlay(rgb: np.ndarray, affordance: np.ndarray, names: Sequence[str] | None = None,
+                       dim: float = 0.45, opacity: float = 0.65) -> np.ndarray:
+    """(H, W, 3) uint8 rgb dimmed by ``dim``, each affordance channel's pixels (``affordance`` (A, H,
+    W), nonzero = yes) blended with its colour (:data:`AFFORDANCE_RGB` by ``names``; later channels
+    over earlier ones): what the policy's affordance input marks, where, in one picture.
+
+    Raises:
+        ValueError: when the channels' image size differs from the rgb's.
+    """
+    rgb = np.asarray(rgb)
+    aff = np.asarray(affordance)
+    if aff.ndim != 3 or aff.shape[1:] != rgb.shape[:2]:
+        raise ValueError(f"affordance_overlay: affordance must be (A, {rgb.shape[0]}, {rgb.shape[1]}) for an rgb "
+                         f"of {rgb.shape}, got {aff.shape}")
+    names = list(names) if names is not None else []
+    out = rgb.astype(np.float32) * dim
+    for a in range(aff.shape[0]):
+        colour = np.array(AFFORDANCE_RGB.get(names[a] if a < len(names) else "", (255, 255, 255)), np.float32)
+        on = aff[a] > 0
+        out[on] = out[on] * (1 - opacity) + colour * opacity
+    return np.clip(out + 0.5, 0, 255).astype(np.uint8)
+
+
 def observation_panels(obs: dict, affordance_names: Sequence[str]) -> list[tuple[str, np.ndarray]]:
     """Named images of one observation (channels-first numpy arrays as the env returns them)."""
     rgb = np.asarray(obs["rgb"]).transpose(1, 2, 0)

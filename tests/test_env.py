@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 import torch
-from torchrl.envs import ParallelEnv, SerialEnv
+from torchrl.envs import SerialEnv
 from torchrl.envs.utils import check_env_specs
 
 from imap import keys
@@ -41,15 +41,12 @@ def test_check_env_specs_unbatched_and_options():
 
 
 @pytest.mark.slow
-def test_serial_and_parallel_envs():
+def test_serial_env():  # ParallelEnv: tests/test_transforms.py (one set of spawned workers for the suite)
     serial = SerialEnv(2, lambda: make_env(TINY))
     check_env_specs(serial)
+    td = serial.rollout(4)
+    assert td.batch_size == torch.Size([2, 1, 4])  # two envs, each a batch of one kitchen
     serial.close()
-    par = ParallelEnv(2, make_env, create_env_kwargs={"config": TINY}, mp_start_method="spawn")
-    check_env_specs(par)
-    td = par.rollout(4)
-    assert td.batch_size == torch.Size([2, 1, 4])  # two workers, each a batch of one kitchen
-    par.close()
 
 
 def test_seeding_gives_identical_rollouts():

@@ -193,14 +193,3 @@ def test_replay_records_a_checkpoint_episode(tmp_path):
         main(["--checkpoint", str(tmp_path / "missing.pt"), "--scene", "tiny_kitchen", "--check"])
     with pytest.raises(SystemExit, match="unknown scene"):
         main(["--checkpoint", "random", "--scene", "nowhere", "--check"])
-
-
-@pytest.mark.slow
-def test_parallel_env_maps_in_the_workers():
-    from torchrl.envs import ParallelEnv
-
-    env = ParallelEnv(2, _make, mp_start_method="spawn")
-    td = env.rollout(6)
-    assert td["next", MAP_OBSERVED_VOXELS].shape == (2, 6, 1)
-    assert (td["next", MAP_OBSERVED_VOXELS][:, 1:] >= td["next", MAP_OBSERVED_VOXELS][:, :-1]).all()
-    env.close()

@@ -452,20 +452,6 @@ def test_partial_reset_clears_only_the_reset_env(env2):
     assert env2.transform.full_map(0)[TRAJ].sum() == 1.0  # one position: the reset frame
 
 
-@pytest.mark.slow
-def test_parallel_env_maps_in_the_workers():
-    from torchrl.envs import ParallelEnv
-
-    env = ParallelEnv(2, functools.partial(_make_single, 6, crop_size=32), mp_start_method="spawn")
-    try:
-        check_env_specs(env)
-        td = env.rollout(4)
-        q = td["next", QUALITY_MAP]
-        assert q.shape == (2, 4, C, 32, 32) and (q[:, :, 0].flatten(2).sum(-1) > 0).all()
-    finally:
-        env.close()
-
-
 def test_docs_example_runs():
     import re
     from pathlib import Path

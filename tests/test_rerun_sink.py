@@ -485,3 +485,51 @@ def test_a_recorded_policy_gets_its_own_colour(tmp_path):
         assert rs.policy_rgb("nav") != rs.policy_rgb(None)
     finally:
         env.close()
+
+
+def test_a_recorded_episode_shows_the_room_from_its_first_step_and_the_policy_inputs(tmp_path):
+    """Issue 24: the room and furniture appeared only at step 200; the affordance channels (the policy's
+    input), OC / PC / completeness / reward, a description and a name saying who and where were missing."""
+    from imap.rl.record import record_episode
+
+    path = record_episode(None, "tiny_kitchen", tmp_path, steps=12)
+    s = summarize_rrd(path)
+    ents = s["entities"]
+    scene = {e: v for e, v in ents.items() if e.startswith(f"/{rs.ENTITY_SCENE}/")}
+    assert f"/{rs.ENTITY_SCENE}/room" in scene and len(scene) >= 3, sorted(ents)
+    assert all(v["static"] and v["components"].get("LineStrips3D:strips") == 1 for v in scene.values())
+    # one affordance picture with every rgb one (the reset's frame and 12 steps)
+    assert comp(s, rs.ENTITY_AFFORDANCE, "SegmentationImage:buffer") == comp(s, rs.ENTITY_RGB, "EncodedImage:blob") == 13
+    for name in ("OC", "PC", "completeness"):
+        assert comp(s, f"{rs.ENTITY_EPISODE}/{name}", "Scalars:scalars") == 12, (name, sorted(ents))
+    for name in ("reward", "episode"):
+        assert comp(s, f"{rs.ENTITY_REWARD}/{name}", "Scalars:scalars") == 12, name
+    assert ents[f"/{rs.ENTITY_DESCRIPTION}"]["static"]
+    rb = [c.to_record_batch() for c in RrdReader(path).stream() if c.entity_path == f"/{rs.ENTITY_DESCRIPTION}"][0]
+    text = rb.column("TextDocument:text").to_pylist()[0][0]
+    assert text.startswith("### random on tiny_kitchen, episode 0") and "affordance" in text
+    names = [c.to_record_batch() for c in RrdReader(path).stream() if "RecordingInfo:name" in
+             c.to_record_batch().schema.names]
+    assert names and names[0].column("RecordingInfo:name").to_pylist()[0][0] == "random on tiny_kitchen, episode 0 (env 0)"
+
+
+def test_affordance_overlay_colours_each_channel_and_checks_its_size():
+    from imap.viz import AFFORDANCE_RGB, affordance_overlay
+
+    rgb = np.full((4, 5, 3), 200, np.uint8)
+    aff = np.zeros((2, 4, 5), np.uint8)
+    aff[0, 0, 0] = aff[1, 3, 4] = 1
+    out = affordance_overlay(rgb, aff, ["take", "put"], dim=0.5, opacity=1.0)
+    assert out[0, 0].tolist() == list(AFFORDANCE_RGB["take"]) and out[3, 4].tolist() == list(AFFORDANCE_RGB["put"])
+    assert out[1, 1].tolist() == [100, 100, 100]
+    with pytest.raises(ValueError, match=r"affordance must be \(A, 4, 5\)"):
+        affordance_overlay(rgb, aff[:, :3], ["take", "put"])
+
+
+def test_feature_edges_of_a_box_are_its_twelve_edges():
+    V, F = box(0.5)
+    e = rs.feature_edges(V, F)
+    assert len(e) == 12
+    d = np.linalg.norm(V[e[:, 0]] - V[e[:, 1]], axis=1)
+    np.testing.assert_allclose(d, 1.0)  # no diagonals
+    assert len(rs.feature_edges(V, F[:1])) == 3  # one triangle: its open edges

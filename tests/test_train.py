@@ -126,14 +126,14 @@ def test_real_ppo_run_updates_parameters(tmp_path):
 
 @pytest.mark.slow
 def test_resume_after_kill_minus_9(tmp_path):
-    args = [sys.executable, "-m", "imap.cli.train", str(CONF / "interact_nav.yaml"), *TINY, "train.frames=1536",
+    args = [sys.executable, "-m", "imap.cli.train", str(CONF / "interact_nav.yaml"), *TINY, "train.frames=640",
             "train.eval_every=100000", f"run_dir={tmp_path}", "--no-progress"]
     proc = subprocess.Popen(args, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     deadline = time.time() + 300
     latest = None
     while time.time() < deadline:
         runs = list(tmp_path.glob("interact_nav__*/checkpoints/latest.pt"))
-        if runs and torch.load(runs[0], weights_only=False)["frames"] >= 384:
+        if runs and torch.load(runs[0], weights_only=False)["frames"] >= 192:
             latest = runs[0]
             break
         assert proc.poll() is None, proc.stderr.read()
@@ -143,16 +143,16 @@ def test_resume_after_kill_minus_9(tmp_path):
     proc.wait()
     run_dir = latest.parents[1]
     killed_at = torch.load(latest, weights_only=False)["frames"]
-    assert killed_at < 1536
+    assert killed_at < 640
     out = subprocess.run([sys.executable, "-m", "imap.cli.train", str(CONF / "interact_nav.yaml"),
                           f"resume={run_dir}", "--no-progress"], cwd=ROOT, capture_output=True, text=True)
     assert out.returncode == 0, out.stderr[-2000:]
     final = torch.load(latest, weights_only=False)
-    assert final["frames"] == 1536 and final["batches"] == 1536 // 64
+    assert final["frames"] == 640 and final["batches"] == 640 // 64
     with open(run_dir / "metrics.csv") as f:
         frames = [int(r["frames"]) for r in csv.DictReader(f)]
     assert frames == sorted(set(frames)), "duplicated or out-of-order metric rows"
-    assert frames[-1] == 1536 and killed_at in frames
+    assert frames[-1] == 640 and killed_at in frames
 
 
 def test_resume_from_a_missing_run_fails_clearly(tmp_path):

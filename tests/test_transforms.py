@@ -331,16 +331,33 @@ def test_docs_example_runs():
 
 
 @pytest.mark.slow
-def test_parallel_env_full_compose():
-    par = ParallelEnv(2, make_env, create_env_kwargs={"config": TINY}, mp_start_method="spawn")
+def _mapping_worker():
+    """A worker's env as the collector's workers hold it: the kitchen with the mapper and the quality
+    map in the worker process (module level: a spawned worker imports it)."""
+    from imap.transforms import PanopticMapping
+    from imap.transforms.quality_map import QualityMap
+
+    return TransformedEnv(make_env(TINY), Compose(PanopticMapping(completeness_every=2), QualityMap({"crop_size": 32})))
+
+
+def test_parallel_env_maps_in_the_workers_under_the_full_compose():
+    """One ParallelEnv for what four tests checked each with their own spawned workers (~30 s each):
+    specs, the mapper's and the quality map's outputs from the workers, and the chain on top."""
+    from imap.keys import MAP_OBSERVED_VOXELS, QUALITY_MAP
+
+    par = ParallelEnv(2, _mapping_worker, mp_start_method="spawn")
     env = TransformedEnv(par, make_transforms({"alpha": 1.0, "beta": 0.2}, size=40, masked_actions=True))
     try:
         check_env_specs(env)
         td = env.rollout(5, break_when_any_done=False)
-        assert td.batch_size == (2, 1, 5)
+        assert td.batch_size == (2, 1, 5)  # two workers, each a batch of one kitchen
         assert td["next", keys.OBSERVATION].shape == (2, 1, 5, 5, 40, 40)
         assert td[keys.ACTION_MASK].gather(-1, td[keys.ACTION].unsqueeze(-1)).all()
         _check_coverage(td["next"])
         torch.testing.assert_close(td["next", "episode_reward"], td["next", keys.REWARD].cumsum(-2))
+        seen = td["next", MAP_OBSERVED_VOXELS]
+        assert seen.shape == (2, 1, 5, 1) and (seen[:, :, 1:] >= seen[:, :, :-1]).all() and (seen[..., -1, :] > 0).all()
+        q = td["next", QUALITY_MAP]
+        assert q.shape[:3] == (2, 1, 5) and q.shape[-2:] == (32, 32) and (q[..., 0, :, :].flatten(-2).sum(-1) > 0).all()
     finally:
         env.close()

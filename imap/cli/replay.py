@@ -397,6 +397,7 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--native", dest="web", action="store_false", help="open the native viewer even without a display")
     p.add_argument("--web-port", type=int, default=9090, help="HTTP port of the web viewer (default 9090)")
     p.add_argument("--grpc-port", type=int, default=9876, help="gRPC port of the web viewer's server (default 9876)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar while a new episode is recorded")
     p.add_argument("--file-port", type=int, default=9877, help="HTTP port the recording is served on (default 9877)")
     p.add_argument("--bind", default="127.0.0.1",
                    help="address the web viewer binds to (default 127.0.0.1; 0.0.0.0 exposes it to the network)")
@@ -491,7 +492,8 @@ def main(argv: list[str] | None = None) -> int:
 
             with _sigterm_as_exit():
                 args.file = str(record_episode(ckpt, args.scene, out, seed=args.seed, steps=args.steps,
-                                               transforms=[recorder] if recorder is not None else ()))
+                                               transforms=[recorder] if recorder is not None else (),
+                                               progress=not args.no_progress))
                 bags = recorder.dump() if recorder is not None else []
         except (FileNotFoundError, ValueError) as err:
             raise SystemExit(f"imap-replay: {err}") from None

@@ -16,6 +16,10 @@ was given:
                                            PNG of centimetres, ``meter=100``, the default: 1.6 kB a frame at
                                            80x80), or ``DepthImage`` uint16 millimetres / float32 metres
 ``world/camera/instance``                  ``SegmentationImage`` (object ids; uint8 while every id < 256)
+``world/camera/affordance``                the policy's affordance channels, with the images when the env
+                                           gives them: a ``SegmentationImage`` of bit codes (channel ``a``
+                                           sets bit ``a``) and its own ``AnnotationContext`` (take green,
+                                           put blue, ...), drawn over the rgb
 ``world/trajectory``                       ``LineStrips3D``: the agent's positions so far, every
                                            ``trajectory_every`` steps and at the end of the episode
 ``world/objects/<name>``                   movable objects: ``Transform3D`` (object -> world) when the pose
@@ -25,10 +29,18 @@ was given:
 ``world/background/<name>``                room, furniture, doors and drawers: the same, dimmed, at the
                                            background cadence
 ``world/ground_truth/<name>``              optional ground-truth meshes (:meth:`RerunSink.log_ground_truth`)
+``world/scene/<name>``                     static, faint ``LineStrips3D``: the outlines of the simulator's
+                                           room and furniture (not the map), so that the map has a place
+                                           from the first step (:meth:`RerunSink.log_scene`)
 ``world/held_object``                      ``Points3D`` at the carried object, labelled with its name
 ``metrics/observed_voxels/objects/<name>`` ``Scalars`` of each movable object's observed voxels
 ``metrics/observed_voxels/total/<kind>``   ``Scalars``: the sum over ``objects``, ``parts`` and ``background``
 ``metrics/held_object``                    ``Scalars``: id of the carried object (0 = none)
+``metrics/episode/<name>``                 ``Scalars`` of the episode's measures: ``OC``, ``PC``, ``completeness``
+                                           (:meth:`RerunSink.log_scalars`, :class:`imap.transforms.RecordingSeries`)
+``metrics/reward/<name>``                  ``Scalars``: the step's ``reward`` and the ``episode`` return so far
+``description``                            static ``TextDocument`` (markdown): which policy, scene and
+                                           episode, and what each view shows
 ``events``                                 ``TextLog``: "took Plate_1", "put down Plate_1"
 =========================================  ==========================================================
 
@@ -38,8 +50,9 @@ recording cut short, e.g. by a killed process, opens up to its last flush) and t
 configured so that chunks hold up to ``flush_every`` rows, as ``rerun rrd optimize`` would merge them.
 
 The file also holds a default blueprint (:func:`default_blueprint`): the 3D map (meshes, trajectory,
-camera frustum; not the depth cloud), the camera images, the per-object voxel plot, the totals and
-the events.
+camera frustum, the faint scene; not the depth cloud), the camera images and the affordance
+channels, the per-object voxel plot, the totals, the episode's measures and reward, the events and
+the description.
 
 Read a recording back with :class:`rerun.chunk.RrdReader` (``rerun.dataframe`` is gone in 0.41)::
 
@@ -80,24 +93,30 @@ ENTITY_CAMERA = "world/camera"
 ENTITY_RGB = "world/camera/rgb"
 ENTITY_DEPTH = "world/camera/depth"
 ENTITY_INSTANCE = "world/camera/instance"
+ENTITY_AFFORDANCE = "world/camera/affordance"
 ENTITY_TRAJECTORY = "world/trajectory"
 ENTITY_OBJECTS = "world/objects"  # children: world/objects/<name>
 ENTITY_BACKGROUND = "world/background"  # children: world/background/<name>
 ENTITY_GROUND_TRUTH = "world/ground_truth"  # children: world/ground_truth/<name>
+ENTITY_SCENE = "world/scene"  # children: world/scene/<name>
 ENTITY_HELD = "world/held_object"
 ENTITY_OBSERVED_VOXELS = "metrics/observed_voxels"  # children: objects/<name>, total/<kind>
 ENTITY_OBJECT_VOXELS = ENTITY_OBSERVED_VOXELS + "/objects"
 ENTITY_TOTAL_VOXELS = ENTITY_OBSERVED_VOXELS + "/total"
 ENTITY_HELD_ID = "metrics/held_object"
+ENTITY_EPISODE = "metrics/episode"  # children: OC, PC, completeness
+ENTITY_REWARD = "metrics/reward"  # children: step, episode
 ENTITY_EVENTS = "events"
+ENTITY_DESCRIPTION = "description"
 
 #: every entity path the sink may write (``<name>`` stands for an object's name, ``<kind>`` for
 #: ``objects``, ``parts`` or ``background``)
 ENTITIES = (
-    ENTITY_WORLD, ENTITY_CAMERA, ENTITY_RGB, ENTITY_DEPTH, ENTITY_INSTANCE, ENTITY_TRAJECTORY,
+    ENTITY_WORLD, ENTITY_CAMERA, ENTITY_RGB, ENTITY_DEPTH, ENTITY_INSTANCE, ENTITY_AFFORDANCE, ENTITY_TRAJECTORY,
     ENTITY_OBJECTS + "/<name>", ENTITY_OBJECTS + "/<name>/label", ENTITY_BACKGROUND + "/<name>",
-    ENTITY_GROUND_TRUTH + "/<name>", ENTITY_HELD, ENTITY_OBJECT_VOXELS + "/<name>", ENTITY_TOTAL_VOXELS + "/<kind>",
-    ENTITY_HELD_ID, ENTITY_EVENTS,
+    ENTITY_GROUND_TRUTH + "/<name>", ENTITY_SCENE + "/<name>", ENTITY_HELD, ENTITY_OBJECT_VOXELS + "/<name>",
+    ENTITY_TOTAL_VOXELS + "/<kind>", ENTITY_HELD_ID, ENTITY_EPISODE + "/<name>", ENTITY_REWARD + "/<name>",
+    ENTITY_EVENTS, ENTITY_DESCRIPTION,
 )
 
 #: submap kinds -> the total series they add to
@@ -240,10 +259,35 @@ def cluster_mesh(mesh: Mapping[str, np.ndarray], cell: float) -> dict[str, np.nd
     return out
 
 
+def feature_edges(V: np.ndarray, F: np.ndarray, cos_max: float = 0.99) -> np.ndarray:
+    """(E, 2) vertex indices of a triangle mesh's outline: edges of one triangle only, or between
+    triangles whose normals differ (cosine < ``cos_max``); a box gives its 12 edges, not the
+    diagonals. Vertices are merged by position first (a box's faces often have their own)."""
+    V = np.asarray(V, np.float64)
+    F = np.asarray(F, np.int64).reshape(-1, 3)
+    if len(F) == 0:
+        return np.empty((0, 2), np.int64)
+    _, first, inverse = np.unique(np.round(V, 6), axis=0, return_index=True, return_inverse=True)
+    Fm = first[inverse.reshape(-1)][F]  # each vertex -> the first vertex at its position
+    n = np.cross(V[Fm[:, 1]] - V[Fm[:, 0]], V[Fm[:, 2]] - V[Fm[:, 0]])
+    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+    e = np.sort(np.concatenate([Fm[:, [0, 1]], Fm[:, [1, 2]], Fm[:, [2, 0]]]), axis=1)
+    face = np.tile(np.arange(len(Fm)), 3)
+    order = np.lexsort((e[:, 1], e[:, 0]))
+    e, face = e[order], face[order]
+    keys_, start, count = np.unique(e, axis=0, return_index=True, return_counts=True)
+    keep = count != 2  # open (1) or non-manifold (> 2) edges
+    two = np.flatnonzero(count == 2)
+    a, b = face[start[two]], face[start[two] + 1]
+    keep[two] = np.einsum("ij,ij->i", n[a], n[b]) < cos_max
+    return keys_[keep]
+
+
 def default_blueprint(bounds: tuple[np.ndarray, np.ndarray] | None = None) -> rrb.Blueprint:
-    """The map on the left (object meshes, the dimmed room and furniture, trajectory, camera frustum;
-    the depth and instance images are left out of it); rgb / depth / instance in the middle; the
-    per-object voxel plot, the totals and the events on the right. ``bounds`` (world min and max
+    """The map on the left (object meshes, the dimmed room and furniture, the faint scene, trajectory,
+    camera frustum; the depth and instance images are left out of it); rgb / affordance / depth /
+    instance in the middle; the description, the per-object voxel plot, the totals, the episode's
+    measures, the reward and the events on the right. ``bounds`` (world min and max
     corners of the scene) places the 3D view's eye above a corner of it."""
     eye = None
     if bounds is not None:
@@ -258,17 +302,25 @@ def default_blueprint(bounds: tuple[np.ndarray, np.ndarray] | None = None) -> rr
                               contents=["+ $origin/**", f"- {ENTITY_DEPTH}", f"- {ENTITY_INSTANCE}",
                                         f"- {ENTITY_GROUND_TRUTH}/**"]),
             rrb.Vertical(
-                rrb.Spatial2DView(name="rgb", origin=ENTITY_CAMERA, contents=["$origin/rgb"]),
+                rrb.Spatial2DView(name="camera rgb", origin=ENTITY_CAMERA, contents=["$origin/rgb"]),
+                rrb.Spatial2DView(name="affordance channels (policy input)", origin=ENTITY_CAMERA,
+                                  contents=["$origin/rgb", "$origin/affordance"]),
                 rrb.Spatial2DView(name="depth", origin=ENTITY_CAMERA, contents=["$origin/depth"]),
-                rrb.Spatial2DView(name="instance", origin=ENTITY_CAMERA, contents=["$origin/instance"]),
+                rrb.Spatial2DView(name="instance ids (mapper input)", origin=ENTITY_CAMERA,
+                                  contents=["$origin/instance"]),
             ),
             rrb.Vertical(
+                rrb.TextDocumentView(name="what this shows", origin=ENTITY_DESCRIPTION),
                 rrb.TimeSeriesView(name="observed voxels per object", origin=ENTITY_OBJECT_VOXELS,
                                    plot_legend=rrb.PlotLegend(rrb.components.Corner2D.LeftTop)),
                 rrb.TimeSeriesView(name="observed voxels, totals", origin=ENTITY_TOTAL_VOXELS,
                                    plot_legend=rrb.PlotLegend(rrb.components.Corner2D.LeftTop)),
+                rrb.TimeSeriesView(name="OC, PC, completeness", origin=ENTITY_EPISODE,
+                                   plot_legend=rrb.PlotLegend(rrb.components.Corner2D.LeftTop)),
+                rrb.TimeSeriesView(name="reward", origin=ENTITY_REWARD,
+                                   plot_legend=rrb.PlotLegend(rrb.components.Corner2D.LeftTop)),
                 rrb.TextLogView(name="events", origin=ENTITY_EVENTS),
-                row_shares=[3, 1.2, 1],
+                row_shares=[1.3, 2.2, 1, 1.2, 1, 0.8],
             ),
             column_shares=[3, 1, 1.6],
         ),
@@ -373,6 +425,7 @@ class RerunSink:
         self._series: dict[str, tuple[list[int], list[float]]] = {}  # scalar entity -> buffered (steps, values)
         self._styled: set[str] = set()
         self._held = 0
+        self._affordance_names: tuple[str, ...] | None = None
         self._step: int | None = None
         self._last_flush = 0
         self.counts: dict[str, int] = {}  # what was logged this episode: "rgb", "mesh", "trajectory", ...
@@ -389,7 +442,8 @@ class RerunSink:
 
     def begin_episode(self, episode_id: str | int, path: str | Path | None = None,
                       names: Mapping[int, str] | None = None, kinds: Mapping[int, str] | None = None,
-                      bounds: tuple[Any, Any] | None = None) -> Path:
+                      bounds: tuple[Any, Any] | None = None, title: str | None = None,
+                      description: str | None = None) -> Path:
         """Start a new recording (ending the current one, if any); returns its file path.
 
         Args:
@@ -400,6 +454,9 @@ class RerunSink:
                 ``world/objects``, the rest under ``world/background``; only objects get a per-object
                 voxel series (every kind adds to its total).
             bounds: ``(min, max)`` world corners of the scene (the blueprint's 3D eye).
+            title: the recording's name in the viewer (default ``"<recording_name> episode <id>"``),
+                e.g. ``"interact_nav on kitchen_eval_00, episode 0"``.
+            description: markdown for the ``description`` panel (what is shown and how it was made).
         """
         if self._rec is not None:
             self.end_episode()
@@ -423,8 +480,10 @@ class RerunSink:
                                  make_thread_default=False, batcher_config=batcher)
         rec.set_log_time_enabled(self.log_time)
         rec.save(file, default_blueprint=default_blueprint(bounds) if self.blueprint else None)
-        rec.send_recording_name(f"{self.recording_name} episode {episode_id}")
+        rec.send_recording_name(title or f"{self.recording_name} episode {episode_id}")
         rec.log(ENTITY_WORLD, rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+        if description:
+            rec.log(ENTITY_DESCRIPTION, rr.TextDocument(description, media_type=rr.MediaType.MARKDOWN), static=True)
         self._rec, self._file = rec, file
         self._n_episodes += 1
         self.episode_id = episode_id
@@ -575,7 +634,8 @@ class RerunSink:
     # ------------------------------------------------------------------ per step
     def log_step(self, step: int, rgb: Any, depth_m: Any, instance: Any, K: Any, T_world_cam: Any,
                  held_object: int = 0, observed_voxels: Mapping[int, int] | None = None,
-                 object_names: Mapping[int, str] | None = None, T_world_obj: Any = None) -> None:
+                 object_names: Mapping[int, str] | None = None, T_world_obj: Any = None,
+                 affordance: Any = None, affordance_names: tuple[str, ...] | None = None) -> None:
         """Log one step (starts episode ``0, 1, ...`` automatically if :meth:`begin_episode` wasn't called).
 
         Args:
@@ -590,6 +650,8 @@ class RerunSink:
             object_names: ``{id: name}`` for labels (remembered for the rest of the episode).
             T_world_obj: optional object poses (dict id -> (4,4), or the env's (max_ids, 4, 4) array):
                 updates the pose of objects that have a logged mesh, and places the held-object marker.
+            affordance: optional (A, H, W) 0/1 channels the policy sees, logged over the rgb with the
+                images (``affordance_names`` name them, for their colours).
         """
         step = int(step)
         rec = self._ensure(step)
@@ -615,6 +677,8 @@ class RerunSink:
             else:
                 rec.log(ENTITY_RGB, rr.Image(rgb_a).compress(jpeg_quality=self.jpeg_quality))
             self._count("rgb")
+            if affordance is not None:
+                self._log_affordance(_np(affordance), affordance_names)
             if self.log_depth:
                 d = _hw(depth_m, "depth_m").astype(np.float32, copy=False)
                 if self.depth_format == "float32":
@@ -683,6 +747,31 @@ class RerunSink:
         if self.flush_every and step - self._last_flush >= self.flush_every:
             self._last_flush = step
             self.flush()
+
+    def _log_affordance(self, affordance: np.ndarray, names: tuple[str, ...] | None) -> None:
+        """The channels as one ``SegmentationImage`` of bit codes (channel ``a`` sets bit ``a``) with
+        its own ``AnnotationContext`` (each combination named and coloured, :data:`imap.viz.AFFORDANCE_RGB`),
+        drawn over the rgb: ~10x smaller than a JPEG overlay, since the codes are mostly 0."""
+        from imap.viz import AFFORDANCE_RGB
+
+        aff = np.asarray(affordance)
+        if aff.ndim != 3 or aff.shape[0] > 8:
+            raise ValueError(f"log_step: affordance must be (A <= 8, H, W), got {aff.shape}")
+        A = aff.shape[0]
+        names = tuple(names) if names is not None else tuple(f"channel {a}" for a in range(A))
+        if self._affordance_names != names:
+            self._affordance_names = names
+            classes = [(0, "none", (0, 0, 0, 0))]
+            for code in range(1, 1 << A):
+                on = [a for a in range(A) if code >> a & 1]
+                rgb = np.mean([AFFORDANCE_RGB.get(names[a], (255, 255, 255)) for a in on], axis=0)
+                classes.append((code, "+".join(names[a] for a in on), (*np.rint(rgb).astype(int).tolist(), 255)))
+            self._rec.log(ENTITY_AFFORDANCE, rr.AnnotationContext(classes), static=True)
+        codes = np.zeros(aff.shape[1:], np.uint8)
+        for a in range(A):
+            codes |= (aff[a] > 0).astype(np.uint8) << a
+        self._rec.log(ENTITY_AFFORDANCE, rr.SegmentationImage(codes, opacity=0.7))
+        self._count("affordance")
 
     # ------------------------------------------------------------------ meshes
     def _log_mesh(self, entity: str, obj_id: int, mesh: Any, alpha: int = 255, background: bool = False) -> bool:
@@ -791,6 +880,37 @@ class RerunSink:
             self._log_mesh(entity, int(i), mesh, alpha=alpha)
         self._count("ground_truth", len(meshes))
 
+    def log_scene(self, meshes: Mapping[int, Any], T_world_obj: Any) -> None:
+        """The simulator's room and furniture as static, faint outlines under ``world/scene/<name>``
+        (their meshes' feature edges, :func:`feature_edges`; not the map: they show where the map's
+        pieces are from the first step on; hide them in the viewer's blueprint panel). ``meshes`` as in
+        :meth:`log_meshes`, in each id's frame."""
+        if self._rec is None:
+            raise RuntimeError("log_scene: begin_episode first")
+        poses = _poses(T_world_obj)
+        for i, mesh in meshes.items():
+            if int(i) not in poses:
+                raise ValueError(f"log_scene: no pose in T_world_obj for id {i}")
+            V, F = (np.asarray(m) for m in tuple(mesh)[:2])
+            T = poses[int(i)]
+            Vw = (V.astype(np.float64) @ T[:3, :3].T + T[:3, 3]).astype(np.float32)
+            segments = Vw[feature_edges(Vw, F)]
+            entity = object_entity(int(i), self._name(int(i)), ENTITY_SCENE)
+            self._rec.log(entity, rr.LineStrips3D(segments, radii=[0.004], colors=[(120, 120, 130)]), static=True)
+        self._count("scene", len(meshes))
+
+    def log_scalars(self, step: int, values: Mapping[str, float], root: str = ENTITY_EPISODE) -> None:
+        """Scalars of this step under ``<root>/<name>`` (buffered like the voxel series; NaN is skipped)."""
+        self._ensure(step)
+        for name, v in values.items():
+            if v is not None and np.isfinite(float(v)):
+                self._scalar(f"{root}/{path_name(str(name))}", int(step), float(v), name=str(name))
+
+    @property
+    def step(self) -> int | None:
+        """The last logged step of the current episode (``None`` before its first)."""
+        return self._step
+
 
 class MapRecorder:
     """What one env's mapping episodes write to a :class:`RerunSink`: every frame, the meshes of the
@@ -814,7 +934,7 @@ class MapRecorder:
     """
 
     def __init__(self, directory: str | Path, mesh_every: int = 10, background_mesh_every: int = 200,
-                 mesh_growth: float = 0.25, background_mesh_cell: float = 3.0, **sink_options) -> None:
+                 mesh_growth: float = 0.25, background_mesh_cell: float = 4.0, **sink_options) -> None:
         for name, v in (("mesh_every", mesh_every), ("background_mesh_every", background_mesh_every)):
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0:
                 raise ValueError(f"{name} must be an integer >= 0, got {v!r}")
@@ -824,12 +944,21 @@ class MapRecorder:
         self.mesh_growth, self.background_mesh_cell = float(mesh_growth), float(background_mesh_cell)
         self.sink = RerunSink(directory, mesh_every=0, **sink_options)
         self._logged: dict[int, tuple] = {}  # id -> (submap, updates, observed voxels) at its last mesh log
+        self.affordance_names: tuple[str, ...] | None = None
 
     def begin(self, episode: str, names: Mapping[int, str], kinds: Mapping[int, str],
-              bounds: tuple[Any, Any] | None = None) -> Path:
-        """Start recording an episode of a scene with these ``{id: name}`` and ``{id: kind}``."""
+              bounds: tuple[Any, Any] | None = None, title: str | None = None, description: str | None = None,
+              scene: tuple[Mapping[int, Any], Any] | None = None, affordance_names: tuple[str, ...] | None = None) -> Path:
+        """Start recording an episode of a scene with these ``{id: name}`` and ``{id: kind}``;
+        ``scene``: ``(meshes, T_world_obj)`` of the simulator's room and furniture for
+        :meth:`RerunSink.log_scene`; ``affordance_names`` name the channels :meth:`step` is given."""
         self._logged.clear()
-        return self.sink.begin_episode(episode, names=names, kinds=kinds, bounds=bounds)
+        self.affordance_names = affordance_names
+        path = self.sink.begin_episode(episode, names=names, kinds=kinds, bounds=bounds, title=title,
+                                       description=description)
+        if scene is not None:
+            self.sink.log_scene(*scene)
+        return path
 
     def _changed(self, mapper, kinds: tuple[str, ...], final: bool = False) -> list:
         out = []
@@ -858,10 +987,11 @@ class MapRecorder:
             self.sink.log_meshes(step, meshes, poses, force=True)
 
     def step(self, step: int, mapper, rgb, depth_m, instance, K, T_world_cam, held_object: int,
-             observed_voxels: Mapping[int, int], T_world_obj: np.ndarray) -> None:
+             observed_voxels: Mapping[int, int], T_world_obj: np.ndarray, affordance: Any = None) -> None:
         """Log one step of the episode (after ``mapper`` integrated its frame)."""
         self.sink.log_step(step, rgb, depth_m, instance, K, T_world_cam, held_object=held_object,
-                           observed_voxels=observed_voxels, T_world_obj=T_world_obj)
+                           observed_voxels=observed_voxels, T_world_obj=T_world_obj, affordance=affordance,
+                           affordance_names=self.affordance_names)
         kinds: tuple[str, ...] = ()
         if self.mesh_every and step % self.mesh_every == 0:
             kinds += ("object",)

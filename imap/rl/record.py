@@ -15,7 +15,7 @@ from imap.transforms import PanopticMapping
 
 def record_episode(checkpoint: str | Path | None, scene: str, out_dir: str | Path, seed: int = 0,
                    steps: int | None = None, mesh_every: int = 10, transforms: Sequence[Transform] = (),
-                   config: Mapping[str, Any] | None = None) -> Path:
+                   config: Mapping[str, Any] | None = None, progress: bool = False) -> Path:
     """Run one episode on ``scene`` with the checkpoint's policy (a file, a run directory or a shipped
     name, see :func:`imap.rl.checkpoint.load_policy`; ``None``: uniformly random actions), mapping
     every frame, and write ``<out_dir>/env0_ep0000.rrd``; returns its path.
@@ -24,6 +24,7 @@ def record_episode(checkpoint: str | Path | None, scene: str, out_dir: str | Pat
     reward and mapping sections: the mapper's voxel sizes act from there); without a checkpoint,
     from ``config`` (``None``: the defaults). ``transforms`` are appended after the standard chain
     (e.g. a :class:`~imap.transforms.rosbag.RosbagRecorder` that exports the same episode).
+    ``progress`` shows a tqdm bar of the episode's steps (on stderr).
     """
     from imap.rl.checkpoint import load_policy
 
@@ -31,17 +32,22 @@ def record_episode(checkpoint: str | Path | None, scene: str, out_dir: str | Pat
     if checkpoint is not None:
         modules, cfg = load_policy(checkpoint)
     where = {"scenes": scene, **({} if steps is None else {"max_steps": int(steps)})}
-    # mapping every frame whatever the config says (completeness is not scored in a recording);
+    # mapping every frame whatever the config says, completeness scored every 10 steps (its series);
     # a policy samples its own (masked) actions, and random actions span the whole action set
     label = "random" if checkpoint is None else _label(checkpoint)
-    env = build_env(cfg, num_envs=1, seed=seed, env=where, mapping={"enabled": True, "completeness_every": 0},
+    env = build_env(cfg, num_envs=1, seed=seed, env=where, mapping={"enabled": True, "completeness_every": 10},
                     masked_actions=False, record_dir=Path(out_dir), mesh_every=mesh_every, record_label=label)
     for t in transforms:
         env.append_transform(t)
     base, mapping = env.base_env, find_transform(env, PanopticMapping)
     try:
-        with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
-            env.rollout(base.cfg.max_steps, modules.policy if modules is not None else None, break_when_any_done=True)
+        from tqdm.auto import tqdm
+
+        with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM), \
+                tqdm(total=base.cfg.max_steps, desc=f"recording {label} on {scene}", unit="step",
+                     disable=not progress, leave=False) as bar:
+            env.rollout(base.cfg.max_steps, modules.policy if modules is not None else None, break_when_any_done=True,
+                        callback=lambda *_: bar.update(1))
         paths = mapping.close_recordings()
     finally:
         env.close()

@@ -46,6 +46,45 @@ from imap.mapping.metrics import CompletenessMonitor
 _KIND = {"object": "object", "part": "part", "fixture": "background", "structure": "background"}
 
 
+def scene_context(kitchen) -> tuple[dict[int, tuple[np.ndarray, np.ndarray]], np.ndarray]:
+    """The kitchen's room and furniture meshes (``structure`` and ``fixture`` ids, each in its own
+    frame, the ceiling left out so that the view from above looks in) and their poses, for a
+    recording's static scene context (:meth:`imap.mapping.rerun_sink.RerunSink.log_scene`)."""
+    h = float(kitchen.spec.wall_height)
+    meshes, poses = {}, np.tile(np.eye(4), (len(kitchen.infos), 1, 1))
+    for f in kitchen.infos[1:]:
+        if f.kind not in ("structure", "fixture") or f.mesh_vertices is None or len(f.mesh_triangles) == 0:
+            continue
+        V, F, T = np.asarray(f.mesh_vertices, np.float64), np.asarray(f.mesh_triangles), np.asarray(f.T_world_obj)
+        if f.kind == "structure":  # drop the ceiling: triangles wholly at or above the walls' top
+            z = (V @ T[:3, :3].T + T[:3, 3])[:, 2]
+            F = F[~(z[F] >= h - 1e-3).all(axis=1)]
+        meshes[f.id] = (V.astype(np.float32), F)
+        poses[f.id] = T
+    return meshes, poses
+
+
+def recording_description(label: str, scene: str, episode: int, affordances) -> str:
+    """The markdown of a recording's ``description`` panel: what it holds and how to read it."""
+    from imap.viz import AFFORDANCE_RGB
+
+    colours = ", ".join(f"{a} = rgb{AFFORDANCE_RGB.get(a, (255, 255, 255))}" for a in affordances)
+    return (f"### {label} on {scene}, episode {episode}\n\n"
+            "imap's mapper (TSDF submaps per object, panoptic_mapping's method) fuses every frame the "
+            "agent sees; this recording replays that episode.\n\n"
+            "* **map**: the fused meshes of the movable objects (full colour), the room and furniture "
+            "as the mapper has seen them (dimmed), the camera and its path; the thin grey lines "
+            "(`world/scene`) outline the simulator's room and furniture from the first step, as a "
+            "guide: they are not mapped.\n"
+            f"* **affordance channels**: what the policy is told it can do at each pixel ({colours}).\n"
+            "* **observed voxels**: per object and in total; **OC, PC, completeness**: objects "
+            "interacted with, positions visited, mean completeness of the objects' maps against their "
+            "meshes (scored every 10 steps); **reward**: per step and the episode's sum.\n"
+            "* **events**: takes and puts.\n\n"
+            "Scrub the `step` timeline at the bottom. Recorded by `imap-replay` / `imap-eval --record` "
+            "(docs/mapping.md).")
+
+
 def mapping_config(cfg: MappingConfig | Mapping[str, Any] | None) -> MappingConfig:
     """A :class:`MappingConfig` from a dataclass or a mapping (unknown keys raise ``ValueError``)."""
     if isinstance(cfg, MappingConfig):
@@ -132,11 +171,17 @@ class PanopticMapping(Transform):
         self._monitors[i].reset()
         if self.record_dir is not None:
             self._episodes[i] += 1
-            kitchen = self._base().kitchens[i]
+            base = self._base()
+            kitchen = base.kitchens[i]
             infos = kitchen.infos[1:]
             (sx, sy), h = kitchen.spec.size, kitchen.spec.wall_height
-            self._sinks[i].begin(f"env{i}_ep{self._episodes[i]:04d}", names={f.id: f.name for f in infos},
-                                 kinds={f.id: _KIND[f.kind] for f in infos}, bounds=((0.0, 0.0, 0.0), (sx, sy, h)))
+            who = self.record_label or "a policy"
+            self._sinks[i].begin(
+                f"env{i}_ep{self._episodes[i]:04d}", names={f.id: f.name for f in infos},
+                kinds={f.id: _KIND[f.kind] for f in infos}, bounds=((0.0, 0.0, 0.0), (sx, sy, h)),
+                title=f"{who} on {kitchen.spec.name}, episode {self._episodes[i]} (env {i})",
+                description=recording_description(who, kitchen.spec.name, self._episodes[i], base.cfg.affordances),
+                scene=scene_context(kitchen), affordance_names=tuple(base.cfg.affordances))
 
     def _map(self, td: TensorDictBase, only: list[bool] | None = None) -> TensorDictBase:
         """Integrate each env's frame (only the envs flagged in ``only``, if given: the others keep
@@ -153,6 +198,7 @@ class PanopticMapping(Transform):
         T_cam = flat.get(keys.T_WORLD_CAM).numpy().astype(np.float64)
         T_obj = flat.get(keys.T_WORLD_OBJ).numpy().astype(np.float64)
         held = flat.get(keys.HELD_OBJECT).numpy() if keys.HELD_OBJECT in flat.keys() else np.zeros(n, np.int64)
+        aff = flat.get(keys.AFFORDANCE).numpy() if self.record_dir is not None and keys.AFFORDANCE in flat.keys() else None
         observed = np.zeros((n, max_ids), dtype=np.int64)
         totals = np.zeros((n, 1), dtype=np.int64)
         gains = np.zeros((n, 1), dtype=np.float32)
@@ -167,7 +213,7 @@ class PanopticMapping(Transform):
             if self.completeness_every and self._steps[i] % self.completeness_every == 0:
                 self._score(i, kitchen, T_obj[i])
             if self.record_dir is not None and self._sinks[i] is not None:
-                self._record(i, frame, rgb[i], int(held[i]), observed[i], T_obj[i])
+                self._record(i, frame, rgb[i], int(held[i]), observed[i], T_obj[i], None if aff is None else aff[i])
         shape = td.batch_size
         td.set(OBSERVED_VOXELS, torch.from_numpy(observed).reshape(*shape, max_ids))
         td.set(COMPLETENESS, torch.from_numpy(np.stack([self._completeness[i] for i in range(n)])).reshape(*shape, max_ids))
@@ -204,11 +250,28 @@ class PanopticMapping(Transform):
                     mapper, info.id, info.mesh_vertices, info.mesh_triangles, T_world_obj[info.id])
 
     def _record(self, i: int, frame: Frame, rgb: np.ndarray, held: int, observed: np.ndarray,
-                T_world_obj: np.ndarray) -> None:
+                T_world_obj: np.ndarray, affordance: np.ndarray | None = None) -> None:
         """Log env ``i``'s step to its recording (frames, the meshes of changed submaps, voxel counts)."""
         self._last_T_obj[i] = T_world_obj
         self._sinks[i].step(self._steps[i], self._mappers[i], rgb, frame.depth_m, frame.instance, frame.K,
-                            frame.T_world_cam, held, {k: v for k, v in enumerate(observed.tolist()) if v}, T_world_obj)
+                            frame.T_world_cam, held, {k: v for k, v in enumerate(observed.tolist()) if v}, T_world_obj,
+                            affordance=affordance)
+
+    def recording(self, env_index: int):
+        """The :class:`~imap.mapping.rerun_sink.RerunSink` of env ``env_index``'s current episode, or
+        ``None`` when it is not recorded (sinks at the end of the chain log their series into it)."""
+        if self.record_dir is None or env_index >= len(self._sinks) or self._sinks[env_index] is None:
+            return None
+        sink = self._sinks[env_index].sink
+        return sink if sink.active else None
+
+    def completeness_of_objects(self, env_index: int) -> float:
+        """Mean completeness of env ``env_index``'s movable objects at its last score (unseen: 0)."""
+        kitchen = self._base().kitchens[env_index]
+        ids = [f.id for f in kitchen.infos[1:] if f.kind == "object" and f.id < len(self._completeness[env_index])]
+        if not ids:
+            return float("nan")
+        return float(np.nan_to_num(self._completeness[env_index][ids], nan=0.0).mean())
 
     # ------------------------------------------------------------------ Transform hooks
     def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
