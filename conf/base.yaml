@@ -85,6 +85,7 @@ train:
 
   eval_episodes: 8
   eval_scenes: eval
+  eval_video: false      # true: each evaluation films its first episode (runs/<run>/videos/, and W&B / MLflow)
   checkpoint_every: 1    # batches between checkpoints
 
 loss:                    # the PPO loss (imap/rl/trainer.py, imap/rl/vtrace.py, docs/masked_ppo.md)

@@ -117,7 +117,8 @@ def build_env(cfg: Mapping[str, Any] | None = None, *, num_envs: int, seed: int,
               mapping: Mapping[str, Any] | None = None, masked_actions: bool | None = None,
               exclude: tuple[str, ...] = (), record_dir: str | Path | None = None, mesh_every: int = 10,
               partition_scenes: bool = False, mapper: Mapping[str, Any] | None = None,
-              record_label: str | None = None) -> TransformedEnv:
+              record_label: str | None = None, video_dir: str | Path | None = None,
+              video_envs: int = 1) -> TransformedEnv:
     """A KitchenEnv with imap's transforms, from the config ``cfg`` (see the module docstring).
 
     The chain (:func:`imap.transforms.make_transforms`, without the observation image: the policy
@@ -125,7 +126,8 @@ def build_env(cfg: Mapping[str, Any] | None = None, *, num_envs: int, seed: int,
     runs), ``InteractionNavigationReward`` (the ``reward`` section), ``CoverageMetrics``,
     ``RewardSum``, ``ExcludeTransform(*exclude)``, the recurrent state's primer (``model.memory:
     gru``), ``ActionMask`` (``masked_actions``); with ``record_dir``, last, ``RecordingSeries``
-    (the episode's OC, PC, completeness and reward into each recording).
+    (the episode's OC, PC, completeness and reward into each recording); with ``video_dir``, last,
+    ``EpisodeVideo``.
 
     Args:
         cfg: a whole config or any part of it (``env``, ``reward``, ``mapping``, ``model`` sections).
@@ -139,7 +141,10 @@ def build_env(cfg: Mapping[str, Any] | None = None, *, num_envs: int, seed: int,
         exclude: keys to drop at the end of the chain (e.g. :data:`TRAINING_EXCLUDE`).
         record_dir: write every episode's map there as a Rerun recording (mapping only).
         mesh_every: steps between the meshes of a recording.
-        record_label: the recorded policy's name (its colour in imap's figures colours the path).
+        record_label: the recorded policy's name (its colour in imap's figures colours the path; the
+            videos' names and banner).
+        video_dir: film the episodes of the first ``video_envs`` kitchens there
+            (:class:`~imap.transforms.video.EpisodeVideo`, last in the chain; one ``.webm`` per episode).
         partition_scenes: give each kitchen its own share of the scenes (:class:`~imap.envs.KitchenEnv`).
         mapper: mapper options of this entry point laid over the config's ``mapping.mapper`` (training
             workers pass :data:`imap.mapping.REWARD_ONLY`: they map only what the reward reads).
@@ -180,6 +185,10 @@ def build_env(cfg: Mapping[str, Any] | None = None, *, num_envs: int, seed: int,
                             exclude=tuple(exclude), memory_size=memory_size)
     if panoptic is not None and record_dir is not None:
         chain.append(RecordingSeries(panoptic))  # OC, PC, completeness, reward into the recordings
+    if video_dir is not None:
+        from imap.transforms.video import EpisodeVideo
+
+        chain.append(EpisodeVideo(video_dir, label=record_label, envs=min(int(video_envs), num_envs)))
     base = KitchenEnv({**s["env"], **_plain(env)}, num_envs=num_envs, seed=seed, partition_scenes=partition_scenes)
     return TransformedEnv(base, chain)
 

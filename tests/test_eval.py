@@ -380,3 +380,25 @@ def test_an_output_written_before_an_option_existed_still_pairs():
     assert _episode_config(old) == _episode_config(today)
     old["env"]["placement"] = "spread"
     assert _episode_config(old) != _episode_config(today)
+
+
+def test_eval_video_films_the_first_episodes_as_webm(tmp_path):
+    """Issue 24: ``imap-eval --video`` writes each (policy, scene)'s first N episodes: rgb beside the
+    affordance channels, one frame per step and the reset's, decodable VP9."""
+    import cv2
+
+    eval_main(["coverage", "--policies", "random", "--scenes", "tiny_kitchen", "--episodes", "2", "--steps", "6",
+               "--video", "--no-progress", "--workers", "1", "--out", str(tmp_path / "out")])
+    films = sorted((tmp_path / "out" / "videos" / "random" / "tiny_kitchen").iterdir())
+    assert [f.name for f in films] == ["random_env0_ep0000.webm"]  # --video alone: one episode
+    cap = cv2.VideoCapture(str(films[0]))
+    frames = []
+    while True:
+        ok, frame = cap.read()
+        if not ok:
+            break
+        frames.append(frame)
+    cap.release()
+    assert len(frames) == 7  # the reset's frame and 6 steps
+    h, w = frames[0].shape[:2]
+    assert w == 2 * 80 * 4 and h > 80 * 4  # rgb | affordance overlay at 4x, under a banner

@@ -42,7 +42,7 @@ def test_wandb_offline_and_mlflow_follow_the_run_and_its_resume(tmp_path, monkey
     monkeypatch.setenv("WANDB_SILENT", "true")
     cfg = load_config(CONF / "nav.yaml", TINY + ["train.frames=32", f"run_dir={tmp_path}",
                                                  "logger.backends=[csv,tensorboard,wandb,mlflow]",
-                                                 "logger.wandb.offline=true"])
+                                                 "logger.wandb.offline=true", "train.eval_video=true"])
     run = train(cfg, progress=False)
     ids = json.loads((run.root / "trackers.json").read_text())
     assert set(ids) == {"wandb", "mlflow"}
@@ -56,3 +56,9 @@ def test_wandb_offline_and_mlflow_follow_the_run_and_its_resume(tmp_path, monkey
     assert [m.step for m in client.get_metric_history(ids["mlflow"], "eval/return")] == [32, 64]
     assert client.get_metric_history(ids["mlflow"], "perf/fps")
     assert len(client.search_runs([mrun.info.experiment_id])) == 1  # no second run for the resume
+    # train.eval_video: each evaluation's first episode, in the run directory and in both trackers
+    films = sorted(p.relative_to(run.root).as_posix() for p in (run.root / "videos").rglob("*.webm"))
+    assert films == ["videos/eval_000000032/nav_env0_ep0000.webm", "videos/eval_000000064/nav_env0_ep0000.webm"]
+    assert [a.path for a in client.list_artifacts(ids["mlflow"], "videos/eval_000000032")] == \
+        ["videos/eval_000000032/nav_env0_ep0000.webm"]
+    assert list((run.root / "wandb").glob(f"offline-run-*-{ids['wandb']}/files/media/videos/eval/*.webm"))

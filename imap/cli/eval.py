@@ -123,6 +123,9 @@ def _main(argv, state: "_OutState") -> None:
     p.add_argument("--completeness-every", type=int, default=None,
                    help="voxels/occlusion: steps between completeness evaluations")
     p.add_argument("--no-record", action="store_true", help="voxels/occlusion: no Rerun recordings")
+    p.add_argument("--video", nargs="?", type=int, const=1, default=0, metavar="N",
+                   help="film the first N episodes (default 1) of every (policy, scene) as WebM videos, rgb "
+                        "beside the affordance channels: <out>/videos/<policy>/<scene>/")
     p.add_argument("--open-close", action="store_true", help="give the built-in baselines open/close actions")
     p.add_argument("--deterministic", action="store_true", help="checkpoints act by argmax instead of sampling")
     p.add_argument("--config", default=None,
@@ -183,13 +186,15 @@ def _run(args, DEFAULTS, PROTOCOLS, state: "_OutState"):
             mapping_options(config.get("mapping", {}))
         except ValueError as err:
             raise ValueError(f"--config {args.config}: {err}") from None
+    if args.video < 0:
+        raise ValueError(f"--video takes a number of episodes to film (>= 1; --video alone: 1), got {args.video}")
     s = EvalSettings(args.protocol, policies, None, seed=args.seed, scenes=scenes,
                      episodes=args.episodes or d["episodes"], steps=args.steps or d["steps"],
                      workers=args.workers,
                      completeness_every=(args.completeness_every if args.completeness_every is not None
                                          else d.get("completeness_every", 0)),
                      record=not args.no_record, categories=list(args.categories), progress=not args.no_progress,
-                     include=list(args.include), config=config, ray=args.ray)
+                     include=list(args.include), config=config, ray=args.ray, video=int(args.video))
     from imap.eval.protocols import check_includes
 
     check_includes(s)  # every --include read and checked before --out is touched (--overwrite deletes it)

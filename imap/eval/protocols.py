@@ -8,6 +8,8 @@ them (in this process or in worker processes), and writes into its output direct
 * ``summary.json``: the headline numbers per policy.
 * ``*.png``: the plots; ``arrays.npz``: the raw per-step arrays.
 * ``recordings/<policy>/<scene>/*.rrd`` (voxels, occlusion): every episode's map for ``imap-replay``.
+* ``videos/<policy>/<scene>/*.webm`` (any protocol, ``--video N``): the first N episodes filmed, rgb
+  beside the affordance channels, with a banner of the step, OC, PC and the return.
 * ``jobs.pkl.gz``: every job and its raw result, so that runs of the same protocol and episodes —
   shards by policy or by scene, from other machines — merge into one (``include``).
 
@@ -90,6 +92,7 @@ class EvalSettings:
     include: list[str] = field(default_factory=list)
     config: dict = field(default_factory=dict)
     ray: str | None = None
+    video: int = 0
 
 
 # --------------------------------------------------------------------------- running jobs
@@ -324,8 +327,13 @@ def _write_settings(s: EvalSettings) -> None:
 
 def _jobs(s: EvalSettings, extra=None) -> list[Job]:
     """One job per (policy, scene); ``extra(policy, scene)`` gives further :class:`Job` fields."""
-    return [Job(p, scene, s.episodes, s.steps, s.seed, config=s.config, **(extra(p, scene) if extra else {}))
-            for p in s.policies for scene in s.scenes]
+    def video(p, scene) -> dict:
+        if not s.video:
+            return {}
+        return {"video_dir": str(s.out_dir / "videos" / p.label / scene), "video_episodes": min(int(s.video), s.episodes)}
+
+    return [Job(p, scene, s.episodes, s.steps, s.seed, config=s.config, **video(p, scene),
+                **(extra(p, scene) if extra else {})) for p in s.policies for scene in s.scenes]
 
 
 def _by_policy(s: EvalSettings, jobs: list[Job], results: list[dict]) -> dict[str, list[tuple[Job, dict]]]:

@@ -34,6 +34,8 @@ class Job:
         record_dir: write each episode's map as a Rerun recording there (mapping only).
         mesh_every: steps between the meshes logged to a recording (marching cubes is the
             expensive part of recording).
+        video_dir: film the first ``video_episodes`` episodes there (``.webm``, rgb beside the
+            affordance channels; :class:`~imap.transforms.video.EpisodeVideo`).
         keep_points: ids to evaluate at the end of each episode (and whose observed points and
             ground-truth meshes to return for episode 0): object/fixture names (``"Apple_1"``,
             ``"bookcase_1"``) or ``("*objects",)`` for every movable object.
@@ -50,6 +52,8 @@ class Job:
     keep_points: tuple[str, ...] = ()
     config: dict = field(default_factory=dict)
     mesh_every: int = 50
+    video_dir: str | None = None
+    video_episodes: int = 0
 
     @property
     def env_seed(self) -> int:
@@ -82,13 +86,16 @@ def run_job(job: Job, progress=None) -> dict:
     ``progress(n)`` is called with the number of steps done since the last call.
     """
     from imap.transforms import PanopticMapping
+    from imap.transforms.video import EpisodeVideo
 
     # the policies sample their own actions (masking them as they were trained): no ActionMask
     env = build_env(job.config, num_envs=int(job.episodes), seed=job.env_seed,
                     env={**job.policy.env, "scenes": job.scene, "max_steps": int(job.steps)},
                     mapping={"enabled": bool(job.mapping), "completeness_every": int(job.completeness_every)},
                     masked_actions=False, record_dir=None if job.record_dir is None else Path(job.record_dir),
-                    mesh_every=int(job.mesh_every))
+                    mesh_every=int(job.mesh_every), record_label=job.policy.label,
+                    video_dir=None if job.video_dir is None or job.video_episodes < 1 else Path(job.video_dir),
+                    video_envs=max(1, int(job.video_episodes)))
     base = env.base_env
     mapping = find_transform(env, PanopticMapping)
     if mapping is not None:
@@ -140,6 +147,9 @@ def run_job(job: Job, progress=None) -> dict:
             out.update(_final_geometry(job, base, mapping))
             out["scene_metrics"] = [scene_metrics(k, m) for k, m in zip(base.kitchens, mapping.mappers)]
             out["recordings"] = [str(p) for p in mapping.close_recordings()]
+        video = find_transform(env, EpisodeVideo)
+        if video is not None:
+            out["videos"] = [str(p) for p in video.close_videos()]
     finally:
         env.close()
     return out

@@ -3,6 +3,8 @@ interaction actions were used, and the periodic evaluation's fixed episodes."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import torch
 from tensordict import TensorDict
 
@@ -56,24 +58,37 @@ def action_stats(batch: TensorDict, actions: tuple[str, ...], reward, advantage:
     return out
 
 
-def evaluate(cfg, policy) -> dict:
+def evaluate(cfg, policy, video_dir: str | Path | None = None, label: str | None = None) -> dict:
     """Fixed episodes on ``train.eval_scenes``: the same episode seeds and the same action-sampling
     seed every time, so evaluations differ only through ``policy``. Actions are sampled (the argmax
-    of an untrained or entropic discrete policy repeats one action forever)."""
+    of an untrained or entropic discrete policy repeats one action forever). With ``video_dir``, the
+    first episode is filmed there (``"eval_video"`` in the result: its path)."""
     from torchrl.envs.utils import ExplorationType, set_exploration_type
 
     from imap.factory import TRAINING_EXCLUDE, build_env
 
     t = cfg.train
     env = build_env(cfg, num_envs=int(t.eval_episodes), seed=12345, env={"scenes": t.eval_scenes},
-                    exclude=TRAINING_EXCLUDE)
+                    exclude=TRAINING_EXCLUDE, video_dir=video_dir, video_envs=1, record_label=label)
     try:
         with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM), torch.random.fork_rng():
             torch.manual_seed(2024)
             td = env.rollout(int(cfg.env.max_steps), policy, break_when_any_done=True)
         last = td[..., -1].get("next")
-        return {"eval_return": float(last.get(keys.EPISODE_REWARD).mean()),
-                "eval_object_coverage": float(last.get(keys.OBJECT_COVERAGE).mean()),
-                "eval_position_coverage": float(last.get(keys.POSITION_COVERAGE).mean())}
+        out = {"eval_return": float(last.get(keys.EPISODE_REWARD).mean()),
+               "eval_object_coverage": float(last.get(keys.OBJECT_COVERAGE).mean()),
+               "eval_position_coverage": float(last.get(keys.POSITION_COVERAGE).mean())}
     finally:
+        films = _close_videos(env)
         env.close()
+    if films:
+        out["eval_video"] = str(films[0])
+    return out
+
+
+def _close_videos(env) -> list:
+    from imap.factory import find_transform
+    from imap.transforms.video import EpisodeVideo
+
+    t = find_transform(env, EpisodeVideo)
+    return t.close_videos() if t is not None else []

@@ -131,6 +131,19 @@ class Trackers:
         for lg in self.loggers:
             lg.log_metrics(values, step=int(frames))
 
+    def log_video(self, path: str | Path, frames: int) -> None:
+        """An evaluation episode's video: W&B as ``eval/video`` (a ``wandb.Video`` of the file), MLflow
+        as an artifact under ``videos/``; the file itself stays in the run directory."""
+        for lg in self.loggers:
+            if "wandb" in type(lg).__module__:
+                import wandb
+
+                lg.experiment.log({"eval/video": wandb.Video(str(path), format="webm")}, step=int(frames))
+            else:
+                import mlflow
+
+                mlflow.log_artifact(str(path), artifact_path=f"videos/eval_{int(frames):09d}")
+
     def close(self) -> None:
         for lg in self.loggers:
             try:

@@ -206,8 +206,13 @@ class Trainer:
 
     # ------------------------------------------------------------------ evaluation
     def evaluate(self) -> dict:
-        """The fixed evaluation episodes of the CPU copy (:func:`imap.rl.diagnostics.evaluate`)."""
-        return evaluate(self.cfg, self.actor.policy)
+        """The fixed evaluation episodes of the CPU copy (:func:`imap.rl.diagnostics.evaluate`); with
+        ``train.eval_video``, the first is filmed into ``videos/eval_<frames>/`` (``"eval_video"``)."""
+        video_dir = None
+        if bool(self.cfg.train.get("eval_video", False)):
+            video_dir = self.run.root / "videos" / f"eval_{self.frames:09d}"
+        label = str(self.cfg.get("name") or "policy")
+        return evaluate(self.cfg, self.actor.policy, video_dir=video_dir, label=label)
 
 
 # --------------------------------------------------------------------------- training
@@ -314,7 +319,8 @@ def _learn(trainer: Trainer, batch: TensorDict, monitor: CpuMonitor, clock: _Clo
             "episodes": ep["episodes"], **trainer.last, **stats}, load
 
 
-def _evaluate_and_save(trainer: Trainer, run: RunPaths, row: dict, next_eval: float) -> tuple[float, bool]:
+def _evaluate_and_save(trainer: Trainer, run: RunPaths, row: dict, next_eval: float,
+                       trackers=None) -> tuple[float, bool]:
     """Evaluate when the run reaches ``next_eval`` (or its end), adding the figures to ``row``; save
     ``latest.pt`` (with ``row``) every ``train.checkpoint_every`` batches, at the end and when the
     evaluation improved (then ``best.pt`` too). Returns the next evaluation's frames and whether a
@@ -323,7 +329,11 @@ def _evaluate_and_save(trainer: Trainer, run: RunPaths, row: dict, next_eval: fl
     total, every = int(t.frames), int(t.eval_every)
     improved = False
     if trainer.frames >= min(next_eval, total):
-        row.update(ev := trainer.evaluate())
+        ev = trainer.evaluate()
+        video = ev.pop("eval_video", None)
+        row.update(ev)
+        if video is not None and trackers is not None:
+            trackers.log_video(video, trainer.frames)
         next_eval += every if every > 0 else 0
         if improved := ev["eval_return"] > trainer.best_eval:
             trainer.best_eval = ev["eval_return"]
@@ -362,7 +372,7 @@ def _train(cfg, run: RunPaths, resuming: bool, progress: bool, interrupted: list
             in_collector = True
             collector.update_policy_weights_()
             in_collector = False
-            next_eval, saved = _evaluate_and_save(trainer, run, row, next_eval)
+            next_eval, saved = _evaluate_and_save(trainer, run, row, next_eval, log.trackers)
             if saved:
                 at["checkpoint"] = trainer.frames
             log.write(row, trainer.frames)
