@@ -533,3 +533,41 @@ def test_feature_edges_of_a_box_are_its_twelve_edges():
     d = np.linalg.norm(V[e[:, 0]] - V[e[:, 1]], axis=1)
     np.testing.assert_allclose(d, 1.0)  # no diagonals
     assert len(rs.feature_edges(V, F[:1])) == 3  # one triangle: its open edges
+
+
+def test_a_new_recording_is_opened_by_a_light_process_without_rerun_banners(tmp_path):
+    """Issue 24: after recording, imap-replay kept ~1 GB resident (torch, SAPIEN, the mapper) just to
+    serve the file, and Rerun's own addresses followed imap's. The viewer part now replaces the
+    recording process (exec, same pid) and Rerun's INFO lines are off."""
+    import signal
+    import sys
+
+    import psutil
+
+    pid_file = tmp_path / "viewer.pid"
+    fake = tmp_path / "rerun"  # a stand-in viewer that says what RUST_LOG it got
+    fake.write_text(f"#!/bin/sh\necho $$ > {pid_file}\necho \"RUST_LOG=$RUST_LOG\"\nexec sleep 600\n")
+    fake.chmod(0o755)
+    env = {**os.environ, "RERUN_CLI_PATH": str(fake), "PYTHONPATH": os.pathsep.join(sys.path)}
+    for k in ("DISPLAY", "WAYLAND_DISPLAY", "RUST_LOG"):
+        env.pop(k, None)
+    proc = subprocess.Popen([sys.executable, "-m", "imap.cli.replay", "--policy", "random", "--scene", "tiny_kitchen",
+                             "--steps", "4", "--out", str(tmp_path / "rec"), "--no-progress", "--file-port", "0",
+                             "--web-port", "0", "--grpc-port", "0"],
+                            env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        for _ in range(1200):
+            if pid_file.exists() and pid_file.read_text().strip():
+                break
+            assert proc.poll() is None, proc.stdout.read()
+            time.sleep(0.1)
+        time.sleep(0.5)
+        rss_mb = psutil.Process(proc.pid).memory_info().rss / 2**20
+        assert rss_mb < 250, f"imap-replay serves the recording with {rss_mb:.0f} MB resident"
+        proc.send_signal(signal.SIGTERM)
+        out, _ = proc.communicate(timeout=20)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 143, out
+    assert "imap-replay: recorded" in out and out.count("Open:") == 1 and "RUST_LOG=warn" in out, out

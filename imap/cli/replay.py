@@ -335,7 +335,10 @@ def run_viewer(cmd: list[str]) -> int:
     ports. Returns its exit code (130 after Ctrl-C, 143 after SIGTERM)."""
     import signal
 
-    proc = subprocess.Popen(cmd, start_new_session=True)
+    # Rerun's INFO lines (its own "Hosting a web-viewer at ..." and gRPC proxy addresses) would follow
+    # imap's one address and confuse; its warnings and errors still show (RUST_LOG=warn unless set)
+    env = {**os.environ, "RUST_LOG": os.environ.get("RUST_LOG", "warn")}
+    proc = subprocess.Popen(cmd, start_new_session=True, env=env)
     got: list[int] = []
 
     def stop(signum, _frame):
@@ -402,6 +405,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--bind", default="127.0.0.1",
                    help="address the web viewer binds to (default 127.0.0.1; 0.0.0.0 exposes it to the network)")
     return p
+
+
+def _viewer_args(args: argparse.Namespace) -> list[str]:
+    """The viewer options of ``args`` as command-line arguments (for the fresh process that opens a new
+    recording)."""
+    out = [] if args.web is None else ["--web" if args.web else "--native"]
+    return out + ["--web-port", str(args.web_port), "--grpc-port", str(args.grpc_port),
+                  "--file-port", str(args.file_port), "--bind", str(args.bind)]
 
 
 def _shipped(checkpoint: str) -> str:
@@ -487,6 +498,9 @@ def main(argv: list[str] | None = None) -> int:
                 recorder = _bag_recorder(args)  # checks OUT and the options before the episode runs
             out = Path(args.out or Path(args.runs_dir) / "replays" / args.scene)
             _check_out_dir(out)  # before the episode runs, not after it in the Rerun sink
+            if not args.check and args.bag is None and ((not has_display()) if args.web is None else args.web):
+                check_port_free(args.web_port, args.bind, "--web-port")  # not after a minute of recording
+                check_port_free(args.grpc_port, args.bind, "--grpc-port")
             ckpt = None if args.checkpoint == "random" else _shipped(args.checkpoint)
             from imap.rl.record import record_episode
 
@@ -510,6 +524,12 @@ def main(argv: list[str] | None = None) -> int:
                     print(f"  {name:<24s} {dir_size_mb(bag / name):8.2f} MB")
             print(f"  open the map with: imap-replay {args.file}")
             return 0
+        if not args.check:
+            # this process holds torch, SAPIEN and the mapper (~1 GB resident): the viewer and the file
+            # server run in a fresh process image instead (no heavy import), as `imap-replay FILE` would
+            sys.stdout.flush()
+            sys.stderr.flush()
+            os.execv(sys.executable, [sys.executable, "-m", "imap.cli.replay", args.file, *_viewer_args(args)])
     try:
         path = find_latest(args.runs_dir) if args.latest else Path(args.file)
         if not path.is_file():
