@@ -33,6 +33,9 @@ env:
   affordance_channels: imap  # imap (take: pickupable but not held; put: open receptacle surfaces) or original
                            # (envs/thor.py: take incl. the held object; put: whole non-pickupable receptacles)
   movement: continuous     # continuous, or grid: snap to the reached 0.25 m cell's centre after move_ahead (the original)
+  affordance: gt           # gt: the simulator's affordance channels (the paper); learned: a U-Net's from rgb + depth
+                           # (imap.transforms.affordance, docs/affordances.md)
+  affordance_model: null   # affordance: learned: the model file (null: imap/checkpoints/affordance_unet.pt)
   move_step: 0.25
   rotate_deg: 30.0
   look_deg: 15.0

@@ -44,6 +44,7 @@ from torchrl.envs import TransformedEnv
 
 from imap import keys
 from imap.envs import KitchenEnv
+from imap.envs.kitchen_env import world_config
 from imap.transforms import PanopticMapping, RecordingSeries, make_transforms
 
 #: Large arrays that no training step reads (the policy sees ``rgb`` and ``affordance``): dropped
@@ -183,13 +184,21 @@ def build_env(cfg: Mapping[str, Any] | None = None, *, num_envs: int, seed: int,
     memory_size = s["model"]["memory_size"] if s["model"]["memory"] != "none" else None
     chain = make_transforms(s["reward"], observation=False, mapping=panoptic, masked_actions=masked,
                             exclude=tuple(exclude), memory_size=memory_size)
+    env_opts = {**s["env"], **_plain(env)}
+    if env_opts.get("affordance", "gt") == "learned":  # the network's channels before anything reads them
+        from imap.models.affordance import load_affordance_model
+        from imap.transforms.affordance import LearnedAffordance
+
+        world = world_config(world_options(env_opts))  # its errors first: a bad option, not a model
+        net, thresholds, _ = load_affordance_model(world.affordance_model)
+        chain.insert(1, LearnedAffordance(net, thresholds, channels=world.affordances))
     if panoptic is not None and record_dir is not None:
         chain.append(RecordingSeries(panoptic))  # OC, PC, completeness, reward into the recordings
     if video_dir is not None:
         from imap.transforms.video import EpisodeVideo
 
         chain.append(EpisodeVideo(video_dir, label=record_label, envs=min(int(video_envs), num_envs)))
-    base = KitchenEnv({**s["env"], **_plain(env)}, num_envs=num_envs, seed=seed, partition_scenes=partition_scenes)
+    base = KitchenEnv(env_opts, num_envs=num_envs, seed=seed, partition_scenes=partition_scenes)
     return TransformedEnv(base, chain)
 
 

@@ -37,6 +37,13 @@ def preflight(cfg) -> None:
             check()
         except (ValueError, TypeError) as err:
             raise ConfigError(f"config section {section}: {str(err).splitlines()[0]}") from None
+    if OmegaConf.select(cfg, "env.affordance", default="gt") == "learned":  # the model file, before any worker
+        from imap.models.affordance import load_affordance_model
+
+        try:
+            load_affordance_model(OmegaConf.select(cfg, "env.affordance_model"))
+        except ValueError as err:
+            raise ConfigError(f"env.affordance: learned: {err}") from None
 
 
 def learner_device(cfg):

@@ -32,6 +32,7 @@ PUT_YAWS = ("kept", "turned")
 PUT_RECEPTACLES = ("surface", "counter_run")
 AFFORDANCE_CHANNELS = ("imap", "original")
 MOVEMENTS = ("continuous", "grid")
+AFFORDANCES = ("gt", "learned")
 TAKEABLE_SAMPLES = 64  # surface samples per object for the takeability check of a cluttered world
 
 
@@ -107,6 +108,12 @@ class WorldConfig:
             ``"grid"`` (then snaps to the centre of the reachable 0.25 m cell it ended in, as the
             original teleports to the nearest reachable grid position after every ``MoveAhead``,
             ``envs/thor.py`` l. 355-361).
+        affordance: ``"gt"`` (the simulator's channels, the paper's) or ``"learned"``: the take and
+            put channels from :class:`~imap.models.affordance.AffordanceUNet` on rgb and depth, put
+            in by :func:`imap.factory.build_env` (the ``LearnedAffordance`` transform; the world
+            itself always computes the simulator's, which its action mask needs). docs/affordances.md.
+        affordance_model: the model file of ``affordance: learned`` (``None``: the shipped
+            ``imap/checkpoints/affordance_unet.pt``).
         agent_radius: the agent's disc for collision with furniture (m).
         take_threshold / put_threshold / open_threshold: target thresholds (fractions).
         settle_steps: physics steps after ``put``/``open``/``close`` so objects come to rest.
@@ -136,6 +143,8 @@ class WorldConfig:
     put_receptacles: str = "surface"
     affordance_channels: str = "imap"
     movement: str = "continuous"
+    affordance: str = "gt"
+    affordance_model: str | None = None
     agent_radius: float = 0.2
     take_threshold: float = 0.3
     put_threshold: float = 0.1
@@ -179,6 +188,10 @@ class WorldConfig:
             (self.affordance_channels in AFFORDANCE_CHANNELS,
              f"affordance_channels must be one of {', '.join(AFFORDANCE_CHANNELS)}, got {self.affordance_channels!r}"),
             (self.movement in MOVEMENTS, f"movement must be one of {', '.join(MOVEMENTS)}, got {self.movement!r}"),
+            (self.affordance in AFFORDANCES,
+             f"affordance must be one of {', '.join(AFFORDANCES)}, got {self.affordance!r}"),
+            (self.affordance == "gt" or self.interaction,
+             "affordance: learned predicts the take and put channels: it needs interaction: true"),
             (0 < self.agent_radius < 1, f"agent_radius must be in (0, 1) m, got {self.agent_radius}"),
             (all(0 < t < 1 for t in (self.take_threshold, self.put_threshold, self.open_threshold)),
              "take/put/open thresholds must be fractions in (0, 1)"),
