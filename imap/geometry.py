@@ -1,4 +1,5 @@
-"""Geometry shared by every layer (numpy only): 4x4 pose helpers and surface sampling of triangle meshes.
+"""Geometry shared by every layer (numpy only): 4x4 pose helpers, surface sampling of triangle meshes,
+and the pixel convention with its rays and back-projection (named once, :data:`PIXEL_CENTRE`).
 
 The base layer of imap's geometry (docs/architecture.md): the simulator's visibility checks
 (:mod:`imap.sim.visibility`) and the mapping metrics (:mod:`imap.mapping.metrics`) sample the same
@@ -76,3 +77,24 @@ def look_at(eye, target, up=(0.0, 0.0, 1.0)) -> np.ndarray:
     T[:3, :3] = np.stack([fwd, left, np.cross(fwd, left)], axis=1)
     T[:3, 3] = eye
     return T
+
+
+# --------------------------------------------------------------------------- pixels and rays
+PIXEL_CENTRE = 0.5
+"""imap's pixel convention (SAPIEN's ``K``): pixel ``u`` covers ``[u, u + 1)``, its centre is
+``u + 0.5``, and ``K``'s principal point is ``(W / 2, H / 2)``. ROS and OpenCV put pixel centres at
+integers: :func:`imap.io.ros.ros_intrinsics` shifts ``K`` by this when exporting."""
+
+
+def pixel_rays(K: np.ndarray, rows, cols) -> tuple[np.ndarray, np.ndarray]:
+    """``(x / z, y / z)`` of the camera rays through the centres of pixels ``(rows, cols)`` (any
+    broadcastable shapes; OpenCV camera axes: x right, y down, z forward)."""
+    return (cols + PIXEL_CENTRE - K[0, 2]) / K[0, 0], (rows + PIXEL_CENTRE - K[1, 2]) / K[1, 1]
+
+
+def back_project(K: np.ndarray, rows, cols, z) -> np.ndarray:
+    """(3, N) camera-frame points of pixels ``(rows, cols)`` at depth ``z`` (metres along the camera z
+    axis, the env's ``depth``)."""
+    x, y = pixel_rays(K, rows, cols)
+    return np.stack([x * z, y * z, z])
+

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from imap.geometry import rot_y, translation
 from imap.mapping import (
     NEW_VOXELS,
     OBJECTS,
@@ -30,19 +31,6 @@ def orbit(target, radius: float, elevation_deg: float, n: int, phase: float = 0.
     t = np.asarray(target, float)
     return [t + radius * np.array([np.cos(e) * np.cos(a), np.cos(e) * np.sin(a), np.sin(e)])
             for a in phase + 2 * np.pi * np.arange(n) / n]
-
-
-def translation(x, y, z):
-    T = np.eye(4)
-    T[:3, 3] = (x, y, z)
-    return T
-
-
-def rot_y(a):
-    c, s = np.cos(a), np.sin(a)
-    T = np.eye(4)
-    T[0, 0], T[0, 2], T[2, 0], T[2, 2] = c, s, -s, c
-    return T
 
 
 def box_faces_without_bottom(V, F):

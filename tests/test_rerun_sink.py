@@ -14,6 +14,7 @@ import torch
 from rerun.chunk import RrdReader
 
 from imap.cli import replay
+from imap.geometry import translation
 from imap.cli.replay import find_latest, main, summarize_rrd
 from imap.mapping import rerun_sink as rs
 from imap.mapping.rerun_sink import RerunSink
@@ -30,9 +31,7 @@ def box(half: float) -> tuple[np.ndarray, np.ndarray]:
 
 
 def pose(x: float, y: float = 0.0, z: float = 0.0) -> np.ndarray:
-    T = np.eye(4)
-    T[:3, 3] = (x, y, z)
-    return T
+    return translation(x, y, z)
 
 
 def cam_pose(step: int) -> np.ndarray:

@@ -14,6 +14,11 @@
   can be taken); ``clutter_ratio_with_resets``: the ratio with each reset spread over an episode of
   ``--episode-steps`` steps, as in training.
 
+* ``learned_env_ms``: the same step with ``env.affordance: learned`` (the
+  :class:`~imap.transforms.affordance.LearnedAffordance` U-Net on every frame; ``--affordance-model``,
+  default the shipped one, skipped when there is none), interleaved too; ``learned_speed_ratio`` =
+  its steps/s over the plain step's (the target: >= 0.8).
+
 Last line: ``{"bench": "env", "steps_per_s": ..., "env_ms": ..., "bare_ms": ..., "overhead_ratio": ...,
 "clutter_env_ms": ..., "clutter_ratio": ..., ...}``.
 """
@@ -73,17 +78,23 @@ def main(argv=None) -> dict:
     p.add_argument("--steps", type=int, default=1000)
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--episode-steps", type=int, default=1024, help="episode length of both worlds (resets count)")
+    p.add_argument("--affordance-model", default=None, help="model file of the learned-affordance env (default: shipped)")
     args = p.parse_args(argv)
     world = {"scenes": args.scene, "max_steps": args.episode_steps, "interaction": True}
     env = KitchenEnv(world, num_envs=1, seed=0)
     cenv = KitchenEnv({**world, **CLUTTER}, num_envs=1, seed=0)
+    lenv = _learned_env(world, args.affordance_model)
     gen = torch.Generator().manual_seed(0)
     _env(env, 100, gen), _bare(env, 100), _env(cenv, 100, gen)  # warm-up: shaders, caches
-    env_ms, bare_ms, clutter_ms = [], [], []
+    if lenv is not None:
+        _env(lenv, 100, gen)
+    env_ms, bare_ms, clutter_ms, learned_ms = [], [], [], []
     for _ in range(args.repeats):  # interleaved, so that machine noise hits all alike
         env_ms.append(_env(env, args.steps, gen))
         bare_ms.append(_bare(env, args.steps))
         clutter_ms.append(_env(cenv, args.steps, gen))
+        if lenv is not None:
+            learned_ms.append(_env(lenv, args.steps, gen))
     e, b, c = min(env_ms), min(bare_ms), min(clutter_ms)
     r_s, r_c = _reset(env, 10), _reset(cenv, 10)
     print(f"scene {args.scene}, 80x80, {args.steps} steps x {args.repeats} repeats (best of)")
@@ -97,10 +108,31 @@ def main(argv=None) -> dict:
            "overhead_ratio": round(e / b, 3), "clutter_env_ms": round(c, 3), "clutter_ratio": round(c / e, 3),
            "reset_ms": round(r_s, 1), "clutter_reset_ms": round(r_c, 1),
            "clutter_ratio_with_resets": round((c + r_c / args.episode_steps) / (e + r_s / args.episode_steps), 3)}
+    if lenv is not None:
+        lm = min(learned_ms)
+        print(f"  learned affordance {lm:7.3f} ms   ({1e3 / lm:6.1f} steps/s)   speed ratio {e / lm:6.3f}")
+        out.update(learned_env_ms=round(lm, 3), learned_speed_ratio=round(e / lm, 3))
     print(json.dumps(out))
     env.close()
     cenv.close()
+    if lenv is not None:
+        lenv.close()
     return out
+
+
+def _learned_env(world: dict, model):
+    """The env with the U-Net's affordance channels (``None`` without a model file)."""
+    from torchrl.envs import TransformedEnv
+
+    from imap.models.affordance import affordance_model_path, load_affordance_model
+    from imap.transforms.affordance import LearnedAffordance
+
+    if not affordance_model_path(model).is_file():
+        print(f"  (no affordance model at {affordance_model_path(model)}: the learned-affordance env is skipped)")
+        return None
+    net, thresholds, _ = load_affordance_model(model)
+    base = KitchenEnv(world, num_envs=1, seed=0)
+    return TransformedEnv(base, LearnedAffordance(net, thresholds, channels=base.cfg.affordances))
 
 
 if __name__ == "__main__":

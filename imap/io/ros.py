@@ -237,9 +237,11 @@ def labels_csv(labels: Iterable[Label]) -> str:
 # ---------------------------------------------------------------------------------- geometry
 def ros_intrinsics(K: Any) -> np.ndarray:
     """imap/SAPIEN ``K`` (pixel centres at ``u + 0.5``) -> the ROS ``K`` (centres at ``u``), float64."""
+    from imap.geometry import PIXEL_CENTRE
+
     K = np.array(K, dtype=np.float64).reshape(3, 3)
-    K[0, 2] -= 0.5
-    K[1, 2] -= 0.5
+    K[0, 2] -= PIXEL_CENTRE
+    K[1, 2] -= PIXEL_CENTRE
     return K
 
 

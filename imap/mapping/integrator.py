@@ -29,6 +29,7 @@ import numpy as np
 import open3d as o3d
 import open3d.core as o3c
 
+from imap.geometry import back_project
 from imap.mapping.config import MappingConfig
 from imap.mapping.freespace import FreeSpaceGrid
 from imap.mapping.store import SLOT_SPAN, blocks_near_surface_batched
@@ -205,7 +206,7 @@ class TsdfIntegrator:
         z = depth[vs, us].astype(np.float64)
         vs, us = vs * s + s // 2, us * s + s // 2
         K = frame.K
-        pc = np.stack([(us + 0.5 - K[0, 2]) / K[0, 0] * z, (vs + 0.5 - K[1, 2]) / K[1, 1] * z, z])
+        pc = back_project(K, vs, us, z)
         T = frame.T_world_cam
         n = submaps.free_space.integrate(T[:3, 3], T[:3, :3] @ pc + T[:3, 3:])
         data.new_free_voxels = n

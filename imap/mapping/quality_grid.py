@@ -54,6 +54,8 @@ from typing import Any, Literal, Mapping, Sequence
 
 import numpy as np
 
+from imap.geometry import pixel_rays
+
 #: Fixture categories of :mod:`imap.sim.fixtures` (``Room`` is the shell), plus ``Object`` (movable).
 SEMANTIC_CATEGORIES = ("Room", "Cabinet", "Sink", "Stove", "Fridge", "DiningTable", "Chair", "Stool", "Shelf",
                        "Object")
@@ -280,8 +282,8 @@ class QualityGrid:
         key = (H, W, s, K.tobytes())
         if key not in self._rays:
             rows, cols = np.arange(s // 2, H, s), np.arange(s // 2, W, s)
-            u, v = np.meshgrid(cols, rows)  # pixel centres at u + 0.5 (SAPIEN's K, see imap.mapping.frame)
-            rays = np.stack([(u + 0.5 - K[0, 2]) / K[0, 0], (v + 0.5 - K[1, 2]) / K[1, 1], np.ones(u.shape)], -1)
+            u, v = np.meshgrid(cols, rows)
+            rays = np.stack([*pixel_rays(K, v, u), np.ones(u.shape)], -1)
             self._rays[key] = (rows, cols, rays.reshape(-1, 3))
         return self._rays[key]
 

@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from imap.geometry import pixel_rays
 from imap.mapping.config import MappingConfig
 from imap.mapping.frame import Frame, ObjectState
 from imap.mapping.submap import ChangeState, Submap, SubmapCollection
@@ -90,9 +91,8 @@ class IdTracker:
     def _rays_for(self, K: np.ndarray, H: int, W: int) -> tuple[np.ndarray, np.ndarray]:
         key = (H, W, K.tobytes())
         if key != self._ray_key:
-            u, v = np.meshgrid(np.arange(W, dtype=np.float64) + 0.5, np.arange(H, dtype=np.float64) + 0.5)
-            xn = (u.ravel() - K[0, 2]) / K[0, 0]
-            yn = (v.ravel() - K[1, 2]) / K[1, 1]
+            u, v = np.meshgrid(np.arange(W, dtype=np.float64), np.arange(H, dtype=np.float64))
+            xn, yn = pixel_rays(K, v.ravel(), u.ravel())
             self._rays = np.stack([xn, yn]).astype(np.float32)
             self._ray_norm = np.sqrt(xn * xn + yn * yn + 1.0).astype(np.float32)
             self._ray_key = key

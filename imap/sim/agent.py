@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 import sapien
 
+from imap.geometry import pixel_rays
 from imap.sim.render import add_camera
 from imap.sim.spec import rot_y, rot_z, translation
 
@@ -75,9 +76,7 @@ class AgentCamera:
         self.cfg = cfg
         self.camera = add_camera(scene, "agent", cfg.width, cfg.height, cfg.fovy_deg, cfg.near, cfg.far, cfg.shader)
         self.K = np.asarray(self.camera.get_intrinsic_matrix(), dtype=np.float64)
-        fx, fy, cx, cy = self.K[0, 0], self.K[1, 1], self.K[0, 2], self.K[1, 2]
-        u = (np.arange(cfg.width) + 0.5 - cx) / fx
-        v = (np.arange(cfg.height) + 0.5 - cy) / fy
+        u, v = pixel_rays(self.K, np.arange(cfg.height), np.arange(cfg.width))  # x / z per column, y / z per row
         # metres along the ray per metre of depth, per pixel: distance = depth * ray_scale
         self.ray_scale = np.sqrt(1.0 + u[None, :] ** 2 + v[:, None] ** 2).astype(np.float32)
 

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from imap.geometry import back_project
 from imap.sim.spec import rot_z, translation
 
 
@@ -119,7 +120,7 @@ def plan_put(cell: CentreCell, kitchen, held: int, carried_ids: set[int], surfac
     # candidate spots: the surface's pixels in the centre cell, nearest to the centre first
     rows, cols = cell.spots(surf_img, sid + 1)
     z = depth[rows.astype(int), cols.astype(int)]
-    P_cam = np.stack([(cols + 0.5 - K[0, 2]) / K[0, 0] * z, (rows + 0.5 - K[1, 2]) / K[1, 1] * z, z, np.ones_like(z)])
+    P_cam = np.vstack([back_project(K, rows, cols, z), np.ones_like(z)[None]])
     T_surface_world = np.linalg.inv(s.T_world_surface)
     P_s = T_surface_world @ T_world_cam @ P_cam
     r = model.footprint_radius

@@ -15,6 +15,16 @@ def reset_mask(tensordict: TensorDictBase | None) -> list[bool] | None:
     return None
 
 
+def reset_envs(tensordict: TensorDictBase | None, tensordict_reset: TensorDictBase) -> tuple[int, list[bool] | None, list[int]]:
+    """``(envs in the batch, the reset mask or None, the indices of the envs being reset)``: what a
+    transform with per-env state needs in ``_reset``."""
+    import math
+
+    n = max(1, math.prod(tensordict_reset.batch_size))
+    mask = reset_mask(tensordict)
+    return n, mask, [i for i in range(n) if mask is None or mask[i]]
+
+
 class StepTransform(Transform):
     """A transform computed from the keys of one TensorDict level by ``_transform_td(td, strict)``.
 

@@ -38,7 +38,7 @@ from torchrl.data import Composite, Unbounded
 from torchrl.envs.transforms import Transform
 
 from imap import keys
-from imap.transforms._base import reset_mask
+from imap.transforms._base import reset_envs
 from imap.keys import COMPLETENESS, MAP_OBSERVED_VOXELS, OBJECT_VOXEL_GAIN, OBSERVED_VOXELS, VOXEL_GAIN
 from imap.mapping import Frame, MappingConfig, ObjectStates, PanopticMapper
 from imap.mapping.metrics import CompletenessMonitor
@@ -278,12 +278,10 @@ class PanopticMapping(Transform):
         return self._map(next_tensordict)
 
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
-        n = max(1, int(np.prod(tensordict_reset.batch_size)))
+        n, mask, starting = reset_envs(tensordict, tensordict_reset)
         self._ensure(n)
-        mask = reset_mask(tensordict)
-        for i in range(n):
-            if mask is None or mask[i]:
-                self._start_episode(i)
+        for i in starting:
+            self._start_episode(i)
         # only the reset envs get a new frame; the others' last frame is already fused
         return self._map(tensordict_reset, only=mask)
 

@@ -34,7 +34,7 @@ from tensordict import TensorDictBase
 from torchrl.envs.transforms import Transform
 
 from imap import keys
-from imap.transforms._base import reset_mask
+from imap.transforms._base import reset_envs
 from imap.io.ros import EpisodeExporter, Label, RosExportConfig, check_output_path
 
 
@@ -152,12 +152,10 @@ class RosbagRecorder(Transform):
         return next_tensordict
 
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
-        n = max(1, int(np.prod(tensordict_reset.batch_size)))
+        n, mask, starting = reset_envs(tensordict, tensordict_reset)
         self._ensure(n)
-        mask = reset_mask(tensordict)
-        for i in range(n):
-            if mask is None or mask[i]:
-                self._start(i)
+        for i in starting:
+            self._start(i)
         self._record(tensordict_reset, only=mask)
         return tensordict_reset
 

@@ -22,7 +22,7 @@ from tensordict import TensorDictBase
 from torchrl.envs.transforms import Transform
 
 from imap import keys
-from imap.transforms._base import reset_mask
+from imap.transforms._base import reset_envs
 
 VIDEO_SUFFIX = ".webm"
 
@@ -175,10 +175,9 @@ class EpisodeVideo(Transform):
         return next_tensordict
 
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
-        n = max(1, int(np.prod(tensordict_reset.batch_size)))
-        mask = reset_mask(tensordict)
-        for i in range(min(self.envs, n)):
-            if mask is None or mask[i]:
+        n, _, starting = reset_envs(tensordict, tensordict_reset)
+        for i in starting:
+            if i < self.envs:
                 self._start(i)
                 self._write(tensordict_reset, i, n)
         return tensordict_reset
