@@ -8,22 +8,18 @@
 #   faithful  all three (conf/interact_nav.yaml as shipped), reach 1.5 m
 #   reach1    faithful with the original's 1.0 m reach
 #   novel     faithful with affordance channels for what still pays (conf/interact_nav_novel.yaml; not the paper's)
+# The settings live in the ablation config group (conf/ablation/; also counter_run, channels_original,
+# grid of issue 23 and learned_affordance of issue 26).
 # Usage: scripts/ablate_interaction.sh [RUN_DIR] [FRAMES] [NAMES...]
 set -euo pipefail
 cd "$(dirname "$0")/.."
 RUN_DIR=${1:-runs/ablations}; FRAMES=${2:-92160}; shift 2 || true
 NAMES=("$@"); [ ${#NAMES[@]} -gt 0 ] || NAMES=(faithful legacy view puts open reach1)
-LEGACY="env.enclosed_fraction=null env.affordance_in_reach=true env.reward_puts=false"
+# each name is a file of the ablation config group (conf/ablation/<name>.yaml), faithful the shipped config
 for n in "${NAMES[@]}"; do
-  case $n in
-    legacy)   o="$LEGACY" ;;
-    puts)     o="env.enclosed_fraction=null env.affordance_in_reach=true env.reward_puts=true" ;;
-    open)     o="env.enclosed_fraction=0.0 env.affordance_in_reach=true env.reward_puts=false" ;;
-    view)     o="env.enclosed_fraction=null env.affordance_in_reach=false env.reward_puts=false" ;;
-    faithful) o="" ;;
-    reach1)   o="env.reach=1.0" ;;
-    novel)    o="env.affordance_novel=true" ;;
-    *) echo "unknown ablation $n (legacy puts open view faithful reach1 novel)" >&2; exit 2 ;;
-  esac
+  if [ "$n" = faithful ]; then o=""
+  elif [ -f "conf/ablation/$n.yaml" ]; then o="+ablation=$n"
+  else echo "unknown ablation $n (faithful or one of: $(ls conf/ablation | sed 's/.yaml//' | tr '\n' ' '))" >&2; exit 2
+  fi
   .venv/bin/imap-train conf/interact_nav.yaml name="abl_$n" run_dir="$RUN_DIR" train.frames="$FRAMES" $o
 done

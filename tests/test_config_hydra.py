@@ -198,3 +198,24 @@ def test_hydra_settings_in_a_single_run_and_new_sections_on_the_line_are_named(t
             train_main([str(CONF / "nav.yaml"), *args, f"run_dir={tmp_path / 'r'}", "--no-progress"])
         assert match in str(exc.value.code), exc.value.code
     assert not (tmp_path / "r").exists()
+
+
+def test_the_ablation_group_sets_what_each_file_says():
+    """Issue 25: ablation settings are a config group (conf/ablation/), not flags in a script."""
+    from imap.config import load_config as load
+
+    conf = Path(__file__).resolve().parents[1] / "conf"
+    base = load(conf / "interact_nav.yaml")
+    want = {"legacy": {"enclosed_fraction": None, "affordance_in_reach": True, "reward_puts": False},
+            "reach1": {"reach": 1.0}, "counter_run": {"put_receptacles": "counter_run"},
+            "channels_original": {"affordance_channels": "original"}, "grid": {"movement": "grid"},
+            "learned_affordance": {"affordance": "learned"}}
+    names = sorted(p.stem for p in (conf / "ablation").glob("*.yaml"))
+    assert set(want) <= set(names)
+    for name in names:
+        cfg = load(conf / "interact_nav.yaml", [f"+ablation={name}"])
+        changed = {k: cfg.env[k] for k in cfg.env if cfg.env[k] != base.env[k]}
+        assert changed and all(k in base.env for k in changed), name
+        if name in want:
+            assert changed == {k: v for k, v in want[name].items() if base.env[k] != v}, (name, changed)
+        assert {k: cfg[k] for k in cfg if k != "env"} == {k: base[k] for k in base if k != "env"}, name

@@ -276,7 +276,7 @@ def train_model(data_dir: str | Path, out: str | Path, supervision: str = "inter
             loss.backward()
             opt.step()
             bar.update(1)
-            bar.set_postfix(loss=f"{float(loss):.3f}")
+            bar.set_postfix(loss=f"{float(loss.detach()):.3f}")
         torch.save({"model": model.state_dict(), "opt": opt.state_dict(), "gen": gen.get_state(), "epoch": epoch + 1,
                     "supervision": supervision, "samples": len(rgb)}, state_path)
     bar.close()
