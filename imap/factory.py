@@ -185,6 +185,16 @@ def build_env(cfg: Mapping[str, Any] | None = None, *, num_envs: int, seed: int,
     chain = make_transforms(s["reward"], observation=False, mapping=panoptic, masked_actions=masked,
                             exclude=tuple(exclude), memory_size=memory_size)
     env_opts = {**s["env"], **_plain(env)}
+    _add_sources_and_sinks(chain, env_opts, panoptic, record_dir, video_dir, min(int(video_envs), num_envs),
+                           record_label)
+    base = KitchenEnv(env_opts, num_envs=num_envs, seed=seed, partition_scenes=partition_scenes)
+    return TransformedEnv(base, chain)
+
+
+def _add_sources_and_sinks(chain, env_opts: dict, panoptic, record_dir, video_dir, video_envs: int,
+                           label: str | None) -> None:
+    """What ``build_env``'s options add around the standard chain: the learned affordance channels
+    first (``env.affordance: learned``), the recording's series and the videos last."""
     if env_opts.get("affordance", "gt") == "learned":  # the network's channels before anything reads them
         from imap.models.affordance import load_affordance_model
         from imap.transforms.affordance import LearnedAffordance
@@ -197,9 +207,7 @@ def build_env(cfg: Mapping[str, Any] | None = None, *, num_envs: int, seed: int,
     if video_dir is not None:
         from imap.transforms.video import EpisodeVideo
 
-        chain.append(EpisodeVideo(video_dir, label=record_label, envs=min(int(video_envs), num_envs)))
-    base = KitchenEnv(env_opts, num_envs=num_envs, seed=seed, partition_scenes=partition_scenes)
-    return TransformedEnv(base, chain)
+        chain.append(EpisodeVideo(video_dir, label=label, envs=video_envs))
 
 
 def env_factory(cfg: Mapping[str, Any] | None = None, **kwargs) -> partial:

@@ -474,62 +474,69 @@ def _sigterm_as_exit():
         signal.signal(signal.SIGTERM, old)
 
 
+def _record_new(args: argparse.Namespace) -> int | None:
+    """``--policy``: record a new episode (every argument checked before the heavy imports); with
+    ``--bag`` export it and return 0; else open it in a fresh process (exec) unless ``--check``."""
+    from imap.rl.checkpoint_files import checkpoint_file
+    from imap.sim.scenes import resolve_scenes
+
+    recorder = None
+    try:  # every check before the heavy imports (torch, SAPIEN): a bad argument is refused at once
+        resolve_scenes(args.scene)
+        if args.checkpoint not in ("random", "frontier", "autoscan"):
+            checkpoint_file(args.checkpoint)
+        if args.steps is not None and args.steps < 1:
+            raise ValueError(f"--steps must be >= 1, got {args.steps}")
+        if args.checkpoint in ("frontier", "autoscan"):
+            raise ValueError(f"--policy {args.checkpoint}: recording takes random or a checkpoint (a shipped "
+                             f"name, a file or a run directory) for now; imap-eval voxels records the built-ins")
+        if args.bag is not None:
+            recorder = _bag_recorder(args)  # checks OUT and the options before the episode runs
+        out = Path(args.out or Path(args.runs_dir) / "replays" / args.scene)
+        _check_out_dir(out)  # before the episode runs, not after it in the Rerun sink
+        if not args.check and args.bag is None and ((not has_display()) if args.web is None else args.web):
+            check_port_free(args.web_port, args.bind, "--web-port")  # not after a minute of recording
+            check_port_free(args.grpc_port, args.bind, "--grpc-port")
+        ckpt = None if args.checkpoint == "random" else _shipped(args.checkpoint)
+        from imap.rl.record import record_episode
+
+        with _sigterm_as_exit():
+            args.file = str(record_episode(ckpt, args.scene, out, seed=args.seed, steps=args.steps,
+                                           transforms=[recorder] if recorder is not None else (),
+                                           progress=not args.no_progress))
+            bags = recorder.dump() if recorder is not None else []
+    except (FileNotFoundError, ValueError) as err:
+        raise SystemExit(f"imap-replay: {err}") from None
+    finally:
+        if recorder is not None:
+            recorder.close()  # drops an unfinished export (interrupt, error)
+    print(f"imap-replay: recorded {args.file}", flush=True)
+    if recorder is not None:
+        from imap.io.ros import dir_size_mb
+
+        for bag in bags:
+            print(f"imap-replay: exported {bag}", flush=True)
+            for name in sorted(p.name for p in bag.iterdir()):
+                print(f"  {name:<24s} {dir_size_mb(bag / name):8.2f} MB")
+        print(f"  open the map with: imap-replay {args.file}")
+        return 0
+    if not args.check:
+        # this process holds torch, SAPIEN and the mapper (~1 GB resident): the viewer and the file
+        # server run in a fresh process image instead (no heavy import), as `imap-replay FILE` would
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os.execv(sys.executable, [sys.executable, "-m", "imap.cli.replay", args.file, *_viewer_args(args)])
+    return None
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if sum(map(bool, (args.latest, args.file, args.checkpoint))) != 1:
         raise SystemExit("imap-replay: give exactly one of a .rrd file, --latest or --policy (see imap-replay --help)")
     if args.bag is not None and not args.checkpoint:
         raise SystemExit("imap-replay: --bag exports a newly recorded episode: give --policy CKPT (or random) too")
-    if args.checkpoint:
-        from imap.rl.checkpoint_files import checkpoint_file
-        from imap.sim.scenes import resolve_scenes
-
-        recorder = None
-        try:  # every check before the heavy imports (torch, SAPIEN): a bad argument is refused at once
-            resolve_scenes(args.scene)
-            if args.checkpoint not in ("random", "frontier", "autoscan"):
-                checkpoint_file(args.checkpoint)
-            if args.steps is not None and args.steps < 1:
-                raise ValueError(f"--steps must be >= 1, got {args.steps}")
-            if args.checkpoint in ("frontier", "autoscan"):
-                raise ValueError(f"--policy {args.checkpoint}: recording takes random or a checkpoint (a shipped "
-                                 f"name, a file or a run directory) for now; imap-eval voxels records the built-ins")
-            if args.bag is not None:
-                recorder = _bag_recorder(args)  # checks OUT and the options before the episode runs
-            out = Path(args.out or Path(args.runs_dir) / "replays" / args.scene)
-            _check_out_dir(out)  # before the episode runs, not after it in the Rerun sink
-            if not args.check and args.bag is None and ((not has_display()) if args.web is None else args.web):
-                check_port_free(args.web_port, args.bind, "--web-port")  # not after a minute of recording
-                check_port_free(args.grpc_port, args.bind, "--grpc-port")
-            ckpt = None if args.checkpoint == "random" else _shipped(args.checkpoint)
-            from imap.rl.record import record_episode
-
-            with _sigterm_as_exit():
-                args.file = str(record_episode(ckpt, args.scene, out, seed=args.seed, steps=args.steps,
-                                               transforms=[recorder] if recorder is not None else (),
-                                               progress=not args.no_progress))
-                bags = recorder.dump() if recorder is not None else []
-        except (FileNotFoundError, ValueError) as err:
-            raise SystemExit(f"imap-replay: {err}") from None
-        finally:
-            if recorder is not None:
-                recorder.close()  # drops an unfinished export (interrupt, error)
-        print(f"imap-replay: recorded {args.file}", flush=True)
-        if recorder is not None:
-            from imap.io.ros import dir_size_mb
-
-            for bag in bags:
-                print(f"imap-replay: exported {bag}", flush=True)
-                for name in sorted(p.name for p in bag.iterdir()):
-                    print(f"  {name:<24s} {dir_size_mb(bag / name):8.2f} MB")
-            print(f"  open the map with: imap-replay {args.file}")
-            return 0
-        if not args.check:
-            # this process holds torch, SAPIEN and the mapper (~1 GB resident): the viewer and the file
-            # server run in a fresh process image instead (no heavy import), as `imap-replay FILE` would
-            sys.stdout.flush()
-            sys.stderr.flush()
-            os.execv(sys.executable, [sys.executable, "-m", "imap.cli.replay", args.file, *_viewer_args(args)])
+    if args.checkpoint and _record_new(args) == 0:
+        return 0
     try:
         path = find_latest(args.runs_dir) if args.latest else Path(args.file)
         if not path.is_file():

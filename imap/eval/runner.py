@@ -70,6 +70,18 @@ def _ids_table(kitchen) -> list[dict]:
              "pickupable": bool(info.pickupable)} for info in kitchen.infos[1:]]
 
 
+def _job_env(job: Job):
+    """The job's env: the policies sample their own actions (masking them as they were trained), so
+    no ``ActionMask``; recordings and videos carry the policy's name (and its colour)."""
+    return build_env(job.config, num_envs=int(job.episodes), seed=job.env_seed,
+                     env={**job.policy.env, "scenes": job.scene, "max_steps": int(job.steps)},
+                     mapping={"enabled": bool(job.mapping), "completeness_every": int(job.completeness_every)},
+                     masked_actions=False, record_dir=None if job.record_dir is None else Path(job.record_dir),
+                     mesh_every=int(job.mesh_every), record_label=job.policy.label,
+                     video_dir=None if job.video_dir is None or job.video_episodes < 1 else Path(job.video_dir),
+                     video_envs=max(1, int(job.video_episodes)))
+
+
 def run_job(job: Job, progress=None) -> dict:
     """Run ``job``; returns numpy arrays indexed ``[episode, step]`` (step 0 = after the first action).
 
@@ -88,18 +100,9 @@ def run_job(job: Job, progress=None) -> dict:
     from imap.transforms import PanopticMapping
     from imap.transforms.video import EpisodeVideo
 
-    # the policies sample their own actions (masking them as they were trained): no ActionMask
-    env = build_env(job.config, num_envs=int(job.episodes), seed=job.env_seed,
-                    env={**job.policy.env, "scenes": job.scene, "max_steps": int(job.steps)},
-                    mapping={"enabled": bool(job.mapping), "completeness_every": int(job.completeness_every)},
-                    masked_actions=False, record_dir=None if job.record_dir is None else Path(job.record_dir),
-                    mesh_every=int(job.mesh_every), record_label=job.policy.label,
-                    video_dir=None if job.video_dir is None or job.video_episodes < 1 else Path(job.video_dir),
-                    video_envs=max(1, int(job.video_episodes)))
+    env = _job_env(job)
     base = env.base_env
     mapping = find_transform(env, PanopticMapping)
-    if mapping is not None:
-        mapping.record_label = job.policy.label  # the trajectory of a recording in the policy's colour
     E, T = int(job.episodes), int(job.steps)
     n_act = len(base.actions)
     out = {"object_coverage": np.zeros((E, T), np.float32), "position_coverage": np.zeros((E, T), np.float32),

@@ -670,35 +670,8 @@ class RerunSink:
             rec.log(ENTITY_CAMERA, rr.Pinhole(image_from_camera=Kf, resolution=[W, H], camera_xyz=rr.ViewCoordinates.RDF,
                                               image_plane_distance=self.image_plane_distance))
 
-        # images, throttled
-        if self._due("image", step, self.image_every):
-            if self.jpeg_quality is None:
-                rec.log(ENTITY_RGB, rr.Image(rgb_a))
-            else:
-                rec.log(ENTITY_RGB, rr.Image(rgb_a).compress(jpeg_quality=self.jpeg_quality))
-            self._count("rgb")
-            if affordance is not None:
-                self._log_affordance(_np(affordance), affordance_names)
-            if self.log_depth:
-                d = _hw(depth_m, "depth_m").astype(np.float32, copy=False)
-                if self.depth_format == "float32":
-                    rec.log(ENTITY_DEPTH, rr.DepthImage(d, meter=1.0))
-                else:
-                    if self.depth_format == "png":
-                        cm = np.clip(np.rint(d * 100.0), 0, 65535).astype(np.uint16)
-                        rec.log(ENTITY_DEPTH, rr.EncodedDepthImage(png16(cm), media_type="image/png", meter=100.0))
-                    else:
-                        mm = np.clip(np.rint(d * 1000.0), 0, 65535).astype(np.uint16)
-                        rec.log(ENTITY_DEPTH, rr.DepthImage(mm, meter=1000.0))
-                self._count("depth")
-            if self.log_instance:
-                inst = _hw(instance, "instance")
-                ids = np.unique(inst)
-                self._annotate(ids)
-                lo, hi = (int(ids.min()), int(ids.max())) if ids.size else (0, 0)
-                dtype = np.uint8 if 0 <= lo and hi < 256 else np.uint16 if 0 <= lo and hi < 65536 else np.uint32
-                rec.log(ENTITY_INSTANCE, rr.SegmentationImage(inst.astype(dtype, copy=False)))
-                self._count("instance")
+        if self._due("image", step, self.image_every):  # images, throttled
+            self._log_images(rgb_a, depth_m, instance, affordance, affordance_names)
 
         # trajectory: positions every step (skipping standstills), strip throttled
         if not self._traj or float(np.abs(self._traj[-1] - pos).max()) > 1e-3:
@@ -710,25 +683,7 @@ class RerunSink:
         poses = _poses(T_world_obj)
         self._update_poses(poses)
 
-        # held object
-        held = int(held_object)
-        if held != self._held:
-            what = f"took {self._label(held)}" if held else f"put down {self._label(self._held)}"
-            rec.log(ENTITY_EVENTS, rr.TextLog(what, level="INFO"))
-            if held == 0:
-                rec.log(ENTITY_HELD, rr.Clear(recursive=False))
-        if held:
-            if held in poses:
-                hp = poses[held][:3, 3]
-            elif self.entity(held) in self._obj_pose:
-                hp = self._obj_pose[self.entity(held)][:3, 3]
-            else:  # unknown: just in front of the camera
-                hp = T[:3, 3] + 0.3 * T[:3, 2]
-            rec.log(ENTITY_HELD, rr.Points3D([hp], radii=[0.04], colors=[id_color(held)],
-                                             labels=[self._label(held)], show_labels=True))
-            self._count("held")
-        self._held = held
-
+        held = self._log_held(int(held_object), poses, T)
         # scalars: buffered, written as columns at each flush
         if self._due("scalars", step, self.scalar_every):
             self._scalar(ENTITY_HELD_ID, step, float(held), name="held object id")
@@ -747,6 +702,59 @@ class RerunSink:
         if self.flush_every and step - self._last_flush >= self.flush_every:
             self._last_flush = step
             self.flush()
+
+    def _log_held(self, held: int, poses: dict[int, np.ndarray], T: np.ndarray) -> int:
+        """The take / put events and the carried object's marker; returns ``held``."""
+        rec = self._rec
+        if held != self._held:
+            what = f"took {self._label(held)}" if held else f"put down {self._label(self._held)}"
+            rec.log(ENTITY_EVENTS, rr.TextLog(what, level="INFO"))
+            if held == 0:
+                rec.log(ENTITY_HELD, rr.Clear(recursive=False))
+        if held:
+            if held in poses:
+                hp = poses[held][:3, 3]
+            elif self.entity(held) in self._obj_pose:
+                hp = self._obj_pose[self.entity(held)][:3, 3]
+            else:  # unknown: just in front of the camera
+                hp = T[:3, 3] + 0.3 * T[:3, 2]
+            rec.log(ENTITY_HELD, rr.Points3D([hp], radii=[0.04], colors=[id_color(held)],
+                                             labels=[self._label(held)], show_labels=True))
+            self._count("held")
+        self._held = held
+        return held
+
+    def _log_images(self, rgb_a: np.ndarray, depth_m: Any, instance: Any, affordance: Any,
+                    affordance_names: tuple[str, ...] | None) -> None:
+        """The step's rgb, affordance channels, depth and instance images (at the current step)."""
+        rec = self._rec
+        if self.jpeg_quality is None:
+            rec.log(ENTITY_RGB, rr.Image(rgb_a))
+        else:
+            rec.log(ENTITY_RGB, rr.Image(rgb_a).compress(jpeg_quality=self.jpeg_quality))
+        self._count("rgb")
+        if affordance is not None:
+            self._log_affordance(_np(affordance), affordance_names)
+        if self.log_depth:
+            d = _hw(depth_m, "depth_m").astype(np.float32, copy=False)
+            if self.depth_format == "float32":
+                rec.log(ENTITY_DEPTH, rr.DepthImage(d, meter=1.0))
+            else:
+                if self.depth_format == "png":
+                    cm = np.clip(np.rint(d * 100.0), 0, 65535).astype(np.uint16)
+                    rec.log(ENTITY_DEPTH, rr.EncodedDepthImage(png16(cm), media_type="image/png", meter=100.0))
+                else:
+                    mm = np.clip(np.rint(d * 1000.0), 0, 65535).astype(np.uint16)
+                    rec.log(ENTITY_DEPTH, rr.DepthImage(mm, meter=1000.0))
+            self._count("depth")
+        if self.log_instance:
+            inst = _hw(instance, "instance")
+            ids = np.unique(inst)
+            self._annotate(ids)
+            lo, hi = (int(ids.min()), int(ids.max())) if ids.size else (0, 0)
+            dtype = np.uint8 if 0 <= lo and hi < 256 else np.uint16 if 0 <= lo and hi < 65536 else np.uint32
+            rec.log(ENTITY_INSTANCE, rr.SegmentationImage(inst.astype(dtype, copy=False)))
+            self._count("instance")
 
     def _log_affordance(self, affordance: np.ndarray, names: tuple[str, ...] | None) -> None:
         """The channels as one ``SegmentationImage`` of bit codes (channel ``a`` sets bit ``a``) with

@@ -58,16 +58,21 @@ def action_stats(batch: TensorDict, actions: tuple[str, ...], reward, advantage:
     return out
 
 
-def evaluate(cfg, policy, video_dir: str | Path | None = None, label: str | None = None) -> dict:
+def evaluate(cfg, policy, run_root: str | Path | None = None, frames: int = 0) -> dict:
     """Fixed episodes on ``train.eval_scenes``: the same episode seeds and the same action-sampling
     seed every time, so evaluations differ only through ``policy``. Actions are sampled (the argmax
-    of an untrained or entropic discrete policy repeats one action forever). With ``video_dir``, the
-    first episode is filmed there (``"eval_video"`` in the result: its path)."""
+    of an untrained or entropic discrete policy repeats one action forever). With
+    ``train.eval_video`` and ``run_root``, the first episode is filmed into
+    ``<run_root>/videos/eval_<frames>/`` (``"eval_video"`` in the result: its path)."""
     from torchrl.envs.utils import ExplorationType, set_exploration_type
 
     from imap.factory import TRAINING_EXCLUDE, build_env
 
     t = cfg.train
+    video_dir = None
+    if run_root is not None and bool(t.get("eval_video", False)):
+        video_dir = Path(run_root) / "videos" / f"eval_{int(frames):09d}"
+    label = str(cfg.get("name") or "policy")
     env = build_env(cfg, num_envs=int(t.eval_episodes), seed=12345, env={"scenes": t.eval_scenes},
                     exclude=TRAINING_EXCLUDE, video_dir=video_dir, video_envs=1, record_label=label)
     try:

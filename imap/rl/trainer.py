@@ -1,12 +1,9 @@
 """PPO training of the interactive exploration policy (TorchRL ``ClipPPOLoss`` + ``GAE``).
 
-Data flow: env factories (:func:`imap.factory.env_factory`, from the config's ``env``, ``reward``,
-``mapping`` and ``model`` sections) → TorchRL collector (in-process for one worker,
-``MultiSyncCollector`` over worker processes otherwise; with ``collector.backend: ray`` TorchRL's
-``RayCollector`` over Ray actors on a cluster, :mod:`imap.distributed`; the policy runs batched in
-each worker) → GAE → ``ClipPPOLoss`` minibatch epochs (:func:`imap.rl.ppo.ppo_update`) → checkpoint /
-metrics / evaluation (its env from :func:`imap.factory.build_env` too), all in this (the learner's)
-process.
+Data flow: env factories (:func:`imap.factory.env_factory`) → TorchRL collector (:mod:`imap.rl.collect`:
+in-process, ``MultiSyncCollector`` over worker processes, or ``RayCollector`` over Ray actors; the
+policy runs batched in each worker) → GAE → ``ClipPPOLoss`` minibatch epochs (:func:`imap.rl.ppo.ppo_update`)
+→ checkpoint / metrics / evaluation, all in this (the learner's) process.
 
 With ``model.masked_actions`` and ``loss.mask_correction: vtrace`` the actions are still sampled
 from the masked policy, but the loss trains the unmasked policy: V-trace targets and advantages
@@ -206,13 +203,9 @@ class Trainer:
 
     # ------------------------------------------------------------------ evaluation
     def evaluate(self) -> dict:
-        """The fixed evaluation episodes of the CPU copy (:func:`imap.rl.diagnostics.evaluate`); with
-        ``train.eval_video``, the first is filmed into ``videos/eval_<frames>/`` (``"eval_video"``)."""
-        video_dir = None
-        if bool(self.cfg.train.get("eval_video", False)):
-            video_dir = self.run.root / "videos" / f"eval_{self.frames:09d}"
-        label = str(self.cfg.get("name") or "policy")
-        return evaluate(self.cfg, self.actor.policy, video_dir=video_dir, label=label)
+        """The fixed evaluation episodes of the CPU copy (:func:`imap.rl.diagnostics.evaluate`; with
+        ``train.eval_video`` the first is filmed into the run's ``videos/``)."""
+        return evaluate(self.cfg, self.actor.policy, run_root=self.run.root, frames=self.frames)
 
 
 # --------------------------------------------------------------------------- training
@@ -330,10 +323,9 @@ def _evaluate_and_save(trainer: Trainer, run: RunPaths, row: dict, next_eval: fl
     improved = False
     if trainer.frames >= min(next_eval, total):
         ev = trainer.evaluate()
-        video = ev.pop("eval_video", None)
+        if (video := ev.pop("eval_video", None)) is not None and trackers is not None:
+            trackers.log_video(video, trainer.frames)  # W&B / MLflow; the file stays in the run's videos/
         row.update(ev)
-        if video is not None and trackers is not None:
-            trackers.log_video(video, trainer.frames)
         next_eval += every if every > 0 else 0
         if improved := ev["eval_return"] > trainer.best_eval:
             trainer.best_eval = ev["eval_return"]
