@@ -89,6 +89,8 @@ if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ] || ! "$VPY" -c "import 
     "$VPY" -m pip uninstall -q -y open3d
     "$VPY" -m pip install -q --force-reinstall --no-deps open3d-cpu==0.20.0
   fi
+  # the distribution was called "imap" before it became imap-mapping (PyPI's imap is another project)
+  if "$VPY" -m pip show -q imap >/dev/null 2>&1; then "$VPY" -m pip uninstall -q -y imap; fi
   "$VPY" -m pip install -q -e ".[$EXTRAS]"
   echo "$want" > "$stamp"
 fi

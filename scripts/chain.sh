@@ -5,7 +5,8 @@
 # SPEC is one of
 #   NAME@CONFIG[:override,override]  train CONFIG + overrides as run NAME to $FRAMES frames in $ROOT;
 #        its config, metrics, commands and resumes go to $DATA/runs/$GROUP/NAME/ after it stops (also
-#        when interrupted); with EVAL=voxels the fixed measure (the voxels protocol on the eval
+#        when interrupted), with the unfinished run's checkpoints/latest.pt as latest.pt: on a new
+#        machine (no $ROOT) the run is rebuilt from there and resumed; with EVAL=voxels the fixed measure (the voxels protocol on the eval
 #        kitchens, 2 episodes x 1024 steps, $EVAL_CONFIG's world) goes to $DATA/eval/$GROUP/NAME/
 #   LOOK   the scripted pair frontier / frontier_look on the same episodes, into $DATA/eval/$GROUP/frontier/
 #   BENCH  the training-speed benchmark (clutter, GRU and voxel gain beside the plain config), alone on
@@ -36,15 +37,32 @@ if [ "${1:-}" = "--after" ]; then
   while kill -0 "$2" 2>/dev/null; do sleep 20; done
   shift 2
 fi
-save() {  # name dir
-  mkdir -p "$DATA/runs/$GROUP/$1"
+save() {  # name dir: the run's record, and while it is unfinished its resume point (latest.pt)
+  local keep="$DATA/runs/$GROUP/$1"
+  mkdir -p "$keep"
   for f in config.yaml metrics.csv commands.jsonl resumes.jsonl; do
-    [ -f "$2/$f" ] && cp "$2/$f" "$DATA/runs/$GROUP/$1/"
+    [ -f "$2/$f" ] && cp "$2/$f" "$keep/"
   done
+  if [ "$(tail -1 "$2/metrics.csv" 2>/dev/null | cut -d, -f1)" -ge "$FRAMES" ] 2>/dev/null; then
+    rm -f "$keep/latest.pt"
+  elif [ -f "$2/checkpoints/latest.pt" ]; then  # a new machine has no $ROOT: the next session resumes from here
+    cp "$2/checkpoints/latest.pt" "$keep/latest.pt.tmp" && mv "$keep/latest.pt.tmp" "$keep/latest.pt"
+  fi
+}
+restore() {  # name: a run directory rebuilt from save()'s copy when $ROOT lost it (a fresh machine)
+  local keep="$DATA/runs/$GROUP/$1" dir="$ROOT/$1__restored"
+  [ -f "$keep/latest.pt" ] && [ -f "$keep/config.yaml" ] || return 0
+  mkdir -p "$dir/checkpoints"
+  for f in config.yaml metrics.csv commands.jsonl resumes.jsonl; do
+    [ -f "$keep/$f" ] && cp "$keep/$f" "$dir/"
+  done
+  cp "$keep/latest.pt" "$dir/checkpoints/latest.pt"
+  echo "restored $dir from $keep"
 }
 train() {  # name config overrides...
   local name=$1 config=$2; shift 2
   local dir; dir=$(ls -d "$ROOT"/"$name"__* 2>/dev/null | head -1)
+  [ -n "$dir" ] || { restore "$name"; dir=$(ls -d "$ROOT"/"$name"__* 2>/dev/null | head -1); }
   if [ -n "$dir" ] && [ "$(tail -1 "$dir/metrics.csv" 2>/dev/null | cut -d, -f1)" -ge "$FRAMES" ] 2>/dev/null; then
     echo "skip training $name ($dir done)"
     return 0

@@ -64,6 +64,15 @@ def test_average_precision_threshold_and_the_centre_rule():
     assert fires_at_centre(ch).tolist() == [True, False]
 
 
+def test_the_interval_over_kitchens():
+    from imap.stats import cluster_interval, t975
+
+    r = cluster_interval([0.1, 0.3, float("nan"), 0.2])  # a kitchen without frames is left out
+    assert r["clusters"] == 3 and r["mean"] == pytest.approx(0.2)
+    assert r["ci95"] == pytest.approx([0.2 - t975(2) * 0.1 / np.sqrt(3), 0.2 + t975(2) * 0.1 / np.sqrt(3)])
+    assert cluster_interval([0.5]) is None and t975(4) == 2.776
+
+
 @pytest.mark.slow
 def test_collect_train_evaluate_and_an_env_of_learned_channels(tmp_path):
     from torchrl.envs.utils import check_env_specs
@@ -83,6 +92,8 @@ def test_collect_train_evaluate_and_an_env_of_learned_channels(tmp_path):
     for name in ("take", "put"):
         r = res["channels"][name]
         assert 0 <= r["iou"] <= 1 and r["threshold"] > 0 and "success_when_learned_fires" in r
+        assert set(r["per_kitchen"]) <= {"tiny_kitchen"}  # rates by kitchen, named
+        assert r["success_learned_minus_gt_by_kitchen"] is None  # one kitchen: no interval over kitchens
 
     cfg = {"env": {**TINY, "affordance": "learned", "affordance_model": str(model)}}
     env = build_env(cfg, num_envs=2, seed=0)

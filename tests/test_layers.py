@@ -20,7 +20,7 @@ IMAP = Path(__file__).resolve().parents[1] / "imap"
 #: one layer are independent of each other (e.g. the pure libraries sim / mapping / planning).
 LAYERS: list[tuple[str, tuple[str, ...]]] = [
     ("composition", ("imap.conf_compose",)),  # Hydra, under imap.config (no imap import)
-    ("foundations", ("imap", "imap.keys", "imap.config", "imap.viz", "imap.geometry", "imap.faults")),
+    ("foundations", ("imap", "imap.keys", "imap.config", "imap.viz", "imap.geometry", "imap.faults", "imap.stats")),
     ("libraries", ("imap.sim", "imap.mapping", "imap.planning", "imap.io")),
     ("env", ("imap.envs",)),
     ("transforms and models", ("imap.transforms", "imap.models")),
@@ -173,3 +173,13 @@ def test_no_dict_to_dataclass_key_check_is_written_by_hand():
             if re.search(r"f\.name for f in (dataclasses\.)?fields\(", line) and rel not in allowed:
                 found.append(f"{rel}:{i}: {line.strip()}")
     assert not found, found
+
+
+def test_no_function_over_80_lines():
+    """Issue 25's target: every function in imap/ reads in one screen (the rule ``ppo_atari.py`` keeps)."""
+    long = []
+    for name, path in sorted(MODULES.items()):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)) and node.end_lineno - node.lineno + 1 > 80:
+                long.append(f"{name}.{node.name} ({node.end_lineno - node.lineno + 1} lines)")
+    assert not long, "functions over 80 lines: " + ", ".join(long)

@@ -57,11 +57,9 @@ def _train_fps(config: str, overrides: list[str], batches: int) -> dict:
     return out
 
 
-def main(argv=None) -> dict:
-    from imap.eval.policies import resolve_policy
-    from imap.eval.protocols import DEFAULTS, auto_workers
-    from imap.eval.runner import Job
-    from imap.sim.scenes import resolve_scenes
+def _args(argv) -> argparse.Namespace:
+    """The command line, checked (``--quick`` applied but for the scenes, which main cuts to one)."""
+    from imap.eval.protocols import DEFAULTS
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--scenes", nargs="+", default=DEFAULTS["voxels"]["scenes"], help="scenes or splits (default eval)")
@@ -78,9 +76,7 @@ def main(argv=None) -> dict:
     p.add_argument("--quick", action="store_true",
                    help="smoke check: the first scene, 100 steps, one training batch of 64 steps per env")
     args = p.parse_args(argv)
-    scenes = resolve_scenes(args.scenes)
     if args.quick:
-        scenes = scenes[:1]
         args.steps = min(args.steps, 100)
         args.train_batches = 1
         args.train_overrides = ["train.steps_per_env=64", *args.train_overrides]
@@ -89,6 +85,39 @@ def main(argv=None) -> dict:
             raise SystemExit(f"imap.bench.eval: --{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
     if args.workers is not None and args.workers < 1:
         raise SystemExit(f"imap.bench.eval: --workers must be >= 1, got {args.workers}")
+    return args
+
+
+def _report(out: dict, args, policies, scenes, times: tuple[float, float, float], sizes: list[int]) -> None:
+    """The human-readable table of :func:`main`'s figures."""
+    t_cov, t_vox, t_rec = times
+    print(f"{out['jobs']} jobs ({', '.join(p.label for p in policies)} on {', '.join(scenes)}), "
+          f"{args.episodes} episodes x {args.steps} steps each, seed {args.seed}, {out['workers']} worker process(es), "
+          f"completeness every {args.completeness_every} steps (wall time of each whole run of the jobs)")
+    print(f"  coverage (no mapping)     {out['coverage_steps_per_s']:8.1f} steps/s  ({t_cov:.1f} s)")
+    print(f"  voxels                    {out['voxels_steps_per_s']:8.1f} steps/s  ({t_vox:.1f} s)")
+    print(f"  voxels + recordings       {out['voxels_record_steps_per_s']:8.1f} steps/s  ({t_rec:.1f} s)")
+    print(f"  recording size            {out['rrd_mb_per_400_steps']:8.2f} MB per 400 steps "
+          f"({min(sizes) / 1e6:.2f}-{max(sizes) / 1e6:.2f} MB over {len(sizes)} recordings)")
+    if not args.no_one_job:
+        print(f"  one job, one process:     coverage {out['one_job_coverage_steps_per_s']:.1f}, "
+              f"voxels {out['one_job_voxels_steps_per_s']:.1f} steps/s")
+    if not args.no_train:
+        ratio = out["voxel_train_fps"] / out["train_fps"]
+        print(f"  training, voxel gain      {out['voxel_train_fps']:8.1f} frames/s")
+        print(f"  training, no mapping      {out['train_fps']:8.1f} frames/s  (ratio {ratio:.2f})")
+
+
+def main(argv=None) -> dict:
+    from imap.eval.policies import resolve_policy
+    from imap.eval.protocols import auto_workers
+    from imap.eval.runner import Job
+    from imap.sim.scenes import resolve_scenes
+
+    args = _args(argv)
+    scenes = resolve_scenes(args.scenes)
+    if args.quick:
+        scenes = scenes[:1]
     policies = [resolve_policy(name) for name in args.policies]
 
     def jobs(**kw) -> list:
@@ -126,21 +155,7 @@ def main(argv=None) -> dict:
     out = {"bench": "eval", "coverage_steps_per_s": round(n / t_cov, 1), "voxels_steps_per_s": round(n / t_vox, 1),
            "voxels_record_steps_per_s": round(n / t_rec, 1), "rrd_mb_per_400_steps": round(mb_400, 2), **train,
            "workers": workers, "jobs": len(voxel_jobs), "env_steps": n, **one}
-    print(f"{len(voxel_jobs)} jobs ({', '.join(p.label for p in policies)} on {', '.join(scenes)}), "
-          f"{args.episodes} episodes x {args.steps} steps each, seed {args.seed}, {workers} worker process(es), "
-          f"completeness every {args.completeness_every} steps (wall time of each whole run of the jobs)")
-    print(f"  coverage (no mapping)     {out['coverage_steps_per_s']:8.1f} steps/s  ({t_cov:.1f} s)")
-    print(f"  voxels                    {out['voxels_steps_per_s']:8.1f} steps/s  ({t_vox:.1f} s)")
-    print(f"  voxels + recordings       {out['voxels_record_steps_per_s']:8.1f} steps/s  ({t_rec:.1f} s)")
-    print(f"  recording size            {out['rrd_mb_per_400_steps']:8.2f} MB per 400 steps "
-          f"({min(sizes) / 1e6:.2f}-{max(sizes) / 1e6:.2f} MB over {len(sizes)} recordings)")
-    if not args.no_one_job:
-        print(f"  one job, one process:     coverage {one['one_job_coverage_steps_per_s']:.1f}, "
-              f"voxels {one['one_job_voxels_steps_per_s']:.1f} steps/s")
-    if not args.no_train:
-        ratio = out["voxel_train_fps"] / out["train_fps"]
-        print(f"  training, voxel gain      {out['voxel_train_fps']:8.1f} frames/s")
-        print(f"  training, no mapping      {out['train_fps']:8.1f} frames/s  (ratio {ratio:.2f})")
+    _report(out, args, policies, scenes, (t_cov, t_vox, t_rec), sizes)
     print(json.dumps(out))
     return out
 

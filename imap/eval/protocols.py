@@ -568,10 +568,30 @@ def _completeness_filled(c: np.ndarray) -> np.ndarray:
     return np.nan_to_num(c.astype(np.float32), nan=0.0)
 
 
+def _write_voxels(s: EvalSettings, what: str, per: dict, curve_rows: list, object_rows: list, scene_rows: list,
+                  arrays: dict, curves: dict, by_cat: dict) -> None:
+    """The voxels protocol's tables (curves, objects, scenes), arrays and figures (5, 6 and by category)."""
+    from imap.eval.plots import plot_bars, plot_curves, plot_reconstructions
+
+    _write_csv(s.out_dir / "voxels_curves.csv",
+               ["policy", "step", "voxels_mean", "voxels_std", "completeness_mean", "completeness_std"], curve_rows)
+    _write_csv(s.out_dir / "voxels_objects.csv", ["policy", "scene", "episode", "object", "category",
+                                                  "observed_voxels", "completeness", "accuracy", "interacted"],
+               object_rows)
+    _write_csv(s.out_dir / "voxels_scene.csv", ["policy", "scene", "episode", "SC", "OQ"], scene_rows)
+    np.savez_compressed(s.out_dir / "arrays.npz", **arrays)
+    plot_curves(curves, s.out_dir / "voxels.png",
+                title=f"{what}: {len(s.scenes)} scenes x {s.episodes} episodes (mean ± std per episode)",
+                ylabels={"voxels": "observed object voxels (sum)", "completeness": "mean object completeness"})
+    plot_bars(by_cat, s.out_dir / "voxels_by_category.png", ylabel="observed voxels per object (final, mean)")
+    # Figure 6: the reconstructed objects of the first scene's first episode, side by side per policy
+    first = {label: items[0][1] for label, items in per.items()}
+    plot_reconstructions(first, s.out_dir / "reconstructions.png", title=f"{s.scenes[0]}, episode 0")
+
+
 def voxels(s: EvalSettings) -> dict:
     """Observed voxels and completeness of the selected objects over time (Figures 5 and 6)."""
     from imap.eval.actions import action_statistics
-    from imap.eval.plots import plot_bars, plot_curves, plot_reconstructions
 
     def extra(p, scene):
         rec = str(s.out_dir / "recordings" / p.label / scene) if s.record else None
@@ -632,21 +652,8 @@ def voxels(s: EvalSettings) -> dict:
             "actions": action_statistics([r for _, r in items]),
             "recordings": [rec for _, r in items for rec in r.get("recordings", [])],
         }
-    _write_csv(s.out_dir / "voxels_curves.csv",
-               ["policy", "step", "voxels_mean", "voxels_std", "completeness_mean", "completeness_std"], curve_rows)
-    _write_csv(s.out_dir / "voxels_objects.csv", ["policy", "scene", "episode", "object", "category",
-                                                  "observed_voxels", "completeness", "accuracy", "interacted"],
-               object_rows)
-    _write_csv(s.out_dir / "voxels_scene.csv", ["policy", "scene", "episode", "SC", "OQ"], scene_rows)
-    np.savez_compressed(s.out_dir / "arrays.npz", **arrays)
     what = ", ".join(s.categories) if s.categories else "all movable objects"
-    plot_curves(curves, s.out_dir / "voxels.png",
-                title=f"{what}: {len(s.scenes)} scenes x {s.episodes} episodes (mean ± std per episode)",
-                ylabels={"voxels": "observed object voxels (sum)", "completeness": "mean object completeness"})
-    plot_bars(by_cat, s.out_dir / "voxels_by_category.png", ylabel="observed voxels per object (final, mean)")
-    # Figure 6: the reconstructed objects of the first scene's first episode, side by side per policy
-    first = {label: items[0][1] for label, items in per.items()}
-    plot_reconstructions(first, s.out_dir / "reconstructions.png", title=f"{s.scenes[0]}, episode 0")
+    _write_voxels(s, what, per, curve_rows, object_rows, scene_rows, arrays, curves, by_cat)
     # paired differences on the same episodes: every pair of policies, in the order given
     paired = compare(by_episode, list(per), _families(per))
     return {"protocol": "voxels", "seed": s.seed, "scenes": s.scenes, "episodes_per_scene": s.episodes,

@@ -28,20 +28,7 @@ from collections import defaultdict
 
 import numpy as np
 
-# two-sided 95 % quantiles of Student's t for 1..30 degrees of freedom (beyond: the normal's 1.96)
-_T975 = (12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179, 2.160, 2.145,
-         2.131, 2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064, 2.060, 2.056, 2.052, 2.048,
-         2.045, 2.042)
-
-
-def t975(df: float) -> float:
-    """The two-sided 95 % quantile of Student's t with ``df`` degrees of freedom (non-integer ``df``,
-    as Welch's, rounds down: conservative)."""
-    k = int(np.floor(df))
-    if k < 1:
-        raise ValueError(f"a t interval needs at least 1 degree of freedom, got {df}")
-    return _T975[k - 1] if k <= len(_T975) else 1.96
-
+from imap.stats import t975
 
 def _interval(d: np.ndarray, df: float, se: float) -> list[float]:
     m, half = float(d.mean()), t975(df) * se

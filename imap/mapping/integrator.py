@@ -96,52 +96,18 @@ class TsdfIntegrator:
             np.multiply(frame.rgb, np.float32(1.0 / 255.0), out=self._color, casting="unsafe")
             color_img = self._color_img
         depth_src = frame.depth_m.reshape(-1)
-        world_mode = c.frame == "world"
         background_due = c.background_every > 0 and data.index % c.background_every == 0
         new: dict[int, int] = {}
 
         # 1. Per submap: its pixels, their points in the submap frame and its extrinsic.
-        jobs: dict = {}  # store -> [(submap, pix, points (3, n), camera centre, T_cam_submap)]
-        for sid in data.tracked:
-            submap = submaps[sid]
-            if submap.kind == "background" and not background_due:
-                new[sid] = 0
-                continue
-            sl = data.segments[sid]
-            pix = data.pix[sl]
-            pts = data.pts_cam[:, sl]
-            if world_mode and submap.kind != "background" and c.min_distance_world > 0:
-                keep = data.ranges[sl] >= c.min_distance_world
-                if np.count_nonzero(keep) < c.min_pixels:
-                    new[sid] = 0
-                    continue
-                pix, pts = pix[keep], pts[:, keep]
-            T_cam_submap = data.T_cam_world @ submap.T_world_submap
-            T_submap_cam = rigid_inverse(T_cam_submap)
-            pts_submap = T_submap_cam[:3, :3].astype(np.float32) @ pts + T_submap_cam[:3, 3:].astype(np.float32)
-            jobs.setdefault(submap.store, []).append((submap, pix, pts_submap, T_submap_cam[:3, 3], T_cam_submap))
+        jobs = self._submap_jobs(data, submaps, background_due, new)
 
         # 2. Per store: the blocks of all its submaps at once, one bookkeeping pass, and one Open3D
         #    integration per submap.
         t1 = time.perf_counter()
         ms["prepare"] = (t1 - t0) * 1e3
         for store, items in jobs.items():
-            keys, bounds = blocks_near_surface_batched(
-                np.concatenate([it[2] for it in items], axis=1),
-                np.stack([it[3] for it in items], axis=1),
-                np.array([it[2].shape[1] for it in items]),
-                store.truncation_voxels * store.voxel_size,
-                store.block_size,
-            )
-            owner = np.repeat(np.arange(len(items)), np.diff(bounds))
-            inside = (np.abs(keys.astype(np.int64) * 2 + 1) <= SLOT_SPAN).all(axis=1)
-            if not inside.all():
-                for i in np.unique(owner[~inside]).tolist():
-                    self._warn_outside(items[i][0])
-                keys, owner = keys[inside], owner[inside]
-                bounds = np.searchsorted(owner, np.arange(len(items) + 1))
-            offsets = np.stack([it[0].offset for it in items]).astype(np.int32)
-            keys += offsets[owner]
+            keys, owner, bounds = self._store_blocks(store, items)
             t2 = time.perf_counter()
             ms["blocks"] += (t2 - t1) * 1e3
             bookkeeping = c.background_bookkeeping or items[0][0].kind != "background"
@@ -183,6 +149,53 @@ class TsdfIntegrator:
             ms["free_space"] = (time.perf_counter() - t1) * 1e3
         self.last_ms = ms
         return new
+
+    def _submap_jobs(self, data: FrameData, submaps: SubmapCollection, background_due: bool, new: dict) -> dict:
+        """``{store: [(submap, pix, points in the submap frame (3, n), camera centre, T_cam_submap)]}`` of
+        the frame's tracked submaps; those skipped this frame get ``new[id] = 0``."""
+        c = self.config
+        world_mode = c.frame == "world"
+        jobs: dict = {}  # store -> [(submap, pix, points (3, n), camera centre, T_cam_submap)]
+        for sid in data.tracked:
+            submap = submaps[sid]
+            if submap.kind == "background" and not background_due:
+                new[sid] = 0
+                continue
+            sl = data.segments[sid]
+            pix = data.pix[sl]
+            pts = data.pts_cam[:, sl]
+            if world_mode and submap.kind != "background" and c.min_distance_world > 0:
+                keep = data.ranges[sl] >= c.min_distance_world
+                if np.count_nonzero(keep) < c.min_pixels:
+                    new[sid] = 0
+                    continue
+                pix, pts = pix[keep], pts[:, keep]
+            T_cam_submap = data.T_cam_world @ submap.T_world_submap
+            T_submap_cam = rigid_inverse(T_cam_submap)
+            pts_submap = T_submap_cam[:3, :3].astype(np.float32) @ pts + T_submap_cam[:3, 3:].astype(np.float32)
+            jobs.setdefault(submap.store, []).append((submap, pix, pts_submap, T_submap_cam[:3, 3], T_cam_submap))
+        return jobs
+
+    def _store_blocks(self, store, items: list) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The blocks near the surface of all of one store's submaps at once: keys (offset into the
+        store's slots), the item each key belongs to, and each item's ``[bounds[i], bounds[i+1])``."""
+        keys, bounds = blocks_near_surface_batched(
+            np.concatenate([it[2] for it in items], axis=1),
+            np.stack([it[3] for it in items], axis=1),
+            np.array([it[2].shape[1] for it in items]),
+            store.truncation_voxels * store.voxel_size,
+            store.block_size,
+        )
+        owner = np.repeat(np.arange(len(items)), np.diff(bounds))
+        inside = (np.abs(keys.astype(np.int64) * 2 + 1) <= SLOT_SPAN).all(axis=1)
+        if not inside.all():
+            for i in np.unique(owner[~inside]).tolist():
+                self._warn_outside(items[i][0])
+            keys, owner = keys[inside], owner[inside]
+            bounds = np.searchsorted(owner, np.arange(len(items) + 1))
+        offsets = np.stack([it[0].offset for it in items]).astype(np.int32)
+        keys += offsets[owner]
+        return keys, owner, bounds
 
     def _warn_outside(self, submap) -> None:
         if submap.id not in self._warned:

@@ -4,7 +4,8 @@ simulator's channels.
 
     python -m imap.rl.affordance collect  --out runs/affordance/data   # an explorer's attempts, train kitchens
     python -m imap.rl.affordance train    --data runs/affordance/data --out imap/checkpoints/affordance_unet.pt
-    python -m imap.rl.affordance evaluate --model imap/checkpoints/affordance_unet.pt --scenes eval
+    python -m imap.rl.affordance collect  --out runs/affordance/eval --scenes eval --samples 2000
+    python -m imap.rl.affordance evaluate --model imap/checkpoints/affordance_unet.pt --data runs/affordance/eval
 
 **Labels from interaction** (the way *interaction-exploration* learns its landscape): an explorer
 that sees no affordance channel walks, turns, looks and tries ``take`` (hands empty) or ``put``
@@ -31,6 +32,7 @@ import numpy as np
 import torch
 
 from imap import keys
+from imap.stats import cluster_interval
 
 SHARD_SAMPLES = 1000
 ATTEMPT_NONE = -1
@@ -183,7 +185,10 @@ def load_samples(directory: str | Path) -> dict[str, np.ndarray]:
     for s in shards:
         try:
             with np.load(s) as z:
-                parts.append({k: z[k] for k in z.files if k != "scene_names"})
+                part = {k: z[k] for k in z.files if k != "scene_names"}
+                part["scene_name"] = z["scene_names"][part["scene"]] if "scene_names" in z.files and len(
+                    z["scene_names"]) else part["scene"].astype(str)  # each shard names its own indices
+                parts.append(part)
         except Exception as err:
             raise ValueError(f"{s} is not a readable affordance shard ({type(err).__name__}): delete it and run "
                              "collect again (it continues after the last whole shard)") from None
@@ -366,13 +371,22 @@ def evaluate_model(model_path: str | Path, data_dir: str | Path) -> dict:
         inter, union = np.logical_and(yes, gt).sum(), np.logical_or(yes, gt).sum()
         frames = data["held"] if name == "put" else ~data["held"]
         learned_fires, gt_fires = fires_at_centre(yes[frames]), fires_at_centre(gt[frames])
-        ok = data["feasible"][frames, c]
+        ok, scene = data["feasible"][frames, c], data["scene_name"][frames]
         rate = lambda f: float(ok[f].mean()) if f.any() else float("nan")  # noqa: E731
+        # the kitchen is the unit of replication (its frames share one layout): per-kitchen rates, and
+        # the learned-minus-GT difference with a t interval over kitchens
+        per_kitchen = {str(k): {
+            "learned": rate(learned_fires & (scene == k)), "gt": rate(gt_fires & (scene == k)),
+            "learned_fires": int((learned_fires & (scene == k)).sum()), "gt_fires": int((gt_fires & (scene == k)).sum())}
+            for k in np.unique(scene)}
         out["channels"][name] = {
             "ap": average_precision(p[:, c].reshape(-1), gt.reshape(-1)), "iou": float(inter / max(union, 1)),
             "threshold": float(thr[name]), "positive_pixels": float(gt.mean()),
             "success_when_learned_fires": rate(learned_fires), "success_when_gt_fires": rate(gt_fires),
-            "learned_fires": int(learned_fires.sum()), "gt_fires": int(gt_fires.sum())}
+            "learned_fires": int(learned_fires.sum()), "gt_fires": int(gt_fires.sum()),
+            "success_learned_minus_gt_by_kitchen": cluster_interval(
+                [v["learned"] - v["gt"] for v in per_kitchen.values()]),
+            "per_kitchen": per_kitchen}
     return out
 
 
@@ -397,8 +411,8 @@ def main(argv: list[str] | None = None) -> int:
     e.add_argument("--model", type=Path, required=True)
     e.add_argument("--data", type=Path, required=True, help="samples collected on the kitchens to measure on")
     e.add_argument("--json", type=Path, default=None, help="also write the figures there")
-    for s in (c, t):
-        s.add_argument("--no-progress", action="store_true")
+    for s in (c, t, e):
+        s.add_argument("--no-progress", action="store_true", help="no progress bar (evaluate shows none)")
     a = p.parse_args(argv)
     try:
         if a.cmd == "collect":
@@ -418,6 +432,10 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"{name:5s} AP {r['ap']:.3f}  IoU {r['iou']:.3f} (threshold {r['threshold']:.2f})  success when "
                       f"it fires at the centre {r['success_when_learned_fires']:.3f} ({r['learned_fires']} frames) "
                       f"vs the simulator's channel {r['success_when_gt_fires']:.3f} ({r['gt_fires']})")
+                d = r["success_learned_minus_gt_by_kitchen"]
+                if d is not None:
+                    print(f"      learned - simulator's, by kitchen: {d['mean']:+.3f} "
+                          f"[{d['ci95'][0]:+.3f}, {d['ci95'][1]:+.3f}] over {d['clusters']} kitchens")
     except ValueError as err:
         raise SystemExit(f"imap-affordance: {err}") from None
     return 0

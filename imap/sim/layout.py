@@ -182,6 +182,52 @@ def generate_kitchen(name: str, seed: int | None = None, n_objects: tuple[int, i
     raise RuntimeError(f"could not generate a navigable kitchen for {name!r} (seed {seed})")
 
 
+def _wall_units(rng, style, back_spans, room: tuple[float, float], add) -> None:
+    """Wall cabinets or open shelves above the back run's modules (not above the fridge)."""
+    sx, sy = room
+    z0 = round(float(rng.uniform(1.45, 1.6)), 3)
+    for kind, s0, w in back_spans:
+        if kind == "fridge" or rng.random() < 0.25:
+            continue
+        if rng.random() < 0.65:
+            f = fx.wall_cabinet(w, z0, 0.7, style.body, style.front, style.handle, n_doors=1 if w <= 0.5 else 2)
+            add(f, _wall_frame("back", s0 + w / 2, 0.35 / 2, (sx, sy)))
+        else:
+            levels = [z0 + 0.05, z0 + 0.4]
+            f = fx.open_shelf(w, levels, 0.3, style.front)
+            add(f, _wall_frame("back", s0 + w / 2, 0.15, (sx, sy)))
+
+
+def _table_and_seats(rng, style, room: tuple[float, float], side: str, add) -> None:
+    """A table with chairs or stools in the free middle of the room (most kitchens)."""
+    sx, sy = room
+    margin_back = sy - style.depth - 1.0
+    tl, tw = round(float(rng.uniform(0.9, 1.4)), 2), round(float(rng.uniform(0.65, 0.9)), 2)
+    yaw = float(rng.choice([0.0, np.pi / 2]))
+    ext_x, ext_y = (tw / 2, tl / 2) if yaw == 0.0 else (tl / 2, tw / 2)
+    lo_x = (style.depth + 1.0 + ext_x) if side in ("left", "both") else (1.0 + ext_x)
+    hi_x = (sx - style.depth - 1.0 - ext_x) if side in ("right", "both") else (sx - 1.0 - ext_x)
+    lo_y, hi_y = 1.0 + ext_y, margin_back - ext_y
+    if lo_x <= hi_x and lo_y <= hi_y and rng.random() < 0.9:
+        cx, cy = float(rng.uniform(lo_x, hi_x)), float(rng.uniform(lo_y, hi_y))
+        tcol = _color(rng, _WOODS[int(rng.integers(len(_WOODS)))], 0.05)
+        add(fx.table(tl, tw, round(float(rng.uniform(0.72, 0.78)), 3), tcol, tcol),
+            translation(cx, cy, 0) @ rot_z(yaw))
+        use_stools = rng.random() < 0.35
+        seat_col = _color(rng, _WOODS[int(rng.integers(len(_WOODS)))], 0.05)
+        # seats along the table's long sides (table frame: y is its length)
+        for k in range(int(rng.integers(2, 5))):
+            side_sign = 1 if k % 2 == 0 else -1
+            along = (-tl / 4 if k < 2 else tl / 4) if tl > 1.0 else 0.0
+            if tl <= 1.0 and k >= 2:
+                break
+            local = np.array([side_sign * (tw / 2 + 0.28), along, 0.0, 1.0])
+            p = translation(cx, cy, 0) @ rot_z(yaw) @ local
+            seat = fx.stool(seat_col) if use_stools else fx.chair(seat_col)
+            face = yaw + (np.pi if side_sign > 0 else 0.0)  # chairs face the table (+x of the chair)
+            add(seat, translation(p[0], p[1], 0) @ rot_z(face))
+
+
 def _try_kitchen(name, seed, rng, n_objects) -> KitchenSpec:
     sx = round(float(rng.uniform(4.0, 6.0)) * 4) / 4
     sy = round(float(rng.uniform(3.5, 5.0)) * 4) / 4
@@ -236,44 +282,8 @@ def _try_kitchen(name, seed, rng, n_objects) -> KitchenSpec:
             f = _build_module(kind, w, style, rng, colors)
             add(f, _wall_frame(wall, t - w / 2, depth / 2, (sx, sy)))
             t -= w
-    # wall cabinets / open shelves above the back run (not above the fridge)
-    z0 = round(float(rng.uniform(1.45, 1.6)), 3)
-    for kind, s0, w in back_spans:
-        if kind == "fridge" or rng.random() < 0.25:
-            continue
-        if rng.random() < 0.65:
-            f = fx.wall_cabinet(w, z0, 0.7, style.body, style.front, style.handle, n_doors=1 if w <= 0.5 else 2)
-            add(f, _wall_frame("back", s0 + w / 2, 0.35 / 2, (sx, sy)))
-        else:
-            levels = [z0 + 0.05, z0 + 0.4]
-            f = fx.open_shelf(w, levels, 0.3, style.front)
-            add(f, _wall_frame("back", s0 + w / 2, 0.15, (sx, sy)))
-    # table with chairs or stools in the free middle
-    margin_back = sy - style.depth - 1.0
-    tl, tw = round(float(rng.uniform(0.9, 1.4)), 2), round(float(rng.uniform(0.65, 0.9)), 2)
-    yaw = float(rng.choice([0.0, np.pi / 2]))
-    ext_x, ext_y = (tw / 2, tl / 2) if yaw == 0.0 else (tl / 2, tw / 2)
-    lo_x = (style.depth + 1.0 + ext_x) if side in ("left", "both") else (1.0 + ext_x)
-    hi_x = (sx - style.depth - 1.0 - ext_x) if side in ("right", "both") else (sx - 1.0 - ext_x)
-    lo_y, hi_y = 1.0 + ext_y, margin_back - ext_y
-    if lo_x <= hi_x and lo_y <= hi_y and rng.random() < 0.9:
-        cx, cy = float(rng.uniform(lo_x, hi_x)), float(rng.uniform(lo_y, hi_y))
-        tcol = _color(rng, _WOODS[int(rng.integers(len(_WOODS)))], 0.05)
-        add(fx.table(tl, tw, round(float(rng.uniform(0.72, 0.78)), 3), tcol, tcol),
-            translation(cx, cy, 0) @ rot_z(yaw))
-        use_stools = rng.random() < 0.35
-        seat_col = _color(rng, _WOODS[int(rng.integers(len(_WOODS)))], 0.05)
-        # seats along the table's long sides (table frame: y is its length)
-        for k in range(int(rng.integers(2, 5))):
-            side_sign = 1 if k % 2 == 0 else -1
-            along = (-tl / 4 if k < 2 else tl / 4) if tl > 1.0 else 0.0
-            if tl <= 1.0 and k >= 2:
-                break
-            local = np.array([side_sign * (tw / 2 + 0.28), along, 0.0, 1.0])
-            p = translation(cx, cy, 0) @ rot_z(yaw) @ local
-            seat = fx.stool(seat_col) if use_stools else fx.chair(seat_col)
-            face = yaw + (np.pi if side_sign > 0 else 0.0)  # chairs face the table (+x of the chair)
-            add(seat, translation(p[0], p[1], 0) @ rot_z(face))
+    _wall_units(rng, style, back_spans, (sx, sy), add)
+    _table_and_seats(rng, style, (sx, sy), side, add)
     n = int(rng.integers(n_objects[0], n_objects[1] + 1))
     objects, names = _objects(rng, n)
     return KitchenSpec(name, seed, (sx, sy), 2.6, fixtures, objects, names, light=float(rng.uniform(0.4, 0.55)))

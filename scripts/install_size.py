@@ -1,0 +1,60 @@
+"""Installed size of imap and its dependencies, per extra (issue 24's lean-install target).
+
+    .venv/bin/python scripts/install_size.py
+
+Sums the files of every distribution reachable from ``imap``'s requirements (with the named extra)
+in the running environment, so one venv with every extra answers for each install; prints the
+largest distributions too. ``du -sh .venv`` is the whole venv (pip, caches, the test extras).
+"""
+
+from __future__ import annotations
+
+import importlib.metadata as md
+import os
+
+from packaging.requirements import Requirement
+from packaging.utils import canonicalize_name
+
+DISTS = {canonicalize_name(d.metadata["Name"]): d for d in md.distributions()}
+
+
+def size_bytes(name: str) -> int:
+    d = DISTS.get(name)
+    total = 0
+    for f in (d.files or []) if d is not None else []:
+        try:
+            total += os.path.getsize(d.locate_file(f))
+        except OSError:
+            pass
+    return total
+
+
+def closure(root: str, extras: tuple[str, ...] = ()) -> set[str]:
+    """Distributions ``root[extras]`` installs (markers evaluated for this platform)."""
+    seen: set[tuple[str, tuple[str, ...]]] = set()
+    todo = [(canonicalize_name(root), extras)]
+    while todo:
+        name, ex = todo.pop()
+        if (name, ex) in seen or name not in DISTS:
+            continue
+        seen.add((name, ex))
+        for r in DISTS[name].requires or []:
+            req = Requirement(r)
+            if req.marker is None or any(req.marker.evaluate({"extra": e}) for e in ("", *ex)):
+                todo.append((canonicalize_name(req.name), tuple(sorted(req.extras))))
+    return {n for n, _ in seen}
+
+
+def main() -> None:
+    root = next(n for n in ("imap-mapping", "imap") if n in DISTS)
+    extras = tuple(DISTS[root].metadata.get_all("Provides-Extra") or ())
+    for ex in [(), *[(e,) for e in extras]]:
+        names = closure(root, ex)
+        gib = sum(size_bytes(n) for n in names) / 2**30
+        print(f"{root}{'[' + ex[0] + ']' if ex else '':<14} {gib:5.2f} GiB  {len(names)} distributions")
+    print("largest (MiB):", ", ".join(f"{n} {size_bytes(n) / 2**20:.0f}"
+                                      for n in sorted(closure(root), key=size_bytes, reverse=True)[:8]))
+
+
+if __name__ == "__main__":
+    main()
