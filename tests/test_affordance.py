@@ -114,3 +114,14 @@ def test_collect_train_evaluate_and_an_env_of_learned_channels(tmp_path):
         preflight(cfg)
     with pytest.raises(ValueError, match="affordance must be one of gt, learned"):
         build_env({"env": {**TINY, "affordance": "sam"}}, num_envs=1, seed=0)
+
+
+def test_the_shipped_model_loads_and_is_not_a_policy():
+    from imap.models.affordance import SHIPPED_MODEL
+    from imap.rl.checkpoint_files import NOT_POLICIES, shipped_checkpoints
+
+    assert SHIPPED_MODEL.stem in NOT_POLICIES and SHIPPED_MODEL.stem not in shipped_checkpoints()
+    net, thr, info = load_affordance_model(SHIPPED_MODEL)
+    assert info["supervision"] == "interaction" and set(thr) == {"take", "put"}
+    p = net.probabilities(torch.zeros(2, 3, 80, 80, dtype=torch.uint8), torch.ones(2, 1, 80, 80))
+    assert p.shape == (2, 2, 80, 80) and bool(((p >= 0) & (p <= 1)).all())

@@ -6,11 +6,15 @@ from __future__ import annotations
 from pathlib import Path
 
 CHECKPOINT_DIR = Path(__file__).resolve().parent.parent / "checkpoints"
+#: Files of imap/checkpoints/ that are not policies: the affordance model
+#: (:data:`imap.models.affordance.SHIPPED_MODEL`, read by ``env.affordance: learned``).
+NOT_POLICIES = frozenset({"affordance_unet"})
 
 
 def shipped_checkpoints() -> dict[str, Path]:
-    """The policies shipped with imap: ``{name: path}`` of ``imap/checkpoints/*.pt``."""
-    return {p.stem: p for p in sorted(CHECKPOINT_DIR.glob("*.pt"))}
+    """The policies shipped with imap: ``{name: path}`` of ``imap/checkpoints/*.pt`` but
+    :data:`NOT_POLICIES`."""
+    return {p.stem: p for p in sorted(CHECKPOINT_DIR.glob("*.pt")) if p.stem not in NOT_POLICIES}
 
 
 def checkpoint_file(spec: str | Path) -> Path:
