@@ -50,16 +50,23 @@ def _bare(env: KitchenEnv, steps: int) -> float:
     return (time.perf_counter() - t0) / steps * 1e3
 
 
-def _env(env: KitchenEnv, steps: int, gen: torch.Generator) -> float:
+def random_rollout_ms(env, steps: int, gen: torch.Generator, frames: list | None = None) -> float:
+    """Mean ms per ``env.step`` (resets included) over ``steps`` random navigation steps of a one-env
+    env; keeps the step outputs in ``frames`` when given (:mod:`imap.bench.quality_map` replays them)."""
     td = env.reset()
     acts = torch.randint(0, 5, (steps,), generator=gen)
     t0 = time.perf_counter()
     for i in range(steps):
         td.set(keys.ACTION, acts[i : i + 1])
         td = env.step(td)["next"]
+        if frames is not None:
+            frames.append(td)
         if td.get(keys.DONE).any():
             td = env.reset()
     return (time.perf_counter() - t0) / steps * 1e3
+
+
+_env = random_rollout_ms
 
 
 CLUTTER = {"placement": "clutter", "lying_fraction": 0.7, "put_yaw": "turned"}  # conf/clutter/world.yaml

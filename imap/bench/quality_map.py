@@ -25,24 +25,10 @@ import torch
 from torchrl.envs import TransformedEnv
 
 from imap import keys
+from imap.bench.env import random_rollout_ms as _rollout
 from imap.envs import KitchenEnv
 from imap.mapping.quality_grid import heading_of
 from imap.transforms.quality_map import QualityMap
-
-
-def _rollout(env, steps: int, gen: torch.Generator, frames: list | None = None) -> float:
-    """Mean ms per ``env.step`` over ``steps`` random navigation steps (keeps the step outputs in ``frames``)."""
-    td = env.reset()
-    acts = torch.randint(0, 5, (steps,), generator=gen)
-    t0 = time.perf_counter()
-    for i in range(steps):
-        td.set(keys.ACTION, acts[i : i + 1])
-        td = env.step(td)["next"]
-        if frames is not None:
-            frames.append(td)
-        if td.get(keys.DONE).any():
-            td = env.reset()
-    return (time.perf_counter() - t0) / steps * 1e3
 
 
 def _replay(t: QualityMap, frames: list) -> tuple[float, float, float]:
