@@ -5,8 +5,9 @@
 # SPEC is one of
 #   NAME@CONFIG[:override,override]  train CONFIG + overrides as run NAME to $FRAMES frames in $ROOT;
 #        its config, metrics, commands and resumes go to $DATA/runs/$GROUP/NAME/ after it stops (also
-#        when interrupted), with the unfinished run's checkpoints/latest.pt as latest.pt: on a new
-#        machine (no $ROOT) the run is rebuilt from there and resumed; with EVAL=voxels the fixed measure (the voxels protocol on the eval
+#        when interrupted), with the unfinished run's checkpoints/latest.pt as latest.pt (on a new
+#        machine, without $ROOT, the run is rebuilt from there and resumed) and a finished run's
+#        policy as policy.pt (then measured from there); with EVAL=voxels the fixed measure (the voxels protocol on the eval
 #        kitchens, 2 episodes x 1024 steps, $EVAL_CONFIG's world) goes to $DATA/eval/$GROUP/NAME/
 #   LOOK   the scripted pair frontier / frontier_look on the same episodes, into $DATA/eval/$GROUP/frontier/
 #   BENCH  the training-speed benchmark (clutter, GRU and voxel gain beside the plain config), alone on
@@ -44,6 +45,9 @@ save() {  # name dir: the run's record, and while it is unfinished its resume po
     [ -f "$2/$f" ] && cp "$2/$f" "$keep/"
   done
   if [ "$(tail -1 "$2/metrics.csv" 2>/dev/null | cut -d, -f1)" -ge "$FRAMES" ] 2>/dev/null; then
+    # finished: its policy (no optimiser state, 4.7 MB) instead of the resume point, for the measure
+    # and for shipping on a machine that no longer has $ROOT
+    [ -f "$keep/policy.pt" ] || $PY/python -m imap.rl.export "$2" "$keep/policy.pt" --name "$1" >/dev/null
     rm -f "$keep/latest.pt"
   elif [ -f "$2/checkpoints/latest.pt" ]; then  # a new machine has no $ROOT: the next session resumes from here
     cp "$2/checkpoints/latest.pt" "$keep/latest.pt.tmp" && mv "$keep/latest.pt.tmp" "$keep/latest.pt"
@@ -63,6 +67,10 @@ train() {  # name config overrides...
   local name=$1 config=$2; shift 2
   local dir; dir=$(ls -d "$ROOT"/"$name"__* 2>/dev/null | head -1)
   [ -n "$dir" ] || { restore "$name"; dir=$(ls -d "$ROOT"/"$name"__* 2>/dev/null | head -1); }
+  if [ -z "$dir" ] && [ -f "$DATA/runs/$GROUP/$name/policy.pt" ]; then
+    echo "skip training $name (finished on another machine: $DATA/runs/$GROUP/$name/policy.pt)"
+    return 0
+  fi
   if [ -n "$dir" ] && [ "$(tail -1 "$dir/metrics.csv" 2>/dev/null | cut -d, -f1)" -ge "$FRAMES" ] 2>/dev/null; then
     echo "skip training $name ($dir done)"
     return 0
@@ -85,6 +93,7 @@ for spec in "$@"; do
     train "$name" "$config" ${ov//,/ } || rc=$?
     dir=$(ls -d "$ROOT"/"$name"__* 2>/dev/null | head -1)
     [ -n "$dir" ] && save "$name" "$dir"
+    [ -n "$dir" ] || dir="$DATA/runs/$GROUP/$name/policy.pt"  # finished on another machine
     if [ $rc -eq 0 ] && [ "$EVAL" = "voxels" ] && [ ! -f "$DATA/eval/$GROUP/$name/summary.json" ]; then
       $PY/imap-eval voxels --config "$EVAL_CONFIG" --policies "$dir" "${MEASURE[@]}" \
         --out "$DATA/eval/$GROUP/$name" || rc=$?

@@ -29,7 +29,8 @@ ADDED_SINCE = {("env", "affordance_novel"): False, ("env", "placement"): "spread
                ("env", "put_yaw"): "kept", ("model", "memory"): "none", ("model", "memory_size"): 256,
                ("train", "sequence"): 32, ("reward", "voxel_key"): "voxel_gain",
                ("model", "arch"): "imap", ("env", "put_receptacles"): "surface",
-               ("env", "affordance_channels"): "imap", ("env", "movement"): "continuous"}
+               ("env", "affordance_channels"): "imap", ("env", "movement"): "continuous",
+               ("env", "affordance"): "gt", ("env", "affordance_model"): None, ("train", "eval_video"): False}
 SCANBOT_ADDED = {"resume": False, "progress": True}
 # configs added since the recording: (the recorded config they extend, the keys they change)
 NEW_CONFIGS = {"interact_nav_novel": ("interact_nav", {("name",): "interact_nav_novel",
