@@ -4,6 +4,16 @@ device: cpu
 run_dir: /work/main/runs/issue22
 resume: null
 env:
+  enclosed_fraction: 0.0
+  affordance_in_reach: false
+  reward_puts: true
+  affordance_novel: false
+  placement: clutter
+  lying_fraction: 0.7
+  put_yaw: turned
+  put_receptacles: surface
+  affordance_channels: imap
+  movement: continuous
   scenes: train
   interaction: false
   open_close: false
@@ -16,24 +26,16 @@ env:
     fovy_deg: 90.0
     eye_height: 1.5
   reach: 1.5
-  enclosed_fraction: 0.0
-  affordance_in_reach: false
-  reward_puts: true
-  affordance_novel: false
-  placement: clutter
-  lying_fraction: 0.7
-  put_yaw: turned
-  put_receptacles: surface
-  affordance_channels: imap
-  movement: continuous
+  affordance: gt
+  affordance_model: null
   move_step: 0.25
   rotate_deg: 30.0
   look_deg: 15.0
 reward:
+  voxel_key: voxel_gain
   alpha: 0.0
   beta: 0.2
   voxel_gain: 0.0
-  voxel_key: voxel_gain
 mapping:
   enabled: false
   completeness_every: 0
@@ -43,6 +45,9 @@ mapping:
     background_voxel_size: 0.05
     min_distance_world: 0.5
 model:
+  memory: none
+  memory_size: 256
+  arch: imap
   channels:
   - 32
   - 64
@@ -58,9 +63,6 @@ model:
   hidden: 512
   head_hidden: 512
   masked_actions: false
-  arch: imap
-  memory: none
-  memory_size: 256
 train:
   frames: 1000000
   steps_per_env: 256
@@ -78,6 +80,7 @@ train:
   eval_every: 30720
   eval_episodes: 8
   eval_scenes: eval
+  eval_video: false
   checkpoint_every: 1
 loss:
   mask_correction: none
