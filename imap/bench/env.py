@@ -66,9 +66,6 @@ def random_rollout_ms(env, steps: int, gen: torch.Generator, frames: list | None
     return (time.perf_counter() - t0) / steps * 1e3
 
 
-_env = random_rollout_ms
-
-
 CLUTTER = {"placement": "clutter", "lying_fraction": 0.7, "put_yaw": "turned"}  # conf/clutter/world.yaml
 
 
@@ -92,16 +89,16 @@ def main(argv=None) -> dict:
     cenv = KitchenEnv({**world, **CLUTTER}, num_envs=1, seed=0)
     lenv = _learned_env(world, args.affordance_model)
     gen = torch.Generator().manual_seed(0)
-    _env(env, 100, gen), _bare(env, 100), _env(cenv, 100, gen)  # warm-up: shaders, caches
+    random_rollout_ms(env, 100, gen), _bare(env, 100), random_rollout_ms(cenv, 100, gen)  # warm-up: shaders, caches
     if lenv is not None:
-        _env(lenv, 100, gen)
+        random_rollout_ms(lenv, 100, gen)
     env_ms, bare_ms, clutter_ms, learned_ms = [], [], [], []
     for _ in range(args.repeats):  # interleaved, so that machine noise hits all alike
-        env_ms.append(_env(env, args.steps, gen))
+        env_ms.append(random_rollout_ms(env, args.steps, gen))
         bare_ms.append(_bare(env, args.steps))
-        clutter_ms.append(_env(cenv, args.steps, gen))
+        clutter_ms.append(random_rollout_ms(cenv, args.steps, gen))
         if lenv is not None:
-            learned_ms.append(_env(lenv, args.steps, gen))
+            learned_ms.append(random_rollout_ms(lenv, args.steps, gen))
     e, b, c = min(env_ms), min(bare_ms), min(clutter_ms)
     r_s, r_c = _reset(env, 10), _reset(cenv, 10)
     print(f"scene {args.scene}, 80x80, {args.steps} steps x {args.repeats} repeats (best of)")
