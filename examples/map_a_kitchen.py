@@ -29,14 +29,15 @@ def main(argv: list[str] | None = None) -> Path:
 
     from imap import keys
     from imap.envs import KitchenEnv
-    from imap.transforms import CoverageMetrics, PanopticMapping
+    from imap.transforms import CoverageMetrics, MapRecording, PanopticMapping
 
     # the simulator as a batched TorchRL env (one kitchen here), the episode ending after --steps
     kitchen = KitchenEnv({"scenes": a.scene, "max_steps": a.steps}, num_envs=1, seed=a.seed)
     # the mapper is a transform: it fuses every frame into per-object TSDF submaps, scores their
-    # completeness every 10 steps and writes the episode to a Rerun recording
-    mapping = PanopticMapping(completeness_every=10, record_dir=a.out, record_label="random")
-    env = TransformedEnv(kitchen, Compose(InitTracker(), mapping, CoverageMetrics()))
+    # completeness every 10 steps; a sink after it writes the episode to a Rerun recording
+    mapping = PanopticMapping(completeness_every=10)
+    recording = MapRecording(mapping, a.out, label="random")
+    env = TransformedEnv(kitchen, Compose(InitTracker(), mapping, CoverageMetrics(), recording))
     try:
         torch.manual_seed(a.seed)
         td = env.rollout(a.steps, break_when_any_done=True)  # no policy: uniformly random actions
@@ -47,7 +48,7 @@ def main(argv: list[str] | None = None) -> Path:
         print(f"{td.shape[-1]} steps on {a.scene}: {int(last[keys.MAP_OBSERVED_VOXELS])} voxels mapped, "
               f"PC {float(last[keys.POSITION_COVERAGE]):.2f}; most observed objects: "
               + ", ".join(f"{n} ({v})" for v, n in top))
-        path = mapping.close_recordings()[-1]
+        path = recording.close_recordings()[-1]
     finally:
         env.close()
     print(f"recording: {path}  (open it with: imap-replay {path})")

@@ -45,7 +45,7 @@ from torchrl.envs import TransformedEnv
 from imap import keys
 from imap.envs import KitchenEnv
 from imap.envs.kitchen_env import world_config
-from imap.transforms import PanopticMapping, RecordingSeries, make_transforms
+from imap.transforms import MapRecording, PanopticMapping, make_transforms
 
 #: Large arrays that no training step reads (the policy sees ``rgb`` and ``affordance``): dropped
 #: before they reach the collector.
@@ -75,28 +75,20 @@ def world_options(env_section) -> dict:
 
 
 def mapping_options(mapping_section) -> dict:
-    """The ``mapping`` section, checked: ``{"enabled", "completeness_every", "mapper": {...}}``.
-
-    Configs saved before the mapper's options moved to ``mapping.mapper`` (run directories and
-    checkpoints, e.g. the shipped ones) hold them beside ``enabled``; they are read as the mapper's.
+    """The ``mapping`` section, checked: ``{"enabled", "completeness_every", "mapper": {...}}`` (a
+    config saved before the mapper's options moved to ``mapping.mapper`` is read through
+    :func:`imap.rl.migrate.migrate` first, where its file is read).
 
     Raises:
         ValueError: for an unknown key.
     """
-    import dataclasses
-
-    from imap.mapping import MappingConfig
-
     m = _plain(mapping_section)
-    mapper_fields = {f.name for f in dataclasses.fields(MappingConfig)}
-    legacy = {k: v for k, v in m.items() if k in mapper_fields}
-    bad = set(m) - set(MAPPING_OPTIONS) - set(legacy)
+    bad = set(m) - set(MAPPING_OPTIONS)
     if bad:
         raise ValueError(f"unknown mapping option(s) {sorted(bad)}; valid: {', '.join(MAPPING_OPTIONS)} "
                          f"(the mapper's own options go under mapping.mapper)")
-    mapper = {**legacy, **_plain(m.get("mapper"))}
     return {"enabled": bool(m.get("enabled", False)), "completeness_every": m.get("completeness_every", 0),
-            "mapper": mapper}
+            "mapper": _plain(m.get("mapper"))}
 
 
 def sections(cfg: Mapping[str, Any] | None) -> dict:
@@ -126,8 +118,8 @@ def build_env(cfg: Mapping[str, Any] | None = None, *, num_envs: int, seed: int,
     builds it from ``rgb`` and ``affordance``): ``InitTracker``, ``PanopticMapping`` (when mapping
     runs), ``InteractionNavigationReward`` (the ``reward`` section), ``CoverageMetrics``,
     ``RewardSum``, ``ExcludeTransform(*exclude)``, the recurrent state's primer (``model.memory:
-    gru``), ``ActionMask`` (``masked_actions``); with ``record_dir``, last, ``RecordingSeries``
-    (the episode's OC, PC, completeness and reward into each recording); with ``video_dir``, last,
+    gru``), ``ActionMask`` (``masked_actions``); with ``record_dir``, ``MapRecording`` before
+    ``ExcludeTransform`` (each episode's frames, map and measures as a Rerun recording); with ``video_dir``, last,
     ``EpisodeVideo``.
 
     Args:
@@ -179,22 +171,22 @@ def build_env(cfg: Mapping[str, Any] | None = None, *, num_envs: int, seed: int,
     # the transforms first: they check the reward and mapper sections before any kitchen exists
     panoptic = None
     if runs_mapping:
-        panoptic = PanopticMapping({**map_opts["mapper"], **_plain(mapper)}, completeness_every=map_opts["completeness_every"],
-                                   record_dir=record_dir, mesh_every=mesh_every, record_label=record_label)
+        panoptic = PanopticMapping({**map_opts["mapper"], **_plain(mapper)}, completeness_every=map_opts["completeness_every"])
     memory_size = s["model"]["memory_size"] if s["model"]["memory"] != "none" else None
     chain = make_transforms(s["reward"], observation=False, mapping=panoptic, masked_actions=masked,
                             exclude=tuple(exclude), memory_size=memory_size)
     env_opts = {**s["env"], **_plain(env)}
-    _add_sources_and_sinks(chain, env_opts, panoptic, record_dir, video_dir, min(int(video_envs), num_envs),
+    _add_sources_and_sinks(chain, env_opts, panoptic, record_dir, mesh_every, video_dir, min(int(video_envs), num_envs),
                            record_label)
     base = KitchenEnv(env_opts, num_envs=num_envs, seed=seed, partition_scenes=partition_scenes)
     return TransformedEnv(base, chain)
 
 
-def _add_sources_and_sinks(chain, env_opts: dict, panoptic, record_dir, video_dir, video_envs: int,
+def _add_sources_and_sinks(chain, env_opts: dict, panoptic, record_dir, mesh_every: int, video_dir, video_envs: int,
                            label: str | None) -> None:
     """What ``build_env``'s options add around the standard chain: the learned affordance channels
-    first (``env.affordance: learned``), the recording's series and the videos last."""
+    first (``env.affordance: learned``), the map's recording after the measures (before the chain
+    drops any key) and the videos last."""
     if env_opts.get("affordance", "gt") == "learned":  # the network's channels before anything reads them
         from imap.models.affordance import load_affordance_model
         from imap.transforms.affordance import LearnedAffordance
@@ -202,8 +194,11 @@ def _add_sources_and_sinks(chain, env_opts: dict, panoptic, record_dir, video_di
         world = world_config(world_options(env_opts))  # its errors first: a bad option, not a model
         net, thresholds, _ = load_affordance_model(world.affordance_model)
         chain.insert(1, LearnedAffordance(net, thresholds, channels=world.affordances))
-    if panoptic is not None and record_dir is not None:
-        chain.append(RecordingSeries(panoptic))  # OC, PC, completeness, reward into the recordings
+    if panoptic is not None and record_dir is not None:  # frames, meshes, OC, PC, completeness, reward
+        from torchrl.envs.transforms import ExcludeTransform
+
+        at = next((k for k, t in enumerate(chain) if isinstance(t, ExcludeTransform)), len(chain))
+        chain.insert(at, MapRecording(panoptic, record_dir, mesh_every=mesh_every, label=label))
     if video_dir is not None:
         from imap.transforms.video import EpisodeVideo
 

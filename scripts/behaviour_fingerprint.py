@@ -119,7 +119,7 @@ def cli_rollout(out: dict) -> None:
 
 
 def replay_record(out: dict) -> None:
-    from imap.cli.replay import summarize_rrd
+    from imap.io.rerun import summarize_rrd
     from imap.rl.record import record_episode
 
     with tempfile.TemporaryDirectory() as d:

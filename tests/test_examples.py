@@ -7,7 +7,7 @@ from pathlib import Path
 
 import torch
 
-from imap.cli.replay import summarize_rrd
+from imap.io.rerun import summarize_rrd
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "examples"))
 

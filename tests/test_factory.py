@@ -38,7 +38,7 @@ def test_the_schema_restates_the_code_defaults():
             assert getattr(world, k) == v, k
     assert sections(base)["model"] == {"masked_actions": False, "memory": "none", "memory_size": 256}
     assert base["model"]["arch"] == "imap"
-    from imap.rl.checkpoint import LEGACY_MODEL  # what a config saved before model.memory means
+    from imap.rl.migrate import LEGACY_MODEL  # what a config saved before model.memory means
 
     assert {k: base["model"][k] for k in LEGACY_MODEL} == LEGACY_MODEL
 
@@ -54,17 +54,32 @@ def test_sections_split_the_mapping_section_without_popping():
     assert sections(s) == s  # a section dict reads back to itself (what env_factory pickles)
 
 
-def test_configs_saved_before_the_split_are_read():
-    """Run directories and checkpoints (the shipped ones too) hold the mapper's options flat."""
+def test_configs_saved_before_the_split_are_read_through_the_one_migration():
+    """Run directories and checkpoints (the shipped ones too) hold the mapper's options flat: migrate
+    moves them, and build_env's own check, which sees only today's schema, refuses them."""
+    from imap.rl.migrate import migrate
+
     legacy = {"enabled": False, "frame": "world", "object_voxel_size": 0.03, "background_voxel_size": 0.05,
               "min_distance_world": 0.5, "completeness_every": 5}
-    assert mapping_options(legacy) == {"enabled": False, "completeness_every": 5,
-                                       "mapper": {"frame": "world", "object_voxel_size": 0.03,
-                                                  "background_voxel_size": 0.05, "min_distance_world": 0.5}}
+    assert mapping_options(migrate({"mapping": legacy})["mapping"]) == {
+        "enabled": False, "completeness_every": 5,
+        "mapper": {"frame": "world", "object_voxel_size": 0.03, "background_voxel_size": 0.05, "min_distance_world": 0.5}}
+    with pytest.raises(ValueError, match="unknown mapping option.*under mapping.mapper"):
+        mapping_options(legacy)
     shipped = torch.load(Path(__file__).resolve().parents[1] / "imap" / "checkpoints" / "interact_nav_voxel.pt",
                          weights_only=False, map_location="cpu")["config"]
-    s = sections(shipped)
+    assert "object_voxel_size" in shipped["mapping"]  # saved flat
+    s = sections(migrate(shipped))
     assert s["mapping"]["enabled"] is True and s["mapping"]["mapper"]["object_voxel_size"] == 0.02
+
+
+def test_no_migration_outside_the_one_place():
+    """Issue 25: the old-config fixes (LEGACY_OPTIONS, LEGACY_MODEL, the flat mapper) are applied by
+    imap.rl.migrate only."""
+    imap_dir = Path(__file__).resolve().parents[1] / "imap"
+    users = sorted(str(p.relative_to(imap_dir)) for p in imap_dir.rglob("*.py")
+                   if p.name != "migrate.py" and any(w in p.read_text() for w in ("LEGACY_OPTIONS", "LEGACY_MODEL")))
+    assert users == ["sim/world.py"], users  # where LEGACY_OPTIONS is defined (what the world meant)
 
 
 @pytest.mark.parametrize("cfg, match", [

@@ -164,8 +164,8 @@ def test_no_key_literal_where_keys_were_written_by_hand(module):
 def test_no_dict_to_dataclass_key_check_is_written_by_hand():
     """Issue 25: unknown keys of a dataclass-backed section are refused in one place,
     :func:`imap.config.dataclass_options`; a set of a dataclass's field names built elsewhere is a
-    second checker (imap/factory.py's one tells old configs' mapper keys apart: a migration)."""
-    allowed = {"imap/config.py", "imap/factory.py"}
+    second checker (imap/rl/migrate.py's tells old configs' flat mapper keys apart: the one migration)."""
+    allowed = {"imap/config.py", "imap/rl/migrate.py"}
     found = []
     for name, path in MODULES.items():
         rel = str(path.relative_to(IMAP.parent))

@@ -35,14 +35,15 @@ def test_resuming_a_run_that_predates_the_options_keeps_them_as_they_were(tmp_pa
     import yaml
 
     from imap.config import load_config, to_container
-    from imap.rl.trainer import migrate_config, resume_config
+    from imap.rl.migrate import migrate
+    from imap.rl.trainer import resume_config
 
     conf = Path(__file__).resolve().parent.parent / "conf"
     old = to_container(load_config(conf / "interact_nav.yaml"))
     for k in LEGACY_OPTIONS:
         del old["env"][k]
     old["mapping"] = {"enabled": False, "completeness_every": 0, **old["mapping"].pop("mapper")}
-    assert migrate_config(old)["env"] | LEGACY_OPTIONS == migrate_config(old)["env"]
+    assert migrate(old)["env"] | LEGACY_OPTIONS == migrate(old)["env"]
     run = tmp_path / "run"
     run.mkdir()
     (run / "config.yaml").write_text(yaml.safe_dump(old))
@@ -52,4 +53,4 @@ def test_resuming_a_run_that_predates_the_options_keeps_them_as_they_were(tmp_pa
     assert cfg.train.frames == 2000000 and str(cfg.resume) == str(run)
     # a run of today's configs is unchanged by the migration
     new = to_container(load_config(conf / "interact_nav.yaml"))
-    assert migrate_config(new) == new
+    assert migrate(new) == new

@@ -114,11 +114,17 @@ def test_serial_env_keeps_one_mapper_per_worker():
 
 
 def test_recording_and_ply_export(tmp_path):
-    from imap.cli.replay import summarize_rrd
+    from imap.io.rerun import summarize_rrd
 
-    env = _make(record_dir=tmp_path / "maps", mesh_every=4)
+    from torchrl.envs.transforms import Compose
+
+    from imap.transforms import MapRecording
+
+    mapping = PanopticMapping()
+    env = TransformedEnv(KitchenEnv(TINY, num_envs=None, seed=3),
+                         Compose(mapping, MapRecording(mapping, tmp_path / "maps", mesh_every=4)))
     env.rollout(9)
-    paths = env.transform.close_recordings()
+    paths = env.transform[-1].close_recordings()
     assert paths and paths[-1].exists()
     summary = summarize_rrd(paths[-1])
     names = {n.lstrip("/") for n in summary["entities"]}
@@ -129,9 +135,41 @@ def test_recording_and_ply_export(tmp_path):
     drawn = {n.split("/")[2] for n in names if n.startswith(("world/objects/", "world/background/"))}
     assert drawn and drawn <= {n.replace("/", ".") for n in infos}  # entities are named, not numbered
     assert any(n.startswith("world/background/") for n in names)  # the room and furniture are meshed
-    plys = env.transform.export_ply(tmp_path / "ply")
+    plys = mapping.export_ply(tmp_path / "ply")
     assert plys and all(p.suffix == ".ply" and p.stat().st_size > 0 for p in plys)
     env.close()
+
+
+def test_map_recording_finishes_each_episode_at_its_done_step(tmp_path):
+    """Issue 25: recording is a sink after the mapping. Two kitchens of 4-step episodes rolled out for
+    10 steps with resets between episodes: every episode that ended is a complete file of its own
+    steps, holding its final meshes; the unfinished ones are finished by close_recordings."""
+    from imap.factory import build_env, find_transform
+    from imap.io.rerun import summarize_rrd
+    from imap.transforms import MapRecording
+
+    env = build_env({"env": {"scenes": "tiny_kitchen", "max_steps": 4}}, num_envs=2, seed=0,
+                    mapping={"enabled": True, "completeness_every": 2}, record_dir=tmp_path / "rec")
+    try:
+        names = [type(t).__name__ for t in env.transform]
+        assert names.index("MapRecording") > names.index("PanopticMapping")
+        assert names.index("MapRecording") > names.index("CoverageMetrics")
+        env.rollout(10, break_when_any_done=False)
+        files = sorted(p.name for p in (tmp_path / "rec").glob("*.rrd"))
+        assert files == [f"env{i}_ep000{k}.rrd" for i in (0, 1) for k in (0, 1, 2)], files
+        closed = [p.name for p in sorted((tmp_path / "rec").glob("*.rrd")) if summarize_rrd(p)["complete"]]
+        assert closed == ["env0_ep0000.rrd", "env0_ep0001.rrd", "env1_ep0000.rrd", "env1_ep0001.rrd"], closed
+        last = find_transform(env, MapRecording).close_recordings()
+        assert sorted(p.name for p in last) == ["env0_ep0002.rrd", "env1_ep0002.rrd"]
+        for p in sorted((tmp_path / "rec").glob("*.rrd")):
+            s = summarize_rrd(p)
+            assert s["complete"], p
+            ents = s["entities"]
+            assert any(e.startswith("/world/background/") for e in ents), p  # only the final meshes (cadence 200)
+            assert "/metrics/episode/OC" in ents and "/metrics/reward/episode" in ents
+        assert summarize_rrd(tmp_path / "rec" / "env0_ep0000.rrd")["steps"] == (1, 5)  # reset frame + 4 steps
+    finally:
+        env.close()
 
 
 def test_reward_only_mapping_gives_the_same_gain():
@@ -170,7 +208,8 @@ def test_bad_mapping_options():
 def test_replay_records_a_checkpoint_episode(tmp_path):
     from pathlib import Path
 
-    from imap.cli.replay import main, summarize_rrd
+    from imap.cli.replay import main
+    from imap.io.rerun import summarize_rrd
     from imap.config import load_config
     from imap.rl.trainer import RunPaths, Trainer, atomic_save
 

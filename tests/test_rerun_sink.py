@@ -15,9 +15,10 @@ from rerun.chunk import RrdReader
 
 from imap.cli import replay
 from imap.geometry import translation
-from imap.cli.replay import find_latest, main, summarize_rrd
-from imap.mapping import rerun_sink as rs
-from imap.mapping.rerun_sink import RerunSink
+from imap.cli.replay import find_latest, main
+from imap.io import rerun as rs
+from imap.io.rerun import summarize_rrd
+from imap.io.rerun import RerunSink
 
 H = W = 32
 K = np.array([[30.0, 0, W / 2], [0, 30.0, H / 2], [0, 0, 1]], np.float32)
@@ -154,7 +155,7 @@ def test_cut_recording_reads_to_its_last_flush(tmp_path, capsys):
     sink.end_episode()
     cut = tmp_path / "died.rrd"
     cut.write_bytes(data + sink.file.read_bytes()[len(data):len(data) + 40])  # and half a message after it
-    good, size, complete = replay.readable_prefix(cut)
+    good, size, complete = rs.readable_prefix(cut)
     assert not complete and good == len(data) < size
     s = summarize_rrd(cut)
     assert not s["complete"] and s["steps"][1] == 30
@@ -163,7 +164,7 @@ def test_cut_recording_reads_to_its_last_flush(tmp_path, capsys):
     assert "CUT SHORT" in capsys.readouterr().out
     assert summarize_rrd(full)["complete"] and summarize_rrd(full)["steps"][1] == 34
     (tmp_path / "fixed").mkdir()
-    repaired = replay.repaired_copy(cut, tmp_path / "fixed")
+    repaired = rs.repaired_copy(cut, tmp_path / "fixed")
     assert repaired.stat().st_size == good and cut.stat().st_size == size  # the original is untouched
 
 
@@ -397,7 +398,7 @@ def test_a_recording_cut_at_any_offset_is_read_or_refused_in_one_line(tmp_path, 
         bounds.append(off)
         kind, length = struct.unpack("<QQ", data[off:off + 16])
         off += 16 + length
-        if kind == replay._FOOTER_KIND:
+        if kind == rs._FOOTER_KIND:
             break
     assert off <= len(data) and len(bounds) >= 3
     first = bounds[1]
@@ -471,7 +472,7 @@ def test_a_recorded_policy_gets_its_own_colour(tmp_path):
     recordings now carry the policy's name to the recorder."""
     from imap.factory import build_env, find_transform
     from imap.rl.record import _label
-    from imap.transforms import PanopticMapping
+    from imap.transforms import MapRecording
 
     run = tmp_path / "nav__0__20261222-010101"
     (run / "checkpoints").mkdir(parents=True)
@@ -480,7 +481,7 @@ def test_a_recorded_policy_gets_its_own_colour(tmp_path):
     env = build_env({"env": {"scenes": "tiny_kitchen"}}, num_envs=1, seed=0, mapping={"enabled": True},
                     record_dir=tmp_path / "rec", record_label="nav")
     try:
-        assert find_transform(env, PanopticMapping).record_label == "nav"
+        assert find_transform(env, MapRecording).label == "nav"
         assert rs.policy_rgb("nav") != rs.policy_rgb(None)
     finally:
         env.close()

@@ -4,7 +4,7 @@
 one episode (uniformly random actions, seeded) on the scene and keeps its frames (the reset frame
 and one per step). On those same frames, in one process, interleaved, best of ``--repeats``:
 
-* ``rrd_s``: :class:`~imap.mapping.rerun_sink.RerunSink` with the settings
+* ``rrd_s``: :class:`~imap.io.rerun.RerunSink` with the settings
   :class:`~imap.transforms.PanopticMapping` records with (JPEG colour, uint16-mm depth, instance
   ids, camera pose and intrinsics, trajectory): ``begin_episode``, one ``log_step`` per frame,
   ``end_episode`` (file flushed and closed). Map meshes are not included: they come from the mapper,
@@ -55,7 +55,7 @@ def episode_frames(scene: str, steps: int, seed: int = 0):
 
 
 def time_rrd(frames, path: Path) -> float:
-    from imap.mapping.rerun_sink import RerunSink
+    from imap.io.rerun import RerunSink
 
     t0 = time.perf_counter()
     sink = RerunSink(path.parent)

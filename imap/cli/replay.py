@@ -1,5 +1,5 @@
 """``imap-replay``: open a recorded mapping episode (``.rrd``, written by
-:class:`imap.mapping.rerun_sink.RerunSink`) in the Rerun viewer, or check it.
+:class:`imap.io.rerun.RerunSink`) in the Rerun viewer, or check it.
 
 Usage::
 
@@ -49,9 +49,7 @@ import threading
 from pathlib import Path
 from urllib.parse import quote
 
-#: Rerun-internal columns that are not logged components
-_CONTROL_PREFIX = "rerun."
-
+from imap.io.rerun import format_summary, repaired_copy, summarize_rrd
 
 def rerun_binary() -> Path:
     """The ``rerun`` CLI binary: ``$RERUN_CLI_PATH``, the one in the rerun-sdk wheel, or ``rerun`` on PATH."""
@@ -83,149 +81,6 @@ def has_display() -> bool:
     if sys.platform.startswith("linux") or sys.platform.startswith("freebsd"):
         return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
     return True
-
-
-_RRD_MAGIC = b"RRF2"
-_HEADER = 12  # magic, version, options
-_FOOTER_KIND = 0  # message kind of the footer (the manifest written at a clean end)
-
-
-def readable_prefix(path: str | Path) -> tuple[int, int, bool]:
-    """How much of an ``.rrd`` file is whole messages: ``(readable_bytes, file_bytes, complete)``.
-
-    The file is a 12-byte header followed by messages ``[kind u64][length u64][payload]``; a cleanly
-    closed file ends with a footer message. A recording cut short (the process was killed) ends
-    inside a message or without a footer; its first ``readable_bytes`` still read.
-
-    Raises:
-        ValueError: not a Rerun recording (no ``RRF2`` header).
-    """
-    import struct
-
-    size = Path(path).stat().st_size
-    with open(path, "rb") as f:
-        if f.read(4) != _RRD_MAGIC:
-            raise ValueError(f"{path} is not a readable Rerun recording (no RRF2 header)")
-        off = _HEADER
-        while off + 16 <= size:
-            f.seek(off)
-            kind, length = struct.unpack("<QQ", f.read(16))
-            if off + 16 + length > size:
-                break
-            off += 16 + length
-            if kind == _FOOTER_KIND:
-                return off, size, True
-    return off, size, False
-
-
-def repaired_copy(path: str | Path, directory: str | Path) -> Path:
-    """The readable part of a cut recording, written to ``directory`` (the original is not touched)."""
-    good, _, _ = readable_prefix(path)
-    out = Path(directory) / Path(path).name
-    with open(path, "rb") as src, open(out, "wb") as dst:
-        dst.write(src.read(good))
-    return out
-
-
-def summarize_rrd(path: str | Path) -> dict:
-    """Load a recording and count what it holds; a recording cut short is read as far as it goes.
-
-    Returns:
-        ``{"path", "recordings": [(application_id, recording_id)], "entities": {entity_path:
-        {"rows": rows (static rows included), "static": bool, "components": {component: non-null rows}}},
-        "timelines": sorted names, "steps": (first, last) of the ``step`` timeline or None,
-        "complete": whether the file was closed cleanly, "readable_bytes", "file_bytes"}``.
-
-    Raises:
-        FileNotFoundError: no such file.
-        ValueError: the file is not a readable Rerun recording.
-    """
-    import tempfile
-    import warnings
-
-    from rerun.chunk import RrdReader
-
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"no such recording: {path.resolve()}")
-    good, size, complete = readable_prefix(path)
-    if good <= _HEADER:
-        raise ValueError(f"{path} is not a readable Rerun recording: it holds no complete message "
-                         f"({size} bytes; cut before anything was flushed?)")
-    tmp = None
-    caught = warnings.catch_warnings()
-    caught.__enter__()
-    try:
-        src = path
-        if not complete and good < size:
-            tmp = tempfile.TemporaryDirectory()
-            src = repaired_copy(path, tmp.name)
-        warnings.filterwarnings("ignore", message=".*no footer.*")  # a cut file: Rerun's legacy read path
-        reader = RrdReader(src)
-        stores = reader.recordings()
-        if not stores:
-            raise ValueError(f"{path} is not a readable Rerun recording: it holds no recording store ({good} "
-                             "readable bytes; cut before its first data was flushed?)")
-        entities: dict[str, dict] = {}
-        timelines: set[str] = set()
-        steps: list[int] = []
-        for store in stores:
-            for chunk in reader.stream(store=store):
-                rb = chunk.to_record_batch()
-                tl = set(chunk.timeline_names)
-                timelines |= tl
-                e = entities.setdefault(chunk.entity_path, {"rows": 0, "static": False, "components": {}})
-                e["rows"] += chunk.num_rows
-                e["static"] = e["static"] or chunk.is_static
-                for name in rb.schema.names:
-                    if name.startswith(_CONTROL_PREFIX) or name in tl:
-                        continue
-                    col = rb.column(name)
-                    e["components"][name] = e["components"].get(name, 0) + len(col) - col.null_count
-                if "step" in tl and chunk.num_rows:
-                    col = rb.column("step")
-                    vals = [v for v in col.to_pylist() if v is not None]
-                    if vals:
-                        steps += [min(vals), max(vals)]
-    except (FileNotFoundError, ValueError):
-        raise
-    except Exception as err:  # rerun raises its own error types for corrupt / foreign files
-        raise ValueError(f"{path} is not a readable Rerun recording: {err}") from err
-    finally:
-        caught.__exit__(None, None, None)
-        if tmp is not None:
-            tmp.cleanup()
-    return {
-        "path": path,
-        "recordings": [(s.application_id, s.recording_id) for s in stores],
-        "entities": dict(sorted(entities.items())),
-        "timelines": sorted(timelines),
-        "steps": (min(steps), max(steps)) if steps else None,
-        "complete": complete,
-        "readable_bytes": good,
-        "file_bytes": size,
-    }
-
-
-def format_summary(summary: dict) -> str:
-    """Human-readable listing of :func:`summarize_rrd`'s result (one line per entity)."""
-    size = summary["path"].stat().st_size
-    lines = [f"{summary['path']}  ({size / 1024:.1f} KiB)"]
-    for app, rec in summary["recordings"]:
-        lines.append(f"  recording {app} / {rec}")
-    st = summary["steps"]
-    lines.append(f"  timelines: {', '.join(summary['timelines']) or '-'}"
-                 + (f"; steps {st[0]}..{st[1]}" if st else ""))
-    if not summary.get("complete", True):
-        lines.append(f"  CUT SHORT: not closed cleanly; reads to byte {summary['readable_bytes']} of "
-                     f"{summary['file_bytes']}" + (f", step {st[1]}" if st else "")
-                     + " (the viewer is given this readable part)")
-    lines.append(f"  {len(summary['entities'])} entities:")
-    w = max((len(p) for p in summary["entities"]), default=0)
-    for p, e in summary["entities"].items():
-        comps = ", ".join(f"{c}={n}" for c, n in sorted(e["components"].items()))
-        lines.append(f"    {p:<{w}}  rows={e['rows']:<5d}{' static' if e['static'] else ''}  {comps}")
-    return "\n".join(lines)
 
 
 def find_latest(runs_dir: str | Path) -> Path:

@@ -365,12 +365,12 @@ _EPISODE_SECTIONS = ("env", "mapping", "reward")
 def _episode_config(config: dict | None) -> dict:
     """What of a shard's config decides its episodes and their figures: its ``env``, ``mapping`` and
     ``reward`` sections in today's schema (options they predate get the values they had,
-    :func:`imap.rl.rundir.migrate_config`); the rest (trackers, collectors, paths, the learner's
+    :func:`imap.rl.migrate.migrate`); the rest (trackers, collectors, paths, the learner's
     device, training settings) touches no episode. So an output written before an option existed
     still pairs with one written after."""
-    from imap.rl.rundir import migrate_config
+    from imap.rl.migrate import migrate
 
-    c = migrate_config(dict(config)) if config else {}
+    c = migrate(config) if config else {}
     return {k: c[k] for k in _EPISODE_SECTIONS if k in c}
 
 

@@ -97,7 +97,7 @@ def run_job(job: Job, progress=None) -> dict:
     ``scene_metrics`` (per episode: SC, OQ, see :mod:`imap.eval.scene_metrics`; mapping only).
     ``progress(n)`` is called with the number of steps done since the last call.
     """
-    from imap.transforms import PanopticMapping
+    from imap.transforms import MapRecording, PanopticMapping
     from imap.transforms.video import EpisodeVideo
 
     env = _job_env(job)
@@ -149,7 +149,8 @@ def run_job(job: Job, progress=None) -> dict:
 
             out.update(_final_geometry(job, base, mapping))
             out["scene_metrics"] = [scene_metrics(k, m) for k, m in zip(base.kitchens, mapping.mappers)]
-            out["recordings"] = [str(p) for p in mapping.close_recordings()]
+            recording = find_transform(env, MapRecording)
+            out["recordings"] = [] if recording is None else [str(p) for p in recording.close_recordings()]
         video = find_transform(env, EpisodeVideo)
         if video is not None:
             out["videos"] = [str(p) for p in video.close_videos()]

@@ -225,8 +225,6 @@ def set_rng_state(state: dict) -> None:
 
 # --------------------------------------------------------------------------- policies
 NETWORK_KEYS = ("model",)
-LEGACY_MODEL = {"memory": "none", "memory_size": 256, "arch": "imap"}
-"""``model`` options added after the first runs, with the values the network of those runs had."""
 """Config sections that fix the network's parameters: a run resumes only with the same ones."""
 
 
@@ -253,7 +251,9 @@ def check_same_network(saved: dict, cfg: dict, where: str | Path) -> None:
     Raises:
         CheckpointError: naming each ``model.*`` entry that differs.
     """
-    saved = {**saved, "model": {**LEGACY_MODEL, **(saved.get("model") or {})}}  # saved before model.memory existed
+    from imap.rl.migrate import migrate
+
+    saved = migrate(saved)  # saved before model.memory existed: the network it had
     diff = {k: v for k, v in config_changes(saved, cfg).items() if k.split(".", 1)[0] in NETWORK_KEYS}
     if diff:
         what = ", ".join(f"{k}={new!r} (the checkpoint has {old!r})" for k, (old, new) in diff.items())
@@ -272,16 +272,12 @@ def load_state(modules, state: dict, where: str | Path) -> None:
 
 
 def policy_config(ckpt: dict) -> dict:
-    """The config a checkpoint was trained with, as a plain dict; env options added after it was
-    trained get the values they had then (:data:`imap.sim.world.LEGACY_OPTIONS`), so an old policy
-    acts in the world it learned in."""
-    import copy
+    """The config a checkpoint was trained with, as a plain dict in today's schema
+    (:func:`imap.rl.migrate.migrate`): options added after it was trained get the values they had
+    then, so an old policy acts in the world it learned in."""
+    from imap.rl.migrate import migrate
 
-    from imap.sim.world import LEGACY_OPTIONS
-
-    cfg = copy.deepcopy(dict(ckpt["config"]))
-    cfg["env"] = {**LEGACY_OPTIONS, **dict(cfg.get("env") or {})}
-    return cfg
+    return migrate(ckpt["config"])
 
 
 def load_policy(spec: str | Path):

@@ -10,7 +10,7 @@ from torchrl.envs import Transform
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from imap.factory import build_env, find_transform
-from imap.transforms import PanopticMapping
+from imap.transforms import MapRecording
 
 
 def record_episode(checkpoint: str | Path | None, scene: str, out_dir: str | Path, seed: int = 0,
@@ -39,7 +39,7 @@ def record_episode(checkpoint: str | Path | None, scene: str, out_dir: str | Pat
                     masked_actions=False, record_dir=Path(out_dir), mesh_every=mesh_every, record_label=label)
     for t in transforms:
         env.append_transform(t)
-    base, mapping = env.base_env, find_transform(env, PanopticMapping)
+    base, recording = env.base_env, find_transform(env, MapRecording)
     try:
         from tqdm.auto import tqdm
 
@@ -48,7 +48,7 @@ def record_episode(checkpoint: str | Path | None, scene: str, out_dir: str | Pat
                      disable=not progress, leave=False) as bar:
             env.rollout(base.cfg.max_steps, modules.policy if modules is not None else None, break_when_any_done=True,
                         callback=lambda *_: bar.update(1))
-        paths = mapping.close_recordings()
+        paths = recording.close_recordings()
     finally:
         env.close()
     return paths[-1]

@@ -21,6 +21,7 @@ from pathlib import Path
 from omegaconf import OmegaConf
 
 from imap.config import to_container
+from imap.rl.migrate import migrate
 from imap.rl.checkpoint import CheckpointError, config_changes, load_checkpoint, previous_path
 
 
@@ -186,32 +187,11 @@ def resume_config(run_dir: str | Path, overrides=(), schema: str | Path | None =
         saved = dict(ckpt["config"])
     with tempfile.TemporaryDirectory() as d:
         path = Path(d) / "config.yaml"
-        OmegaConf.save(OmegaConf.create(migrate_config(saved)), path)
+        OmegaConf.save(OmegaConf.create(migrate(saved)), path)
         try:
             return load_config(path, overrides, schema=schema)
         except ValueError as err:  # name the run's file, not the temporary copy
             raise ValueError(str(err).replace(str(path), f"{run.config} (resume={run_dir})")) from None
-
-
-def migrate_config(saved: dict) -> dict:
-    """A run's saved config in today's schema, meaning what it meant when the run started: env
-    options it predates get their old values (:data:`imap.sim.world.LEGACY_OPTIONS`, the model's
-    :data:`imap.rl.checkpoint.LEGACY_MODEL`, ``reward.voxel_key: voxel_gain``), and the mapper's
-    options, once beside ``mapping.enabled``, move to ``mapping.mapper``."""
-    from imap.factory import mapping_options
-    from imap.sim.world import LEGACY_OPTIONS
-
-    cfg = {k: (dict(v) if isinstance(v, dict) else v) for k, v in saved.items()}
-    cfg["env"] = {**LEGACY_OPTIONS, **(cfg.get("env") or {})}
-    if "model" in cfg:
-        from imap.rl.checkpoint import LEGACY_MODEL
-
-        cfg["model"] = {**LEGACY_MODEL, **(cfg.get("model") or {})}
-    if "mapping" in cfg:
-        cfg["mapping"] = mapping_options(cfg["mapping"])
-    if "reward" in cfg:  # before reward.voxel_key existed the gain counted every voxel
-        cfg["reward"] = {"voxel_key": "voxel_gain", **(cfg.get("reward") or {})}
-    return cfg
 
 
 def _record_command(run: RunPaths, command: list[str]) -> None:

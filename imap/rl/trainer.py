@@ -48,7 +48,7 @@ from imap.rl.modules import actor_copy, build_modules, obs_shape as _obs_shape  
 from imap.rl.ppo import ppo_update
 from imap.rl.progress import Progress
 from imap.rl.rundir import (COMMANDS_FILE, RunDirError, RunLock, RunPaths, _check_writable, _record_command,  # noqa: F401
-                            _record_resume, _save_config, load_latest, migrate_config, new_run_dir, resume_config)
+                            _record_resume, _save_config, load_latest, new_run_dir, resume_config)
 from imap.rl.stops import (TrainingInterrupted, WorkerDied, _end_children, _shut_down_dead, _stop_on_signals,  # noqa: F401
                            _takes_timeout, _worker_death, _workers_ignore_sigint)
 from imap.rl.vtrace import feasible_mass

@@ -17,11 +17,11 @@ from imap.transforms.metrics import CoverageMetrics
 from imap.transforms.observation import AffordanceObservation
 from imap.mapping.quality_grid import QualityMapConfig
 from imap.transforms.quality_map import QualityMap
-from imap.transforms.recording import RecordingSeries
+from imap.transforms.recording import MapRecording
 from imap.transforms.reward import InteractionNavigationReward
 
 __all__ = ["AffordanceObservation", "CoverageMetrics", "InteractionNavigationReward", "PanopticMapping",
-           "QualityMap", "QualityMapConfig", "RecordingSeries", "make_transforms", "memory_primer"]
+           "QualityMap", "QualityMapConfig", "MapRecording", "make_transforms", "memory_primer"]
 
 _REWARD_KEYS = ("alpha", "beta", "voxel_gain", "voxel_key")
 

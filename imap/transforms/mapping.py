@@ -21,13 +21,14 @@ key                       dtype, shape            meaning
 ========================  ======================  ===========================================
 
 Ids are the env's ``instance`` ids: movable objects and doors/drawers get fine object submaps,
-the room and furniture coarse background submaps. A reset clears the reset envs' maps.
-Optionally every episode is written to ``<record_dir>/<episode>.rrd`` with
-:class:`~imap.mapping.rerun_sink.RerunSink`.
+the room and furniture coarse background submaps. A reset clears the reset envs' maps. The transform
+only maps and scores: recording its maps is :class:`~imap.transforms.recording.MapRecording`'s job, a
+sink later in the chain.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
 
@@ -43,46 +44,8 @@ from imap.keys import COMPLETENESS, MAP_OBSERVED_VOXELS, OBJECT_VOXEL_GAIN, OBSE
 from imap.mapping import Frame, MappingConfig, ObjectStates, PanopticMapper
 from imap.mapping.metrics import CompletenessMonitor
 
-_KIND = {"object": "object", "part": "part", "fixture": "background", "structure": "background"}
-
-
-def scene_context(kitchen) -> tuple[dict[int, tuple[np.ndarray, np.ndarray]], np.ndarray]:
-    """The kitchen's room and furniture meshes (``structure`` and ``fixture`` ids, each in its own
-    frame, the ceiling left out so that the view from above looks in) and their poses, for a
-    recording's static scene context (:meth:`imap.mapping.rerun_sink.RerunSink.log_scene`)."""
-    h = float(kitchen.spec.wall_height)
-    meshes, poses = {}, np.tile(np.eye(4), (len(kitchen.infos), 1, 1))
-    for f in kitchen.infos[1:]:
-        if f.kind not in ("structure", "fixture") or f.mesh_vertices is None or len(f.mesh_triangles) == 0:
-            continue
-        V, F, T = np.asarray(f.mesh_vertices, np.float64), np.asarray(f.mesh_triangles), np.asarray(f.T_world_obj)
-        if f.kind == "structure":  # drop the ceiling: triangles wholly at or above the walls' top
-            z = (V @ T[:3, :3].T + T[:3, 3])[:, 2]
-            F = F[~(z[F] >= h - 1e-3).all(axis=1)]
-        meshes[f.id] = (V.astype(np.float32), F)
-        poses[f.id] = T
-    return meshes, poses
-
-
-def recording_description(label: str, scene: str, episode: int, affordances) -> str:
-    """The markdown of a recording's ``description`` panel: what it holds and how to read it."""
-    from imap.viz import AFFORDANCE_RGB
-
-    colours = ", ".join(f"{a} = rgb{AFFORDANCE_RGB.get(a, (255, 255, 255))}" for a in affordances)
-    return (f"### {label} on {scene}, episode {episode}\n\n"
-            "imap's mapper (TSDF submaps per object, panoptic_mapping's method) fuses every frame the "
-            "agent sees; this recording replays that episode.\n\n"
-            "* **map**: the fused meshes of the movable objects (full colour), the room and furniture "
-            "as the mapper has seen them (dimmed), the camera and its path; the thin grey lines "
-            "(`world/scene`) outline the simulator's room and furniture from the first step, as a "
-            "guide: they are not mapped.\n"
-            f"* **affordance channels**: what the policy is told it can do at each pixel ({colours}).\n"
-            "* **observed voxels**: per object and in total; **OC, PC, completeness**: objects "
-            "interacted with, positions visited, mean completeness of the objects' maps against their "
-            "meshes (scored every 10 steps); **reward**: per step and the episode's sum.\n"
-            "* **events**: takes and puts.\n\n"
-            "Scrub the `step` timeline at the bottom. Recorded by `imap-replay` / `imap-eval --record` "
-            "(docs/mapping.md).")
+#: the mapper's submap kind of each ground-truth kind
+KIND = {"object": "object", "part": "part", "fixture": "background", "structure": "background"}
 
 
 def mapping_config(cfg: MappingConfig | Mapping[str, Any] | None) -> MappingConfig:
@@ -94,6 +57,21 @@ def mapping_config(cfg: MappingConfig | Mapping[str, Any] | None) -> MappingConf
     return MappingConfig(**dataclass_options(MappingConfig, cfg, "mapping"))
 
 
+@dataclass(eq=False)
+class _EnvMap:
+    """One env's mapping state: its mapper, its scores and what the last frame left."""
+
+    mapper: PanopticMapper
+    completeness: np.ndarray  # float32 (max_ids,): each id's completeness at its last score (NaN: never)
+    last_observed: np.ndarray  # int64 (max_ids,): observed voxels per id after the last frame
+    monitor: CompletenessMonitor = field(default_factory=lambda: CompletenessMonitor(n_samples=1000))
+    steps: int = 0  # frames fused into the current map
+    last_total: int = 0
+    kitchen: Any = None  # the kitchen the ids below belong to
+    states: ObjectStates | None = None
+    objects: np.ndarray | None = None  # ids of its movable objects
+
+
 class PanopticMapping(Transform):
     """Per-object multi-TSDF mapping of the env's frames (see the module docstring for the keys).
 
@@ -101,10 +79,6 @@ class PanopticMapping(Transform):
         config: mapper settings (:class:`~imap.mapping.MappingConfig` or a mapping of its fields).
         completeness_every: evaluate completeness against ground-truth meshes every this many
             steps (0: never; it costs a few ms per visible object).
-        record_dir: write one Rerun recording per episode there (``None``: no recording).
-        mesh_every: steps between mesh logs in the recording (only submaps that changed are
-            re-meshed; the room and furniture every 200 steps; all at the episode end).
-        record_label: the policy being recorded (its colour in imap's figures colours the trajectory).
 
     Examples:
         >>> from torchrl.envs import TransformedEnv                                       # doctest: +SKIP
@@ -113,27 +87,14 @@ class PanopticMapping(Transform):
         torch.Size([1, 10, 1])
     """
 
-    def __init__(self, config: MappingConfig | Mapping[str, Any] | None = None, completeness_every: int = 0,
-                 record_dir: str | Path | None = None, mesh_every: int = 10, record_label: str | None = None):
+    def __init__(self, config: MappingConfig | Mapping[str, Any] | None = None, completeness_every: int = 0):
         super().__init__(in_keys=[keys.RGB, keys.DEPTH, keys.INSTANCE, keys.K, keys.T_WORLD_CAM, keys.T_WORLD_OBJ],
                          out_keys=[OBSERVED_VOXELS, COMPLETENESS, MAP_OBSERVED_VOXELS, VOXEL_GAIN, OBJECT_VOXEL_GAIN])
         self.map_config = mapping_config(config)
         if not isinstance(completeness_every, int) or completeness_every < 0:
             raise ValueError(f"completeness_every must be an integer >= 0, got {completeness_every!r}")
         self.completeness_every = completeness_every
-        self.record_dir = None if record_dir is None else Path(record_dir)
-        self.mesh_every = int(mesh_every)
-        self.record_label = record_label
-        self._mappers: list[PanopticMapper] = []
-        self._steps: list[int] = []
-        self._completeness: list[np.ndarray] = []
-        self._sinks: list = []
-        self._episodes: list[int] = []
-        self._last_observed: list[np.ndarray] = []
-        self._last_total: list[int] = []
-        self._monitors: list[CompletenessMonitor] = []  # per env: completeness of changed submaps only
-        self._states: list[tuple] = []  # per env: (kitchen, ObjectStates of its ids)
-        self._last_T_obj: list = []  # per env: object poses of the last mapped frame (final meshes)
+        self._envs: list[_EnvMap] = []
 
     # ------------------------------------------------------------------ helpers
     def _base(self):
@@ -143,49 +104,22 @@ class PanopticMapping(Transform):
         return env.base_env
 
     def _ensure(self, n: int) -> None:
-        while len(self._mappers) < n:
-            self._mappers.append(PanopticMapper(self.map_config))
-            self._steps.append(0)
-            self._completeness.append(np.full(self._base().cfg.max_ids, np.nan, dtype=np.float32))
-            self._sinks.append(None)
-            self._episodes.append(-1)
-            self._last_observed.append(np.zeros(self._base().cfg.max_ids, dtype=np.int64))
-            self._last_total.append(0)
-            self._monitors.append(CompletenessMonitor(n_samples=1000))
-            self._states.append((None, None))
-            self._last_T_obj.append(None)
+        max_ids = self._base().cfg.max_ids if len(self._envs) < n else 0
+        while len(self._envs) < n:
+            self._envs.append(_EnvMap(PanopticMapper(self.map_config), np.full(max_ids, np.nan, dtype=np.float32),
+                                      np.zeros(max_ids, dtype=np.int64)))
 
     def _start_episode(self, i: int) -> None:
-        if self.record_dir is not None:  # --- recording (imap.mapping.rerun_sink.MapRecorder) ---
-            from imap.mapping.rerun_sink import MapRecorder, policy_rgb
-
-            if self._sinks[i] is not None:  # the last episode's final meshes, before its map is reset
-                self._sinks[i].end(self._mappers[i], self._last_T_obj[i])
-            else:
-                self._sinks[i] = MapRecorder(self.record_dir, mesh_every=self.mesh_every,
-                                             trajectory_color=policy_rgb(self.record_label))
-        self._mappers[i].reset()
-        self._last_observed[i][:] = 0  # a new map: every voxel seen from now on is new
-        self._steps[i] = 0
-        self._completeness[i][:] = np.nan
-        self._monitors[i].reset()
-        if self.record_dir is not None:
-            self._episodes[i] += 1
-            base = self._base()
-            kitchen = base.kitchens[i]
-            infos = kitchen.infos[1:]
-            (sx, sy), h = kitchen.spec.size, kitchen.spec.wall_height
-            who = self.record_label or "a policy"
-            self._sinks[i].begin(
-                f"env{i}_ep{self._episodes[i]:04d}", names={f.id: f.name for f in infos},
-                kinds={f.id: _KIND[f.kind] for f in infos}, bounds=((0.0, 0.0, 0.0), (sx, sy, h)),
-                title=f"{who} on {kitchen.spec.name}, episode {self._episodes[i]} (env {i})",
-                description=recording_description(who, kitchen.spec.name, self._episodes[i], base.cfg.affordances),
-                scene=scene_context(kitchen), affordance_names=tuple(base.cfg.affordances))
+        e = self._envs[i]
+        e.mapper.reset()
+        e.last_observed[:] = 0  # a new map: every voxel seen from now on is new
+        e.steps = 0
+        e.completeness[:] = np.nan
+        e.monitor.reset()
 
     def _map(self, td: TensorDictBase, only: list[bool] | None = None) -> TensorDictBase:
         """Integrate each env's frame (only the envs flagged in ``only``, if given: the others keep
-        their last outputs, with no gain), then score and record it; write the outputs."""
+        their last outputs, with no gain), then score it; write the outputs."""
         base = self._base()
         flat = td.reshape(-1) if td.batch_dims else td.unsqueeze(0)
         n = flat.shape[0]
@@ -197,81 +131,66 @@ class PanopticMapping(Transform):
         K = flat.get(keys.K).numpy().astype(np.float64)
         T_cam = flat.get(keys.T_WORLD_CAM).numpy().astype(np.float64)
         T_obj = flat.get(keys.T_WORLD_OBJ).numpy().astype(np.float64)
-        held = flat.get(keys.HELD_OBJECT).numpy() if keys.HELD_OBJECT in flat.keys() else np.zeros(n, np.int64)
-        aff = flat.get(keys.AFFORDANCE).numpy() if self.record_dir is not None and keys.AFFORDANCE in flat.keys() else None
         observed = np.zeros((n, max_ids), dtype=np.int64)
         totals = np.zeros((n, 1), dtype=np.int64)
         gains = np.zeros((n, 1), dtype=np.float32)
         object_gains = np.zeros((n, 1), dtype=np.float32)
         for i in range(n):
+            e = self._envs[i]
             if only is not None and not only[i]:
-                observed[i], totals[i, 0] = self._last_observed[i], self._last_total[i]
+                observed[i], totals[i, 0] = e.last_observed, e.last_total
                 continue
             kitchen = base.kitchens[i]  # the ground truth: each id's kind, pose and mesh
             frame = Frame(np.ascontiguousarray(rgb[i].transpose(1, 2, 0)), depth[i, 0], inst[i, 0], K[i], T_cam[i])
-            totals[i, 0], gains[i, 0], object_gains[i, 0] = self._integrate(i, kitchen, frame, T_obj[i], observed[i])
-            if self.completeness_every and self._steps[i] % self.completeness_every == 0:
-                self._score(i, kitchen, T_obj[i])
-            if self.record_dir is not None and self._sinks[i] is not None:
-                self._record(i, frame, rgb[i], int(held[i]), observed[i], T_obj[i], None if aff is None else aff[i])
+            totals[i, 0], gains[i, 0], object_gains[i, 0] = self._integrate(e, kitchen, frame, T_obj[i], observed[i])
+            if self.completeness_every and e.steps % self.completeness_every == 0:
+                self._score(e, kitchen, T_obj[i])
         shape = td.batch_size
         td.set(OBSERVED_VOXELS, torch.from_numpy(observed).reshape(*shape, max_ids))
-        td.set(COMPLETENESS, torch.from_numpy(np.stack([self._completeness[i] for i in range(n)])).reshape(*shape, max_ids))
+        td.set(COMPLETENESS, torch.from_numpy(np.stack([self._envs[i].completeness for i in range(n)])).reshape(*shape, max_ids))
         td.set(MAP_OBSERVED_VOXELS, torch.from_numpy(totals).reshape(*shape, 1))
         td.set(VOXEL_GAIN, torch.from_numpy(gains).reshape(*shape, 1))
         td.set(OBJECT_VOXEL_GAIN, torch.from_numpy(object_gains).reshape(*shape, 1))
         return td
 
-    def _integrate(self, i: int, kitchen, frame: Frame, T_world_obj: np.ndarray,
-                   observed: np.ndarray) -> tuple[int, float, float]:
-        """Fuse env ``i``'s frame; fills ``observed`` (per id) and returns (total observed, new voxels
+    @staticmethod
+    def _integrate(e: _EnvMap, kitchen, frame: Frame, T_world_obj: np.ndarray, observed: np.ndarray) -> tuple[int, float, float]:
+        """Fuse an env's frame; fills ``observed`` (per id) and returns (total observed, new voxels
         of objects and parts, new voxels of movable objects)."""
-        if self._states[i][0] is not kitchen:  # ids and kinds per kitchen, poses per step
-            objects = np.array([f.id for f in kitchen.infos[1:] if f.kind == "object" and f.id < observed.shape[0]],
-                               dtype=np.int64)
-            self._states[i] = (kitchen, ObjectStates({info.id: _KIND[info.kind] for info in kitchen.infos[1:]}), objects)
-        result = self._mappers[i].integrate(frame, self._states[i][1].update(T_world_obj))
+        if e.kitchen is not kitchen:  # ids and kinds per kitchen, poses per step
+            e.kitchen = kitchen
+            e.objects = np.array([f.id for f in kitchen.infos[1:] if f.kind == "object" and f.id < observed.shape[0]],
+                                 dtype=np.int64)
+            e.states = ObjectStates({info.id: KIND[info.kind] for info in kitchen.infos[1:]})
+        result = e.mapper.integrate(frame, e.states.update(T_world_obj))
         for oid, r in result["objects"].items():
             if oid < observed.shape[0]:
                 observed[oid] = r["observed_voxels"]
-        objects = self._states[i][2]
-        object_gain = float(np.maximum(observed[objects] - self._last_observed[i][objects], 0).sum())
-        self._last_observed[i], self._last_total[i] = observed.copy(), int(result["observed_voxels"])
-        self._steps[i] += 1
+        object_gain = float(np.maximum(observed[e.objects] - e.last_observed[e.objects], 0).sum())
+        e.last_observed, e.last_total = observed.copy(), int(result["observed_voxels"])
+        e.steps += 1
         return int(result["observed_voxels"]), float(result["new_voxels"]), object_gain
 
-    def _score(self, i: int, kitchen, T_world_obj: np.ndarray) -> None:
-        """Completeness of every observed object and part of env ``i`` against its ground-truth mesh
+    @staticmethod
+    def _score(e: _EnvMap, kitchen, T_world_obj: np.ndarray) -> None:
+        """Completeness of every observed object and part of an env against its ground-truth mesh
         (recomputed only for submaps that changed since their last evaluation: the same numbers)."""
-        mapper = self._mappers[i]
         for info in kitchen.infos[1:]:
-            if info.kind in ("object", "part") and mapper.observed_voxels(info.id) > 0:
-                self._completeness[i][info.id] = self._monitors[i].update(
-                    mapper, info.id, info.mesh_vertices, info.mesh_triangles, T_world_obj[info.id])
+            if info.kind in ("object", "part") and e.mapper.observed_voxels(info.id) > 0:
+                e.completeness[info.id] = e.monitor.update(e.mapper, info.id, info.mesh_vertices, info.mesh_triangles,
+                                                           T_world_obj[info.id])
 
-    def _record(self, i: int, frame: Frame, rgb: np.ndarray, held: int, observed: np.ndarray,
-                T_world_obj: np.ndarray, affordance: np.ndarray | None = None) -> None:
-        """Log env ``i``'s step to its recording (frames, the meshes of changed submaps, voxel counts)."""
-        self._last_T_obj[i] = T_world_obj
-        self._sinks[i].step(self._steps[i], self._mappers[i], rgb, frame.depth_m, frame.instance, frame.K,
-                            frame.T_world_cam, held, {k: v for k, v in enumerate(observed.tolist()) if v}, T_world_obj,
-                            affordance=affordance)
-
-    def recording(self, env_index: int):
-        """The :class:`~imap.mapping.rerun_sink.RerunSink` of env ``env_index``'s current episode, or
-        ``None`` when it is not recorded (sinks at the end of the chain log their series into it)."""
-        if self.record_dir is None or env_index >= len(self._sinks) or self._sinks[env_index] is None:
-            return None
-        sink = self._sinks[env_index].sink
-        return sink if sink.active else None
+    def steps(self, env_index: int) -> int:
+        """Frames env ``env_index``'s current map has fused (its reset frame is frame 1)."""
+        return self._envs[env_index].steps
 
     def completeness_of_objects(self, env_index: int) -> float:
         """Mean completeness of env ``env_index``'s movable objects at its last score (unseen: 0)."""
-        kitchen = self._base().kitchens[env_index]
-        ids = [f.id for f in kitchen.infos[1:] if f.kind == "object" and f.id < len(self._completeness[env_index])]
+        kitchen, completeness = self._base().kitchens[env_index], self._envs[env_index].completeness
+        ids = [f.id for f in kitchen.infos[1:] if f.kind == "object" and f.id < len(completeness)]
         if not ids:
             return float("nan")
-        return float(np.nan_to_num(self._completeness[env_index][ids], nan=0.0).mean())
+        return float(np.nan_to_num(completeness[ids], nan=0.0).mean())
 
     # ------------------------------------------------------------------ Transform hooks
     def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
@@ -302,18 +221,8 @@ class PanopticMapping(Transform):
     @property
     def mappers(self) -> list[PanopticMapper]:
         """The per-env mappers (this process)."""
-        return self._mappers
+        return [e.mapper for e in self._envs]
 
     def export_ply(self, directory: str | Path, env_index: int = 0) -> list[Path]:
         """Write the current map of env ``env_index`` as one coloured ``.ply`` per submap."""
-        return self._mappers[env_index].export_ply(directory)
-
-    def close_recordings(self) -> list[Path]:
-        """Finish every open recording (with the final meshes of its map); returns their paths."""
-        out = []
-        for i, s in enumerate(self._sinks):
-            if s is not None:
-                p = s.end(self._mappers[i], self._last_T_obj[i])
-                if p is not None:
-                    out.append(p)
-        return out
+        return self._envs[env_index].mapper.export_ply(directory)

@@ -41,7 +41,7 @@ from imap.io.ros import EpisodeExporter, Label, RosExportConfig, check_output_pa
 def kitchen_labels(kitchen) -> list[Label]:
     """The :class:`~imap.io.ros.Label` table of a :class:`~imap.sim.kitchen.Kitchen` (ids, names,
     categories, kinds from its ground truth; colours as in the Rerun recordings)."""
-    from imap.mapping.rerun_sink import id_color
+    from imap.io.rerun import id_color
 
     return [Label(int(info.id), info.name, info.category, info.kind, id_color(info.id))
             for info in kitchen.infos[1:] if info is not None]
