@@ -269,6 +269,17 @@ def test_coverage_include_joins_earlier_runs_and_refuses_other_episodes(tmp_path
     with pytest.raises(SystemExit, match="different episodes"):
         eval_main(["coverage", "--policies", "frontier", "--include", str(tmp_path / "a"), "--episodes", "1",
                    "--out", str(tmp_path / "c")] + common)
+    # another world: the message names the config entries that differ, not the two whole configs
+    with pytest.raises(SystemExit, match=r"--config 'none' there vs 'one' here") as err:
+        eval_main(["coverage", "--policies", "frontier", "--include", str(tmp_path / "a"), "--episodes", "2",
+                   "--config", str(ROOT / "conf" / "clutter" / "nav.yaml"), "--out", str(tmp_path / "c")] + common)
+    assert len(str(err.value)) < 400, err.value
+    eval_main(["coverage", "--policies", "random", "--episodes", "2", "--config", str(ROOT / "conf" / "nav.yaml"),
+               "--out", str(tmp_path / "d")] + common)
+    with pytest.raises(SystemExit, match=r"config env.placement 'spread' there vs 'clutter' here") as err:
+        eval_main(["coverage", "--policies", "frontier", "--include", str(tmp_path / "d"), "--episodes", "2",
+                   "--config", str(ROOT / "conf" / "clutter" / "nav.yaml"), "--out", str(tmp_path / "c")] + common)
+    assert len(str(err.value)) < 800 and "'train'" not in str(err.value), err.value
 
 
 def test_occlusion_shards_by_policy_merge_into_one_run(tmp_path):
@@ -372,7 +383,7 @@ def test_an_output_written_before_an_option_existed_still_pairs():
 
     today = to_container(load_config(ROOT / "conf" / "clutter" / "nav.yaml"))
     old = json.loads(json.dumps(today))
-    for k in ("put_receptacles", "affordance_channels", "movement"):
+    for k in ("put_receptacles", "affordance_channels", "movement", "affordance", "affordance_model"):
         old["env"].pop(k)
     old["reward"].pop("voxel_key")
     old.pop("logger")

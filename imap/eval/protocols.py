@@ -413,6 +413,14 @@ def _load_shard(d: Path, s: EvalSettings) -> dict:
     want, have = _shard_settings(s), shard["settings"]
     same = lambda k, a, b: _episode_config(a) == _episode_config(b) if k == "config" else a == b  # noqa: E731
     diff = {k: (have.get(k), v) for k, v in want.items() if not same(k, have.get(k), v)}
+    if "config" in diff:  # name the config entries that differ, not the two whole configs
+        from imap.rl.checkpoint import config_changes
+
+        a, b = (_episode_config(c) for c in diff.pop("config"))
+        if not a or not b:  # one was run without --config (the built-in defaults)
+            diff["--config"] = ("none" if not a else "one", "none" if not b else "one")
+        for key, (x, y) in (config_changes(a, b).items() if a and b else ()):
+            diff[f"config {key}"] = (x, y)
     if diff:
         raise ValueError(f"--include {d}: different episodes, cannot be compared: "
                          + "; ".join(f"{k} {a!r} there vs {b!r} here" for k, (a, b) in diff.items()))

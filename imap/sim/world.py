@@ -40,7 +40,8 @@ TAKEABLE_SAMPLES = 64  # surface samples per object for the takeability check of
 # shipped policies of 2026-12-13 and earlier) have no such keys in their config and act in this world.
 LEGACY_OPTIONS = {"enclosed_fraction": None, "affordance_in_reach": True, "reward_puts": False,
                   "affordance_novel": False, "placement": "spread", "lying_fraction": 0.0, "put_yaw": "kept",
-                  "put_receptacles": "surface", "affordance_channels": "imap", "movement": "continuous"}
+                  "put_receptacles": "surface", "affordance_channels": "imap", "movement": "continuous",
+                  "affordance": "gt", "affordance_model": None}
 
 
 @dataclass
