@@ -29,15 +29,16 @@ def main(argv: list[str] | None = None) -> Path:
 
     from imap import keys
     from imap.envs import KitchenEnv
-    from imap.transforms import CoverageMetrics, MapRecording, PanopticMapping
+    from imap.transforms import CoverageMetrics, MapCompleteness, MapRecording, PanopticMapping
 
     # the simulator as a batched TorchRL env (one kitchen here), the episode ending after --steps
     kitchen = KitchenEnv({"scenes": a.scene, "max_steps": a.steps}, num_envs=1, seed=a.seed)
-    # the mapper is a transform: it fuses every frame into per-object TSDF submaps, scores their
-    # completeness every 10 steps; a sink after it writes the episode to a Rerun recording
-    mapping = PanopticMapping(completeness_every=10)
-    recording = MapRecording(mapping, a.out, label="random")
-    env = TransformedEnv(kitchen, Compose(InitTracker(), mapping, CoverageMetrics(), recording))
+    # the mapper is a transform: it fuses every frame into per-object TSDF submaps; the next one scores
+    # their completeness every 10 steps, and a sink after them writes the episode to a Rerun recording
+    mapping = PanopticMapping()
+    completeness = MapCompleteness(mapping, every=10)
+    recording = MapRecording(mapping, completeness, a.out, label="random")
+    env = TransformedEnv(kitchen, Compose(InitTracker(), mapping, completeness, CoverageMetrics(), recording))
     try:
         torch.manual_seed(a.seed)
         td = env.rollout(a.steps, break_when_any_done=True)  # no policy: uniformly random actions

@@ -45,7 +45,7 @@ from torchrl.envs import TransformedEnv
 from imap import keys
 from imap.envs import KitchenEnv
 from imap.envs.kitchen_env import world_config
-from imap.transforms import MapRecording, PanopticMapping, make_transforms
+from imap.transforms import MapCompleteness, MapRecording, PanopticMapping, make_transforms
 
 #: Large arrays that no training step reads (the policy sees ``rgb`` and ``affordance``): dropped
 #: before they reach the collector.
@@ -169,21 +169,22 @@ def build_env(cfg: Mapping[str, Any] | None = None, *, num_envs: int, seed: int,
     runs_mapping = bool(map_opts["enabled"]) or (isinstance(voxel_gain, (int, float)) and voxel_gain > 0)
     masked = s["model"]["masked_actions"] if masked_actions is None else bool(masked_actions)
     # the transforms first: they check the reward and mapper sections before any kitchen exists
-    panoptic = None
+    panoptic = completeness = None
     if runs_mapping:
-        panoptic = PanopticMapping({**map_opts["mapper"], **_plain(mapper)}, completeness_every=map_opts["completeness_every"])
+        panoptic = PanopticMapping({**map_opts["mapper"], **_plain(mapper)})
+        completeness = MapCompleteness(panoptic, map_opts["completeness_every"])
     memory_size = s["model"]["memory_size"] if s["model"]["memory"] != "none" else None
-    chain = make_transforms(s["reward"], observation=False, mapping=panoptic, masked_actions=masked,
-                            exclude=tuple(exclude), memory_size=memory_size)
+    chain = make_transforms(s["reward"], observation=False, mapping=None if panoptic is None else [panoptic, completeness],
+                            masked_actions=masked, exclude=tuple(exclude), memory_size=memory_size)
     env_opts = {**s["env"], **_plain(env)}
-    _add_sources_and_sinks(chain, env_opts, panoptic, record_dir, mesh_every, video_dir, min(int(video_envs), num_envs),
-                           record_label)
+    _add_sources_and_sinks(chain, env_opts, (panoptic, completeness), record_dir, mesh_every, video_dir,
+                           min(int(video_envs), num_envs), record_label)
     base = KitchenEnv(env_opts, num_envs=num_envs, seed=seed, partition_scenes=partition_scenes)
     return TransformedEnv(base, chain)
 
 
-def _add_sources_and_sinks(chain, env_opts: dict, panoptic, record_dir, mesh_every: int, video_dir, video_envs: int,
-                           label: str | None) -> None:
+def _add_sources_and_sinks(chain, env_opts: dict, mapping: tuple, record_dir, mesh_every: int, video_dir,
+                           video_envs: int, label: str | None) -> None:
     """What ``build_env``'s options add around the standard chain: the learned affordance channels
     first (``env.affordance: learned``), the map's recording after the measures (before the chain
     drops any key) and the videos last."""
@@ -194,11 +195,11 @@ def _add_sources_and_sinks(chain, env_opts: dict, panoptic, record_dir, mesh_eve
         world = world_config(world_options(env_opts))  # its errors first: a bad option, not a model
         net, thresholds, _ = load_affordance_model(world.affordance_model)
         chain.insert(1, LearnedAffordance(net, thresholds, channels=world.affordances))
-    if panoptic is not None and record_dir is not None:  # frames, meshes, OC, PC, completeness, reward
+    if mapping[0] is not None and record_dir is not None:  # frames, meshes, OC, PC, completeness, reward
         from torchrl.envs.transforms import ExcludeTransform
 
         at = next((k for k, t in enumerate(chain) if isinstance(t, ExcludeTransform)), len(chain))
-        chain.insert(at, MapRecording(panoptic, record_dir, mesh_every=mesh_every, label=label))
+        chain.insert(at, MapRecording(*mapping, record_dir, mesh_every=mesh_every, label=label))
     if video_dir is not None:
         from imap.transforms.video import EpisodeVideo
 

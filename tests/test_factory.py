@@ -14,7 +14,7 @@ from imap.factory import TRAINING_EXCLUDE, build_env, env_factory, find_transfor
 from imap.mapping import MappingConfig
 from imap.sim.agent import CameraConfig
 from imap.sim.world import WorldConfig
-from imap.transforms import InteractionNavigationReward, PanopticMapping
+from imap.transforms import InteractionNavigationReward, MapCompleteness, PanopticMapping
 
 CONF = Path(__file__).resolve().parents[1] / "conf"
 
@@ -26,7 +26,7 @@ def test_the_schema_restates_the_code_defaults():
     assert base["reward"] == {"alpha": reward.alpha, "beta": reward.beta, "voxel_gain": reward.voxel_gain,
                               "voxel_key": reward.voxel_key}
     mapping = mapping_options(base["mapping"])
-    assert mapping["enabled"] is False and mapping["completeness_every"] == PanopticMapping().completeness_every
+    assert mapping["enabled"] is False and mapping["completeness_every"] == MapCompleteness(PanopticMapping()).every
     for k, v in mapping["mapper"].items():
         assert getattr(MappingConfig(), k) == v, k
     world = WorldConfig()

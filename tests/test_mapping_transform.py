@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import pytest
 import torch
-from torchrl.envs import SerialEnv, TransformedEnv
+from torchrl.envs import Compose, SerialEnv, TransformedEnv
 from torchrl.envs.utils import check_env_specs
 
 from imap.envs import KitchenEnv
-from imap.transforms import InteractionNavigationReward, PanopticMapping
+from imap.transforms import InteractionNavigationReward, MapCompleteness, PanopticMapping
 from imap.keys import COMPLETENESS, MAP_OBSERVED_VOXELS, OBSERVED_VOXELS, VOXEL_GAIN
 
 TINY = {"scenes": "tiny_kitchen", "max_steps": 30}
@@ -20,7 +20,8 @@ def _make(**kw):
 
 @pytest.fixture(scope="module")
 def env2():
-    env = TransformedEnv(KitchenEnv(TINY, num_envs=2, seed=0), PanopticMapping(completeness_every=4))
+    mapping = PanopticMapping()
+    env = TransformedEnv(KitchenEnv(TINY, num_envs=2, seed=0), Compose(mapping, MapCompleteness(mapping, 4)))
     yield env
     env.close()
 
@@ -60,9 +61,9 @@ def test_specs_and_keys(env2):
 def test_reset_clears_the_map(env2):
     td = env2.rollout(8, _look_around)  # looks at the counters: both maps hold object or part voxels
     assert (td["next", MAP_OBSERVED_VOXELS][:, -1, 0] > 0).all()
-    assert env2.transform.mappers[0].frame_index > 1
+    assert env2.transform[0].mappers[0].frame_index > 1
     out = env2.reset()
-    mapper = env2.transform.mappers[0]
+    mapper = env2.transform[0].mappers[0]
     assert mapper.frame_index == 1  # only the reset frame is in the new map
     assert int(out[MAP_OBSERVED_VOXELS][0, 0]) == sum(
         mapper.observed_voxels(i.id) for i in env2.base_env.kitchens[0].infos[1:] if i.kind in ("object", "part"))
@@ -70,7 +71,7 @@ def test_reset_clears_the_map(env2):
 
 def test_partial_reset_maps_only_the_reset_env(env2):
     td = env2.rollout(5, _look_around, auto_reset=False, tensordict=env2.reset())
-    m0, m1 = env2.transform.mappers
+    m0, m1 = env2.transform[0].mappers
     before = (m0.frame_index, m1.frame_index)
     voxels1 = int(td["next", MAP_OBSERVED_VOXELS][1, -1, 0])
     out = env2.reset(td[:, -1]["next"].clone().set("_reset", torch.tensor([[True], [False]])))
@@ -116,13 +117,11 @@ def test_serial_env_keeps_one_mapper_per_worker():
 def test_recording_and_ply_export(tmp_path):
     from imap.io.rerun import summarize_rrd
 
-    from torchrl.envs.transforms import Compose
-
     from imap.transforms import MapRecording
 
     mapping = PanopticMapping()
     env = TransformedEnv(KitchenEnv(TINY, num_envs=None, seed=3),
-                         Compose(mapping, MapRecording(mapping, tmp_path / "maps", mesh_every=4)))
+                         Compose(mapping, MapRecording(mapping, None, tmp_path / "maps", mesh_every=4)))
     env.rollout(9)
     paths = env.transform[-1].close_recordings()
     assert paths and paths[-1].exists()
@@ -194,8 +193,13 @@ def test_reward_only_mapping_gives_the_same_gain():
 
 def test_forward_on_stored_data_is_refused():
     t = PanopticMapping()
-    with pytest.raises(RuntimeError, match="TransformedEnv"):
-        t(__import__("tensordict").TensorDict({}, []))
+    for transform in (t, MapCompleteness(t, 2)):
+        with pytest.raises(RuntimeError, match="TransformedEnv"):
+            transform(__import__("tensordict").TensorDict({}, []))
+    with pytest.raises(ValueError, match="completeness_every must be an integer >= 0"):
+        MapCompleteness(t, -1)
+    with pytest.raises(TypeError, match="needs the chain's PanopticMapping"):
+        MapCompleteness(None, 2)
 
 
 def test_bad_mapping_options():

@@ -334,10 +334,11 @@ def test_docs_example_runs():
 def _mapping_worker():
     """A worker's env as the collector's workers hold it: the kitchen with the mapper and the quality
     map in the worker process (module level: a spawned worker imports it)."""
-    from imap.transforms import PanopticMapping
+    from imap.transforms import MapCompleteness, PanopticMapping
     from imap.transforms.quality_map import QualityMap
 
-    return TransformedEnv(make_env(TINY), Compose(PanopticMapping(completeness_every=2), QualityMap({"crop_size": 32})))
+    mapping = PanopticMapping()
+    return TransformedEnv(make_env(TINY), Compose(mapping, MapCompleteness(mapping, 2), QualityMap({"crop_size": 32})))
 
 
 def test_parallel_env_maps_in_the_workers_under_the_full_compose():

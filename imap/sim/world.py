@@ -38,10 +38,10 @@ TAKEABLE_SAMPLES = 64  # surface samples per object for the takeability check of
 
 # What the options above the line meant before they existed: checkpoints trained before them (the
 # shipped policies of 2026-12-13 and earlier) have no such keys in their config and act in this world.
-LEGACY_OPTIONS = {"enclosed_fraction": None, "affordance_in_reach": True, "reward_puts": False,
-                  "affordance_novel": False, "placement": "spread", "lying_fraction": 0.0, "put_yaw": "kept",
-                  "put_receptacles": "surface", "affordance_channels": "imap", "movement": "continuous",
-                  "affordance": "gt", "affordance_model": None}
+# (keywords, not a dict literal: the option ``affordance`` shares its name with the TensorDict key)
+LEGACY_OPTIONS = dict(enclosed_fraction=None, affordance_in_reach=True, reward_puts=False, affordance_novel=False,
+                      placement="spread", lying_fraction=0.0, put_yaw="kept", put_receptacles="surface",
+                      affordance_channels="imap", movement="continuous", affordance="gt", affordance_model=None)
 
 
 @dataclass

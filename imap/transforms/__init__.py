@@ -12,7 +12,7 @@ from torchrl.envs.transforms import (ActionMask, Compose, ExcludeTransform, Init
                                      TensorDictPrimer)
 
 from imap import keys
-from imap.transforms.mapping import PanopticMapping
+from imap.transforms.mapping import MapCompleteness, PanopticMapping
 from imap.transforms.metrics import CoverageMetrics
 from imap.transforms.observation import AffordanceObservation
 from imap.mapping.quality_grid import QualityMapConfig
@@ -20,7 +20,7 @@ from imap.transforms.quality_map import QualityMap
 from imap.transforms.recording import MapRecording
 from imap.transforms.reward import InteractionNavigationReward
 
-__all__ = ["AffordanceObservation", "CoverageMetrics", "InteractionNavigationReward", "PanopticMapping",
+__all__ = ["AffordanceObservation", "CoverageMetrics", "InteractionNavigationReward", "MapCompleteness", "PanopticMapping",
            "QualityMap", "QualityMapConfig", "MapRecording", "make_transforms", "memory_primer"]
 
 _REWARD_KEYS = ("alpha", "beta", "voxel_gain", "voxel_key")
@@ -59,7 +59,8 @@ def make_transforms(cfg_reward: Mapping[str, Any] | None = None, size: int | tup
         exclude: keys to drop at the end of the chain (``ExcludeTransform``), e.g. the large
             ``depth``/``instance``/``T_world_obj`` arrays a training rollout does not need.
         mapping: a :class:`PanopticMapping` to run before the reward (it writes ``voxel_gain``,
-            which ``cfg_reward["voxel_gain"]`` weights).
+            which ``cfg_reward["voxel_gain"]`` weights), or the mapping stage as a sequence
+            (``[PanopticMapping, MapCompleteness]``).
         memory_size: add :func:`memory_primer` for a recurrent policy with a state of this size.
         masked_actions: add ``ActionMask``. It must sit on the outermost env (it masks that env's
             action spec), and it raises in ``forward``: do not use this Compose as a replay-buffer
@@ -88,7 +89,7 @@ def make_transforms(cfg_reward: Mapping[str, Any] | None = None, size: int | tup
     if observation:
         transforms.append(AffordanceObservation(size=size))
     if mapping is not None:
-        transforms.append(mapping)
+        transforms += list(mapping) if isinstance(mapping, (list, tuple)) else [mapping]
     transforms += [InteractionNavigationReward(**reward), CoverageMetrics(),
                    RewardSum(in_keys=[keys.REWARD], out_keys=[keys.EPISODE_REWARD])]
     if exclude:

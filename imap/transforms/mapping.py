@@ -8,10 +8,6 @@ transform is part of the env factory — and only numbers travel through the Ten
 key                       dtype, shape            meaning
 ========================  ======================  ===========================================
 ``observed_voxels``       int64 (max_ids,)        observed surface voxels of each id's submap
-``completeness``          float32 (max_ids,)      fraction of each object's ground-truth mesh
-                                                  within one voxel of its observed surface
-                                                  (updated every ``completeness_every`` steps;
-                                                  NaN for ids never evaluated)
 ``map_observed_voxels``   int64 (1,)              total over objects and parts
 ``voxel_gain``            float32 (1,)            newly observed object + part voxels this step
 ``object_voxel_gain``     float32 (1,)            newly observed voxels of movable objects this step (no
@@ -22,13 +18,14 @@ key                       dtype, shape            meaning
 
 Ids are the env's ``instance`` ids: movable objects and doors/drawers get fine object submaps,
 the room and furniture coarse background submaps. A reset clears the reset envs' maps. The transform
-only maps and scores: recording its maps is :class:`~imap.transforms.recording.MapRecording`'s job, a
-sink later in the chain.
+only maps: scoring its maps against the ground truth is :class:`MapCompleteness`'s job (``completeness``,
+right after it), recording them :class:`~imap.transforms.recording.MapRecording`'s, a sink later in
+the chain.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping
 
@@ -59,12 +56,10 @@ def mapping_config(cfg: MappingConfig | Mapping[str, Any] | None) -> MappingConf
 
 @dataclass(eq=False)
 class _EnvMap:
-    """One env's mapping state: its mapper, its scores and what the last frame left."""
+    """One env's mapping state: its mapper and what the last frame left."""
 
     mapper: PanopticMapper
-    completeness: np.ndarray  # float32 (max_ids,): each id's completeness at its last score (NaN: never)
     last_observed: np.ndarray  # int64 (max_ids,): observed voxels per id after the last frame
-    monitor: CompletenessMonitor = field(default_factory=lambda: CompletenessMonitor(n_samples=1000))
     steps: int = 0  # frames fused into the current map
     last_total: int = 0
     kitchen: Any = None  # the kitchen the ids below belong to
@@ -77,8 +72,6 @@ class PanopticMapping(Transform):
 
     Args:
         config: mapper settings (:class:`~imap.mapping.MappingConfig` or a mapping of its fields).
-        completeness_every: evaluate completeness against ground-truth meshes every this many
-            steps (0: never; it costs a few ms per visible object).
 
     Examples:
         >>> from torchrl.envs import TransformedEnv                                       # doctest: +SKIP
@@ -87,13 +80,10 @@ class PanopticMapping(Transform):
         torch.Size([1, 10, 1])
     """
 
-    def __init__(self, config: MappingConfig | Mapping[str, Any] | None = None, completeness_every: int = 0):
+    def __init__(self, config: MappingConfig | Mapping[str, Any] | None = None):
         super().__init__(in_keys=[keys.RGB, keys.DEPTH, keys.INSTANCE, keys.K, keys.T_WORLD_CAM, keys.T_WORLD_OBJ],
-                         out_keys=[OBSERVED_VOXELS, COMPLETENESS, MAP_OBSERVED_VOXELS, VOXEL_GAIN, OBJECT_VOXEL_GAIN])
+                         out_keys=[OBSERVED_VOXELS, MAP_OBSERVED_VOXELS, VOXEL_GAIN, OBJECT_VOXEL_GAIN])
         self.map_config = mapping_config(config)
-        if not isinstance(completeness_every, int) or completeness_every < 0:
-            raise ValueError(f"completeness_every must be an integer >= 0, got {completeness_every!r}")
-        self.completeness_every = completeness_every
         self._envs: list[_EnvMap] = []
 
     # ------------------------------------------------------------------ helpers
@@ -106,20 +96,17 @@ class PanopticMapping(Transform):
     def _ensure(self, n: int) -> None:
         max_ids = self._base().cfg.max_ids if len(self._envs) < n else 0
         while len(self._envs) < n:
-            self._envs.append(_EnvMap(PanopticMapper(self.map_config), np.full(max_ids, np.nan, dtype=np.float32),
-                                      np.zeros(max_ids, dtype=np.int64)))
+            self._envs.append(_EnvMap(PanopticMapper(self.map_config), np.zeros(max_ids, dtype=np.int64)))
 
     def _start_episode(self, i: int) -> None:
         e = self._envs[i]
         e.mapper.reset()
         e.last_observed[:] = 0  # a new map: every voxel seen from now on is new
         e.steps = 0
-        e.completeness[:] = np.nan
-        e.monitor.reset()
 
     def _map(self, td: TensorDictBase, only: list[bool] | None = None) -> TensorDictBase:
         """Integrate each env's frame (only the envs flagged in ``only``, if given: the others keep
-        their last outputs, with no gain), then score it; write the outputs."""
+        their last outputs, with no gain); write the outputs."""
         base = self._base()
         flat = td.reshape(-1) if td.batch_dims else td.unsqueeze(0)
         n = flat.shape[0]
@@ -143,11 +130,8 @@ class PanopticMapping(Transform):
             kitchen = base.kitchens[i]  # the ground truth: each id's kind, pose and mesh
             frame = Frame(np.ascontiguousarray(rgb[i].transpose(1, 2, 0)), depth[i, 0], inst[i, 0], K[i], T_cam[i])
             totals[i, 0], gains[i, 0], object_gains[i, 0] = self._integrate(e, kitchen, frame, T_obj[i], observed[i])
-            if self.completeness_every and e.steps % self.completeness_every == 0:
-                self._score(e, kitchen, T_obj[i])
         shape = td.batch_size
         td.set(OBSERVED_VOXELS, torch.from_numpy(observed).reshape(*shape, max_ids))
-        td.set(COMPLETENESS, torch.from_numpy(np.stack([self._envs[i].completeness for i in range(n)])).reshape(*shape, max_ids))
         td.set(MAP_OBSERVED_VOXELS, torch.from_numpy(totals).reshape(*shape, 1))
         td.set(VOXEL_GAIN, torch.from_numpy(gains).reshape(*shape, 1))
         td.set(OBJECT_VOXEL_GAIN, torch.from_numpy(object_gains).reshape(*shape, 1))
@@ -171,26 +155,9 @@ class PanopticMapping(Transform):
         e.steps += 1
         return int(result["observed_voxels"]), float(result["new_voxels"]), object_gain
 
-    @staticmethod
-    def _score(e: _EnvMap, kitchen, T_world_obj: np.ndarray) -> None:
-        """Completeness of every observed object and part of an env against its ground-truth mesh
-        (recomputed only for submaps that changed since their last evaluation: the same numbers)."""
-        for info in kitchen.infos[1:]:
-            if info.kind in ("object", "part") and e.mapper.observed_voxels(info.id) > 0:
-                e.completeness[info.id] = e.monitor.update(e.mapper, info.id, info.mesh_vertices, info.mesh_triangles,
-                                                           T_world_obj[info.id])
-
     def steps(self, env_index: int) -> int:
         """Frames env ``env_index``'s current map has fused (its reset frame is frame 1)."""
         return self._envs[env_index].steps
-
-    def completeness_of_objects(self, env_index: int) -> float:
-        """Mean completeness of env ``env_index``'s movable objects at its last score (unseen: 0)."""
-        kitchen, completeness = self._base().kitchens[env_index], self._envs[env_index].completeness
-        ids = [f.id for f in kitchen.infos[1:] if f.kind == "object" and f.id < len(completeness)]
-        if not ids:
-            return float("nan")
-        return float(np.nan_to_num(completeness[ids], nan=0.0).mean())
 
     # ------------------------------------------------------------------ Transform hooks
     def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
@@ -208,7 +175,6 @@ class PanopticMapping(Transform):
         B = tuple(observation_spec.shape)
         max_ids = self._base().cfg.max_ids
         observation_spec[OBSERVED_VOXELS] = Unbounded(B + (max_ids,), dtype=torch.int64, device=observation_spec.device)
-        observation_spec[COMPLETENESS] = Unbounded(B + (max_ids,), dtype=torch.float32, device=observation_spec.device)
         observation_spec[MAP_OBSERVED_VOXELS] = Unbounded(B + (1,), dtype=torch.int64, device=observation_spec.device)
         observation_spec[VOXEL_GAIN] = Unbounded(B + (1,), dtype=torch.float32, device=observation_spec.device)
         observation_spec[OBJECT_VOXEL_GAIN] = Unbounded(B + (1,), dtype=torch.float32, device=observation_spec.device)
@@ -226,3 +192,77 @@ class PanopticMapping(Transform):
     def export_ply(self, directory: str | Path, env_index: int = 0) -> list[Path]:
         """Write the current map of env ``env_index`` as one coloured ``.ply`` per submap."""
         return self._envs[env_index].mapper.export_ply(directory)
+
+
+class MapCompleteness(Transform):
+    """``completeness`` (float32 (max_ids,)): the fraction of each object's and part's ground-truth
+    mesh within one voxel of its observed surface in the chain's :class:`PanopticMapping`, scored every
+    ``every`` mapped frames (0: never; a few ms per visible object, and only submaps that changed since
+    their last score are scored again: the same numbers); NaN for ids never scored. Sits right after
+    the mapping; a reset clears the reset envs' scores.
+
+    Args:
+        mapping: the chain's :class:`PanopticMapping` (its per-env maps and frame counts).
+        every: frames between scores.
+    """
+
+    def __init__(self, mapping: PanopticMapping, every: int = 0):
+        if not isinstance(mapping, PanopticMapping):
+            raise TypeError(f"MapCompleteness needs the chain's PanopticMapping, got {type(mapping).__name__}")
+        if isinstance(every, bool) or not isinstance(every, int) or every < 0:
+            raise ValueError(f"completeness_every must be an integer >= 0, got {every!r}")
+        super().__init__(in_keys=[keys.T_WORLD_OBJ], out_keys=[COMPLETENESS])
+        self.mapping, self.every = mapping, every
+        self._scores: list[np.ndarray] = []  # per env: float32 (max_ids,), NaN: never scored
+        self._monitors: list[CompletenessMonitor] = []  # per env: completeness of changed submaps only
+
+    def _ensure(self, n: int) -> None:
+        while len(self._scores) < n:
+            self._scores.append(np.full(self.parent.base_env.cfg.max_ids, np.nan, dtype=np.float32))
+            self._monitors.append(CompletenessMonitor(n_samples=1000))
+
+    def _score(self, td: TensorDictBase, only: list[bool] | None = None) -> TensorDictBase:
+        base = self.parent.base_env
+        flat = td.reshape(-1) if td.batch_dims else td.unsqueeze(0)
+        n = flat.shape[0]
+        self._ensure(n)
+        if self.every:
+            T_obj = flat.get(keys.T_WORLD_OBJ).numpy().astype(np.float64)
+            for i in range(n):
+                if (only is not None and not only[i]) or self.mapping.steps(i) % self.every:
+                    continue
+                mapper = self.mapping.mappers[i]
+                for info in base.kitchens[i].infos[1:]:
+                    if info.kind in ("object", "part") and mapper.observed_voxels(info.id) > 0:
+                        self._scores[i][info.id] = self._monitors[i].update(
+                            mapper, info.id, info.mesh_vertices, info.mesh_triangles, T_obj[i][info.id])
+        td.set(COMPLETENESS, torch.from_numpy(np.stack(self._scores[:n])).reshape(*td.batch_size, -1))
+        return td
+
+    def completeness_of_objects(self, env_index: int) -> float:
+        """Mean completeness of env ``env_index``'s movable objects at its last score (unseen: 0)."""
+        kitchen, scores = self.parent.base_env.kitchens[env_index], self._scores[env_index]
+        ids = [f.id for f in kitchen.infos[1:] if f.kind == "object" and f.id < len(scores)]
+        if not ids:
+            return float("nan")
+        return float(np.nan_to_num(scores[ids], nan=0.0).mean())
+
+    def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
+        return self._score(next_tensordict)
+
+    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+        n, mask, starting = reset_envs(tensordict, tensordict_reset)
+        self._ensure(n)
+        for i in starting:
+            self._scores[i][:] = np.nan
+            self._monitors[i].reset()
+        return self._score(tensordict_reset, only=mask)
+
+    def transform_observation_spec(self, observation_spec: Composite) -> Composite:
+        max_ids = self.parent.base_env.cfg.max_ids
+        observation_spec[COMPLETENESS] = Unbounded(tuple(observation_spec.shape) + (max_ids,), dtype=torch.float32,
+                                                   device=observation_spec.device)
+        return observation_spec
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        raise RuntimeError("MapCompleteness scores live maps: use it inside a TransformedEnv, not on stored data")

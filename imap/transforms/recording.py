@@ -34,7 +34,7 @@ from torchrl.envs.transforms import Transform
 
 from imap import keys
 from imap.transforms._base import reset_envs
-from imap.transforms.mapping import KIND, PanopticMapping
+from imap.transforms.mapping import KIND, MapCompleteness, PanopticMapping
 
 _EPISODE = {"OC": keys.OBJECT_COVERAGE, "PC": keys.POSITION_COVERAGE}
 _REWARD = {"reward": keys.REWARD, "episode": keys.EPISODE_REWARD}
@@ -83,18 +83,24 @@ class MapRecording(Transform):
     """Record each mapped env's episodes to Rerun (see the module docstring).
 
     Args:
-        mapping: the chain's :class:`~imap.transforms.PanopticMapping` (its per-env mappers and scores).
+        mapping: the chain's :class:`~imap.transforms.PanopticMapping` (its per-env mappers).
+        completeness: the chain's :class:`~imap.transforms.MapCompleteness` (the objects' mean
+            completeness series; ``None``: not recorded).
         record_dir: where the ``.rrd`` files go.
         mesh_every: steps between mesh logs (only submaps that changed are re-meshed; the room and
             furniture every 200 steps; all at the episode's end).
         label: the policy being recorded (its colour in imap's figures colours the trajectory).
     """
 
-    def __init__(self, mapping: PanopticMapping, record_dir: str | Path, mesh_every: int = 10,
-                 label: str | None = None):
+    def __init__(self, mapping: PanopticMapping, completeness: MapCompleteness | None, record_dir: str | Path,
+                 mesh_every: int = 10, label: str | None = None):
         if not isinstance(mapping, PanopticMapping):
             raise TypeError(f"MapRecording needs the chain's PanopticMapping, got {type(mapping).__name__}")
+        if completeness is not None and not isinstance(completeness, MapCompleteness):
+            raise TypeError(f"MapRecording's completeness is the chain's MapCompleteness or None, "
+                            f"got {type(completeness).__name__}")
         super().__init__(in_keys=[], out_keys=[])
+        self.completeness = completeness
         from imap.io.rerun import MapRecorder
 
         MapRecorder(record_dir, mesh_every=mesh_every)  # its option errors now, before any episode
@@ -165,7 +171,8 @@ class MapRecording(Transform):
                      affordance=None if aff is None else aff[i])
             if series:
                 values = {name: col[i] for name, col in episode.items() if col is not None}
-                values["completeness"] = self.mapping.completeness_of_objects(i)
+                if self.completeness is not None:
+                    values["completeness"] = self.completeness.completeness_of_objects(i)
                 rec.sink.log_scalars(step, values, root=ENTITY_EPISODE)
                 rec.sink.log_scalars(step, {name: col[i] for name, col in reward.items() if col is not None},
                                      root=ENTITY_REWARD)
