@@ -243,3 +243,21 @@ def test_a_dead_worker_is_reported_by_its_own_error_when_it_has_one():
     assert _worker_death(bare) == "ActorDiedError: The actor died unexpectedly before finishing this task"
     assert _worker_death(told) == "ActorDiedError: RuntimeError: RenderDeviceError: no Vulkan device"
     assert _worker_death(ValueError("a learner bug")) is None
+
+
+def test_a_cut_or_foreign_affordance_model_is_one_line_before_any_kitchen(made, tmp_path):
+    """Issue 27's rule for the model file of ``env.affordance: learned``: cut at several offsets, empty,
+    a policy checkpoint or a picture — one line naming the file and how to train one, from the config
+    check, before a kitchen is built."""
+    from imap.factory import build_env
+    from imap.models.affordance import SHIPPED_MODEL
+
+    data = Path(SHIPPED_MODEL).read_bytes()
+    for what, content in [*_cuts(data), ("a policy", made["exported"].read_bytes()), ("a png", made["png"].read_bytes())]:
+        bad = tmp_path / "bad_model.pt"
+        bad.write_bytes(content)
+        before = bad.read_bytes()
+        msg = _one_line(lambda: build_env({"env": {"scenes": "tiny_kitchen", "affordance": "learned",
+                                                   "affordance_model": str(bad)}}, num_envs=1, seed=0))
+        assert "bad_model.pt" in msg and "python -m imap.rl.affordance" in msg, (what, msg)
+        assert bad.read_bytes() == before, what
