@@ -10,6 +10,8 @@
 #        policy as policy.pt (then measured from there); with EVAL=voxels the fixed measure (the voxels protocol on the eval
 #        kitchens, 2 episodes x 1024 steps, $EVAL_CONFIG's world) goes to $DATA/eval/$GROUP/NAME/
 #   LOOK   the scripted pair frontier / frontier_look on the same episodes, into $DATA/eval/$GROUP/frontier/
+#   VERDICT:NAME  issue 22's verdict measure of the finished run NAME (scripts/verdict22.sh: 5 episodes x
+#          1024 steps on the eval and the test kitchens) into $DATA/eval/$GROUP/verdict/NAME_{eval,test}/
 #   BENCH  the training-speed benchmark (clutter, GRU and voxel gain beside the plain config), alone on
 #          the machine, into $DATA/bench/<date>/train_memory_voxel.txt
 # Environment: GROUP (required), FRAMES (1,000,000), ROOT (runs/$GROUP), DATA (docs/data), EVAL (empty:
@@ -27,10 +29,10 @@ EVAL_CONFIG=${EVAL_CONFIG:-conf/clutter/nav.yaml}
 MEASURE=(--scenes eval --episodes 2 --steps 1024 --no-record --workers 2 --no-progress --overwrite)
 for spec in "$@"; do  # every spec checked before any work starts
   case "$spec" in
-    --after|LOOK|BENCH|[0-9]*) ;;
+    --after|LOOK|BENCH|VERDICT:*|[0-9]*) ;;
     *@*) config=${spec#*@}; config=${config%%:*}
          [ -f "$config" ] || { echo "chain.sh: no config file $config in $spec" >&2; exit 2; } ;;
-    *) echo "chain.sh: bad spec $spec: NAME@CONFIG[:override,...], LOOK or BENCH" >&2; exit 2 ;;
+    *) echo "chain.sh: bad spec $spec: NAME@CONFIG[:override,...], LOOK, VERDICT:NAME or BENCH" >&2; exit 2 ;;
   esac
 done
 mkdir -p "$ROOT"
@@ -85,6 +87,9 @@ for spec in "$@"; do
     mkdir -p "$DATA/bench/$(date -u +%F)"
     PYTHONPATH=${BENCH_CODE:-${PYTHONPATH:-}} $PY/python -m imap.bench.train conf/clutter/interact_nav.yaml --memory \
       --voxel-gain 0.001 > "$DATA/bench/$(date -u +%F)/train_memory_voxel.txt" 2>&1 || rc=$?
+  elif [ "${spec%%:*}" = "VERDICT" ]; then
+    name=${spec#VERDICT:}
+    OUT="$DATA/eval/$GROUP/verdict" scripts/verdict22.sh "$name=$DATA/runs/$GROUP/$name/policy.pt" || rc=$?
   elif [ "$spec" = "LOOK" ]; then
     [ -f "$DATA/eval/$GROUP/frontier/summary.json" ] || $PY/imap-eval voxels --config "$EVAL_CONFIG" \
       --policies frontier frontier_look "${MEASURE[@]}" --out "$DATA/eval/$GROUP/frontier" || rc=$?
