@@ -39,6 +39,14 @@ env:
   move_step: 0.25
   rotate_deg: 30.0
   look_deg: 15.0
+  pitch_min_deg: -30.0     # camera pitch range (positive looks down; multiples of look_deg)
+  pitch_max_deg: 60.0
+  start_pitch_deg: 0.0     # pitch at the start of an episode
+  agent_radius: 0.2        # the agent's disc for collisions with furniture (m)
+  take_threshold: 0.3      # an id is the take target when it covers this fraction of the centre cell (or of
+  put_threshold: 0.1       # its own pixels); likewise for the put surface and the door or drawer to open/close
+  open_threshold: 0.1
+                           # (imap.sim.world.WorldConfig's other fields are internal: INTERNAL_FIELDS)
 
 reward:                  # imap.transforms.InteractionNavigationReward: the one place the reward is weighted
   alpha: 1.0             # weight of R_int (new interactions)

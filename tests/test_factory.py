@@ -43,6 +43,29 @@ def test_the_schema_restates_the_code_defaults():
     assert {k: base["model"][k] for k in LEGACY_MODEL} == LEGACY_MODEL
 
 
+def test_every_world_field_is_settable_from_yaml_or_declared_internal():
+    """Issue 25: 10 of WorldConfig's fields could not be set from a config."""
+    import dataclasses
+
+    from imap.envs.kitchen_env import world_config
+    from imap.sim.world import INTERNAL_FIELDS, LEGACY_OPTIONS
+
+    env = to_container(load_config(CONF / "base.yaml"))["env"]
+    fields = {f.name for f in dataclasses.fields(WorldConfig)}
+    assert fields - set(env) == set(INTERNAL_FIELDS)
+    assert set(env) - fields == {"num_envs", "num_workers"}  # how envs are spread over processes
+    cfg = load_config(CONF / "nav.yaml", ["env.agent_radius=0.25", "env.pitch_max_deg=45.0"])
+    world = world_config(sections(cfg)["env"])
+    assert (world.agent_radius, world.pitch_max_deg) == (0.25, 45.0)
+    with pytest.raises(ValueError, match="agent_radius must be in"):
+        world_config(sections(load_config(CONF / "nav.yaml", ["env.agent_radius=2.0"]))["env"]).validate()
+    with pytest.raises(ValueError, match="max_ids"):  # internal: not a config key
+        load_config(CONF / "nav.yaml", ["env.max_ids=64"])
+    for k in set(env) - set(LEGACY_OPTIONS) - {"num_envs", "num_workers"}:  # the options of the first configs
+        assert k in {"scenes", "interaction", "open_close", "max_steps", "camera", "reach", "move_step", "rotate_deg",
+                     "look_deg"}, f"env.{k} was added after the first runs: give it its old value in LEGACY_OPTIONS"
+
+
 def test_sections_split_the_mapping_section_without_popping():
     cfg = load_config(CONF / "interact_nav_voxel.yaml", ["mapping.mapper.object_voxel_size=0.03"])
     s = sections(cfg)

@@ -41,7 +41,15 @@ TAKEABLE_SAMPLES = 64  # surface samples per object for the takeability check of
 # (keywords, not a dict literal: the option ``affordance`` shares its name with the TensorDict key)
 LEGACY_OPTIONS = dict(enclosed_fraction=None, affordance_in_reach=True, reward_puts=False, affordance_novel=False,
                       placement="spread", lying_fraction=0.0, put_yaw="kept", put_receptacles="surface",
-                      affordance_channels="imap", movement="continuous", affordance="gt", affordance_model=None)
+                      affordance_channels="imap", movement="continuous", affordance="gt", affordance_model=None,
+                      # settable from YAML since 2026-12-22, always with these values before
+                      pitch_min_deg=-30.0, pitch_max_deg=60.0, start_pitch_deg=0.0, agent_radius=0.2,
+                      take_threshold=0.3, put_threshold=0.1, open_threshold=0.1)
+
+#: WorldConfig fields a config does not set (conf/base.yaml has every other one): how the process runs
+#: the world, not how the world behaves — settling steps of the physics, kitchens kept built, the size
+#: of the per-id arrays of the specs. Code may still pass them (tests, benchmarks).
+INTERNAL_FIELDS = ("settle_steps", "scene_cache", "max_ids")
 
 
 @dataclass
