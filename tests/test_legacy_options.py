@@ -51,6 +51,14 @@ def test_resuming_a_run_that_predates_the_options_keeps_them_as_they_were(tmp_pa
     assert {k: cfg.env[k] for k in LEGACY_OPTIONS} == LEGACY_OPTIONS
     assert cfg.mapping.mapper.object_voxel_size == old["mapping"]["object_voxel_size"]
     assert cfg.train.frames == 2000000 and str(cfg.resume) == str(run)
+    # resumes.jsonl names what the resume changed, not the keys added since (at their old values)
+    import json
+
+    from imap.rl.rundir import RunPaths, _record_resume
+
+    _record_resume(RunPaths(run), old, cfg, 100, run / "checkpoints" / "latest.pt")
+    changed = json.loads((run / "resumes.jsonl").read_text().splitlines()[-1])["changed"]
+    assert set(changed) == {"train.frames"}, changed
     # a run of today's configs is unchanged by the migration
     new = to_container(load_config(conf / "interact_nav.yaml"))
     assert migrate(new) == new

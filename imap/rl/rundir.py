@@ -203,7 +203,7 @@ def _record_command(run: RunPaths, command: list[str]) -> None:
 
 def _record_resume(run: RunPaths, saved: dict, cfg, frames: int, used: Path) -> None:
     """Write the config now in effect to ``config.yaml`` and one line about this resume to ``resumes.jsonl``."""
-    changes = config_changes(saved, to_container(cfg))
+    changes = config_changes(migrate(saved), to_container(cfg))  # not the keys added since, at their old values
     _save_config(run, cfg)
     entry = {"time": time.strftime("%Y-%m-%d %H:%M:%S"), "pid": os.getpid(), "frames": frames,
              "checkpoint": str(used.relative_to(run.root)), "changed": {k: list(v) for k, v in changes.items()}}
