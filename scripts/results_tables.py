@@ -76,7 +76,7 @@ def voxels(s: dict) -> str:
                     f"{_ms(p['SC'])} | {_ms(p['OQ'])} |")
     rows += paired(s, {"observed_voxels": ("observed object voxels", 1, 0), "completeness": ("completeness points", 100, 1)})
     return (f"{len(s['scenes'])} scenes × {s['episodes_per_scene']} episodes × {s['steps']} steps, seed {s['seed']}, "
-            f"{s['objects']}\n\n" + "\n".join(rows))
+            f"{s['objects']}\n\n" + "\n".join(rows)) + actions(s)  # takes per distinct object among them
 
 
 def _ci(d: dict, k: float, nd: int) -> str:
