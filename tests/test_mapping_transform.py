@@ -169,6 +169,15 @@ def test_map_recording_finishes_each_episode_at_its_done_step(tmp_path):
         assert summarize_rrd(tmp_path / "rec" / "env0_ep0000.rrd")["steps"] == (1, 5)  # reset frame + 4 steps
     finally:
         env.close()
+    from imap.factory import TRAINING_EXCLUDE
+
+    env = build_env({"env": {"scenes": "tiny_kitchen"}}, num_envs=1, seed=0, mapping={"enabled": True},
+                    record_dir=tmp_path / "rec2", exclude=TRAINING_EXCLUDE)
+    try:  # the recording reads the camera keys: it comes before the chain drops them
+        names = [type(t).__name__ for t in env.transform]
+        assert names.index("MapRecording") < names.index("ExcludeTransform"), names
+    finally:
+        env.close()
 
 
 def test_reward_only_mapping_gives_the_same_gain():
