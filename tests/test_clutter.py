@@ -263,3 +263,18 @@ def test_kitchen_clustered_and_seed_level_intervals():
     ma, mb = np.array([2.0, 3.0, 3.0]), np.array([0.0, 1.0])
     assert d["mean"] == pytest.approx(ma.mean() - mb.mean()) and d["seeds"] == [3, 2]
     assert seed_level_difference({"s0": A["s0"]}, B) is None
+
+
+def test_seeds_named_per_seed_are_one_training_family():
+    """Issue 22 names its runs per seed (nav_clutter_s0, nav_clutter_s1): they are one family for the
+    seed-level interval; another config, or the same name training differently, is not."""
+    from imap.config import load_config, to_container
+    from imap.eval.policies import training_family
+
+    conf = Path(__file__).resolve().parents[1] / "conf" / "clutter"
+    s0 = to_container(load_config(conf / "nav.yaml", ["seed=0", "name=nav_clutter_s0", "run_dir=/a"]))
+    s1 = to_container(load_config(conf / "nav.yaml", ["seed=1", "name=nav_clutter_s1", "run_dir=/b"]))
+    other = to_container(load_config(conf / "interact_nav.yaml", ["seed=0", "name=nav_clutter_s0"]))
+    lr = to_container(load_config(conf / "nav.yaml", ["seed=1", "name=nav_clutter_s1", "train.lr=0.001"]))
+    assert training_family(s0) == training_family(s1) and training_family(s0).startswith("nav_clutter#")
+    assert training_family(other) != training_family(s0) and training_family(lr) != training_family(s0)

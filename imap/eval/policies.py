@@ -90,6 +90,23 @@ def policy_env_options(config: dict) -> dict:
     return opts
 
 
+def training_family(cfg: dict) -> str:
+    """Which trained checkpoints are seeds of one config (a family, compared seed by seed in
+    :func:`imap.eval.stats.compare`): the config's name without a trailing ``_s<seed>`` (runs named
+    per seed, as issue 22's ``nav_clutter_s0``), and a digest of the config without its seed, name and
+    where and how the run was kept (``run_dir``, ``resume``, ``device``, ``logger``, ``collector``), so
+    that two configs of one name that train differently are not one family."""
+    import hashlib
+    import json
+    import re
+
+    name, seed = str(cfg.get("name", "")), cfg.get("seed")
+    base = re.sub(rf"_s{seed}$", "", name) if isinstance(seed, int) else name
+    rest = {k: v for k, v in cfg.items() if k not in ("seed", "name", "run_dir", "resume", "device", "logger", "collector")}
+    digest = hashlib.sha1(json.dumps(rest, sort_keys=True, default=str).encode()).hexdigest()[:6]
+    return f"{base}#{digest}"
+
+
 def resolve_policy(spec: str, open_close: bool = False, deterministic: bool = False) -> PolicySpec:
     """A :class:`PolicySpec` from a command-line name (see the module docstring).
 
@@ -103,8 +120,8 @@ def resolve_policy(spec: str, open_close: bool = False, deterministic: bool = Fa
     ckpt = load_checkpoint(path, policy=True)
     cfg = policy_config(ckpt)
     label = spec if spec in shipped_checkpoints() else str(cfg.get("name", path.stem))
-    meta = {"config": cfg.get("name"), "frames": int(ckpt.get("frames", 0)), "file": str(path),
-            **dict(ckpt.get("meta", {}))}
+    meta = {"config": cfg.get("name"), "family": training_family(cfg), "frames": int(ckpt.get("frames", 0)),
+            "file": str(path), **dict(ckpt.get("meta", {}))}
     return PolicySpec(label, "checkpoint", str(path), policy_env_options(cfg), deterministic, meta)
 
 

@@ -302,8 +302,20 @@ def _families(per: dict) -> dict[str, str]:
     for label, items in per.items():
         p = items[0][0].policy
         if p.kind == "checkpoint" and p.meta.get("config"):
-            out[label] = str(p.meta["config"])
+            out[label] = str(p.meta.get("family") or _family_of_file(p.meta.get("file")) or p.meta["config"])
     return out
+
+
+def _family_of_file(path: str | None) -> str | None:
+    """The training family of a checkpoint file (for shards written before ``meta["family"]`` existed),
+    or ``None`` when the file is gone or unreadable."""
+    from imap.eval.policies import training_family
+    from imap.rl.checkpoint import load_checkpoint, policy_config
+
+    try:
+        return training_family(policy_config(load_checkpoint(Path(path), policy=True))) if path else None
+    except Exception:  # noqa: BLE001 (a missing or foreign file: the config name is the family)
+        return None
 
 
 def _policy_info(p: PolicySpec) -> dict:
@@ -555,7 +567,8 @@ def coverage(s: EvalSettings) -> dict:
     k = 6 + 2 * (len(marks) - 1)  # OC@T, PC@T in an episode row
     by_episode = {f"{m}@{T}": {label: {(r[1], int(r[2])): float(r[k + j]) for r in d["episode_rows"]}
                                for label, d in pol.items()} for j, m in enumerate(("OC", "PC"))}
-    fam = {label: str(d["summary"]["checkpoint"]["config"]) for label, d in pol.items()
+    fam = {label: str(d["summary"]["checkpoint"].get("family") or d["summary"]["checkpoint"]["config"])
+           for label, d in pol.items()
            if d["summary"].get("kind") == "checkpoint" and d["summary"].get("checkpoint", {}).get("config")}
     return {"protocol": "coverage", "seed": s.seed, "scenes": s.scenes, "episodes_per_scene": s.episodes,
             "steps": T, "reachable_cells_mean": float(np.mean([int(r[5]) for r in first])),
