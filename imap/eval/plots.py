@@ -70,6 +70,8 @@ def plot_learning_curves(runs: dict, path: Path, title: str, reference: dict | N
         if reference and m in reference:
             ax.axhline(reference[m], color="k", ls=":", lw=1.2, label=f"paper {reference[m]:.0%} (1024-step eval)")
         ax.set_xlabel("frames")
+        # thousands: matplotlib's offset notation appears only past 1e6, and 100000 200000 ... collide
+        ax.xaxis.set_major_formatter(matplotlib.ticker.FuncFormatter(lambda x, _: f"{x / 1e3:.0f}k" if x else "0"))
         ax.set_ylabel(name)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7)
