@@ -4,18 +4,6 @@ device: cpu
 run_dir: /work/main/runs/issue22
 resume: null
 env:
-  scenes: train
-  interaction: true
-  open_close: false
-  max_steps: 400
-  num_envs: 12
-  num_workers: 2
-  camera:
-    width: 80
-    height: 80
-    fovy_deg: 90.0
-    eye_height: 1.5
-  reach: 1.5
   enclosed_fraction: 0.0
   affordance_in_reach: false
   reward_puts: true
@@ -28,14 +16,33 @@ env:
   movement: continuous
   affordance: gt
   affordance_model: null
+  pitch_min_deg: -30.0
+  pitch_max_deg: 60.0
+  start_pitch_deg: 0.0
+  agent_radius: 0.2
+  take_threshold: 0.3
+  put_threshold: 0.1
+  open_threshold: 0.1
+  scenes: train
+  interaction: true
+  open_close: false
+  max_steps: 400
+  num_envs: 12
+  num_workers: 2
+  camera:
+    width: 80
+    height: 80
+    fovy_deg: 90.0
+    eye_height: 1.5
+  reach: 1.5
   move_step: 0.25
   rotate_deg: 30.0
   look_deg: 15.0
 reward:
+  voxel_key: voxel_gain
   alpha: 1.0
   beta: 0.2
   voxel_gain: 0.0
-  voxel_key: voxel_gain
 mapping:
   enabled: false
   completeness_every: 0
@@ -45,6 +52,9 @@ mapping:
     background_voxel_size: 0.05
     min_distance_world: 0.5
 model:
+  memory: none
+  memory_size: 256
+  arch: imap
   channels:
   - 32
   - 64
@@ -60,9 +70,6 @@ model:
   hidden: 512
   head_hidden: 512
   masked_actions: false
-  arch: imap
-  memory: none
-  memory_size: 256
 train:
   frames: 1000000
   steps_per_env: 256
