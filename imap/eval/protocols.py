@@ -302,20 +302,22 @@ def _families(per: dict) -> dict[str, str]:
     for label, items in per.items():
         p = items[0][0].policy
         if p.kind == "checkpoint" and p.meta.get("config"):
-            out[label] = str(p.meta.get("family") or _family_of_file(p.meta.get("file")) or p.meta["config"])
+            out[label] = _family(p.meta)
     return out
 
 
-def _family_of_file(path: str | None) -> str | None:
-    """The training family of a checkpoint file (for shards written before ``meta["family"]`` existed),
-    or ``None`` when the file is gone or unreadable."""
+def _family(meta: dict) -> str:
+    """The training family of a checkpoint's ``meta``; for outputs written before ``meta["family"]``
+    existed, read from its checkpoint file, and the config name when the file is gone or unreadable."""
+    if meta.get("family"):
+        return str(meta["family"])
     from imap.eval.policies import training_family
     from imap.rl.checkpoint import load_checkpoint, policy_config
 
     try:
-        return training_family(policy_config(load_checkpoint(Path(path), policy=True))) if path else None
+        return training_family(policy_config(load_checkpoint(Path(meta["file"]), policy=True)))
     except Exception:  # noqa: BLE001 (a missing or foreign file: the config name is the family)
-        return None
+        return str(meta["config"])
 
 
 def _policy_info(p: PolicySpec) -> dict:
@@ -567,8 +569,7 @@ def coverage(s: EvalSettings) -> dict:
     k = 6 + 2 * (len(marks) - 1)  # OC@T, PC@T in an episode row
     by_episode = {f"{m}@{T}": {label: {(r[1], int(r[2])): float(r[k + j]) for r in d["episode_rows"]}
                                for label, d in pol.items()} for j, m in enumerate(("OC", "PC"))}
-    fam = {label: str(d["summary"]["checkpoint"].get("family") or d["summary"]["checkpoint"]["config"])
-           for label, d in pol.items()
+    fam = {label: _family(d["summary"]["checkpoint"]) for label, d in pol.items()
            if d["summary"].get("kind") == "checkpoint" and d["summary"].get("checkpoint", {}).get("config")}
     return {"protocol": "coverage", "seed": s.seed, "scenes": s.scenes, "episodes_per_scene": s.episodes,
             "steps": T, "reachable_cells_mean": float(np.mean([int(r[5]) for r in first])),
