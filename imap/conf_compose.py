@@ -91,6 +91,22 @@ def config_home(path: Path) -> tuple[Path, str]:
     return path.parent, path.stem
 
 
+def _primary(path: Path) -> tuple[Path, str]:
+    """:func:`config_home`, with a config of a sub-directory wrapped in a primary config of the top
+    directory (a ConfigStore node whose defaults list is only that file): Hydra resolves a group
+    override of the command line (``+model=gru``) relative to the primary config's directory, so
+    ``conf/clutter/interact_nav.yaml +model=gru`` looked for ``clutter/model/gru``; through the
+    wrapper it finds ``model/gru``, as for a config of the top directory."""
+    home, name = config_home(path)
+    if "/" not in name:
+        return home, name
+    from hydra.core.config_store import ConfigStore
+
+    primary = "_imap_primary__" + name.replace("/", "__")
+    ConfigStore.instance().store(name=primary, node={"defaults": [f"/{name}", "_self_"]})
+    return home, primary
+
+
 def _check_path(path: Path) -> None:
     if not path.is_file():
         raise ComposeError(f"config file not found: {path}")
@@ -123,7 +139,7 @@ def compose(path: str | Path, overrides: Sequence[str] = ()) -> DictConfig:
     path = Path(path)
     _check_path(path)
     try:
-        home, name = config_home(path)
+        home, name = _primary(path)
         with _hydra_at(home):
             return hydra_compose(config_name=name, overrides=list(overrides))
     except HydraException as err:
@@ -193,7 +209,7 @@ def multirun(path: str | Path, overrides: Sequence[str], task: Callable[[list[st
 
     job.__module__ = getattr(task, "__module__", __name__)
     app = hydra.main(config_path=None, config_name=None, version_base=VERSION_BASE)(job)
-    home, name = config_home(path)
+    home, name = _primary(path)
     argv = [prog, "--config-path", str(home), "--config-name", name, "--multirun", *overrides]
     with _argv(argv):
         app()

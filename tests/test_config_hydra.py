@@ -223,3 +223,20 @@ def test_the_ablation_group_sets_what_each_file_says():
         if name in want:
             assert changed == {k: v for k, v in want[name].items() if base.env[k] != v}, (name, changed)
         assert {k: cfg[k] for k in cfg if k != "env"} == {k: base[k] for k in base if k != "env"}, name
+
+
+def test_a_config_of_a_sub_directory_takes_the_groups_of_the_top_directory():
+    """conf/clutter/interact_nav.yaml +model=gru looked for clutter/model/gru (Hydra resolves a group
+    override relative to the primary config's directory): the GRU of the cluttered world could not be
+    trained. Through the wrapping primary config the groups are the top directory's, as for
+    conf/interact_nav.yaml, and the composed config is the one of the top-level file plus the group."""
+    clutter = _load("clutter/interact_nav")
+    assert clutter.env.placement == "clutter" and clutter.name == "clutter_interact_nav"
+    gru = _load("clutter/interact_nav", ["+model=gru"])
+    want = to_container(clutter)
+    want["model"] = to_container(_load("interact_nav", ["+model=gru"]).model)
+    assert to_container(gru) == want and gru.model.memory == "gru"
+    assert _load("clutter/interact_nav", ["+collector=ray"]).collector.backend == "ray"
+    assert _load("clutter/interact_nav", ["reward=voxel"]).reward == _load("interact_nav", ["reward=voxel"]).reward
+    with pytest.raises(ConfigError, match="no config 'model/nope'"):
+        _load("clutter/interact_nav", ["+model=nope"])
