@@ -4,8 +4,11 @@ A config file is a Hydra primary config: its ``defaults`` list names other confi
 (``base``, ``interact_nav``) and options of config groups (``reward: nav``, ``model: masked``,
 ``loss: vtrace``: the sub-directories of ``conf/``); command-line overrides use Hydra's grammar
 (``key=value``, ``+key=value``, ``++key=value``, ``~key``, ``group=option``, ``key=[a,b]``). Hydra
-composes; the strict schema and the type checks stay in :func:`imap.config.load_config`, because a
-YAML schema alone accepts ``train.frames=abc``.
+composes on the schema (:mod:`imap.schema`'s dataclasses, stored in its ``ConfigStore`` as
+``imap_schema`` and ``scanbot_global_schema``, which ``conf/base.yaml`` and
+``conf/scanbot_global.yaml`` list first), so OmegaConf checks every key and type as it merges; a
+wrong type is one line (:func:`type_error`). ``~key`` of a schema field sets it back to the
+schema's default (a structured config has no key to delete).
 
 :func:`multirun` runs a sweep (``seed=0,1,2 train.lr=1e-3,1e-4``) as a Hydra multirun: the basic
 launcher runs the jobs one after another in this process; ``hydra/launcher=submitit_slurm`` (the
@@ -40,13 +43,62 @@ def _one_line(text: str) -> str:
     return " ".join(ln if ln.endswith((".", ":", ";")) or ln is lines[-1] else ln + ";" for ln in lines)
 
 
+_TYPE_NAMES = {int: "an integer", float: "a number", bool: "true/false", str: "a string"}
+_OMEGACONF_TYPES = {"Integer": int, "Float": float, "Boolean": bool, "String": str}
+
+
+def _type_name(hint) -> str:
+    import dataclasses
+    import typing
+
+    args = [a for a in typing.get_args(hint) if a is not type(None)]
+    if type(None) in typing.get_args(hint) and len(args) == 1:  # Optional[X]
+        return f"{_type_name(args[0])} or null"
+    if typing.get_origin(hint) is list:
+        return f"a list of {_type_name(args[0]).split(' ', 1)[-1]}s" if args else "a list"
+    if dataclasses.is_dataclass(hint):
+        return "a mapping"
+    return _TYPE_NAMES.get(hint, getattr(hint, "__name__", str(hint)))
+
+
+def type_error(err: Exception) -> str | None:
+    """OmegaConf's ``ValidationError`` (a value that is not of its schema field's type) as imap's one
+    line, ``config key train.frames must be an integer, got 'abc'``; ``None`` for another error."""
+    import dataclasses
+    import re
+    import typing
+
+    from omegaconf.errors import ValidationError
+
+    if not isinstance(err, ValidationError) or not getattr(err, "full_key", None):
+        return None
+    owner, value = getattr(err, "object_type", None), getattr(err, "value", None)
+    got = "null" if value is None else repr(value)
+    want = None
+    if dataclasses.is_dataclass(owner):
+        want = _type_name(typing.get_type_hints(owner).get(str(err.key)))
+    else:  # an element of a list: the message names the element type
+        found = re.search(r"converted to (\w+)", str(getattr(err, "msg", err)))
+        want = _TYPE_NAMES.get(_OMEGACONF_TYPES.get(found.group(1))) if found else None
+    if want is None:
+        return f"invalid config value for {err.full_key!r}: {str(getattr(err, 'msg', err)).splitlines()[0]}"
+    return f"config key {err.full_key} must be {want}, got {got}"
+
+
 def _explain(err: Exception, where: str) -> ComposeError:
     from hydra.errors import MissingConfigException, OverrideParseException
     from omegaconf.errors import ConfigAttributeError, ConfigKeyError
 
-    cause = err.__cause__
-    if isinstance(cause, (ConfigAttributeError, ConfigKeyError)) and getattr(cause, "full_key", None):
-        return ComposeError(f"unknown config key {cause.full_key!r}", key=str(cause.full_key))
+    chain, cause = [], err.__cause__ or err.__context__
+    while cause is not None and len(chain) < 8:  # Hydra wraps OmegaConf's error once or twice
+        chain.append(cause)
+        cause = cause.__cause__ or cause.__context__
+    for cause in chain:
+        if isinstance(cause, (ConfigAttributeError, ConfigKeyError)) and getattr(cause, "full_key", None):
+            return ComposeError(f"unknown config key {cause.full_key!r}", key=str(cause.full_key))
+        typed = type_error(cause)
+        if typed is not None:
+            return ComposeError(typed)
     if isinstance(err, MissingConfigException) and err.missing_cfg_file:
         what = err.missing_cfg_file
         group = what.rsplit("/", 1)[0] if "/" in what else None
@@ -63,6 +115,70 @@ def _explain(err: Exception, where: str) -> ComposeError:
     return ComposeError(f"{msg} (in {where})")
 
 
+def _store_schemas() -> None:
+    """:data:`imap.schema.SCHEMAS` in Hydra's ConfigStore, where ``defaults: [imap_schema]`` finds them."""
+    from hydra.core.config_store import ConfigStore
+
+    from imap.schema import SCHEMAS
+
+    store = ConfigStore.instance()
+    for name, cls in SCHEMAS.items():
+        store.store(name=name, node=cls)
+
+
+def _back_to_defaults(path: Path, overrides: list[str]) -> list[str]:
+    """``~key`` of a field of the schema as ``key=<its default>`` (``~reward.beta``: back to 0.2): a
+    structured config refuses to delete a field. ``~group`` (a defaults-list entry) and ``~key=value``
+    stay Hydra's."""
+    import dataclasses
+
+    from omegaconf import OmegaConf
+
+    wanted = [o for o in overrides if o.startswith("~") and "=" not in o]
+    if not wanted:
+        return overrides
+    home, name = _primary(path)
+    with _hydra_at(home):
+        from hydra import compose as hydra_compose
+
+        kept = [o for o in overrides if o not in wanted]
+        typ = OmegaConf.get_type(hydra_compose(config_name=name, overrides=kept))
+    if not dataclasses.is_dataclass(typ):
+        return overrides
+    defaults = OmegaConf.structured(typ)
+    out = []
+    for o in overrides:
+        key = o[1:]
+        node = OmegaConf.select(defaults, key, default="<absent>") if o in wanted else "<absent>"
+        if node == "<absent>" or ("." not in key and (home / key).is_dir()):
+            out.append(o)  # not a field (or a group): Hydra's deletion
+            continue
+        flat = OmegaConf.to_container(node) if OmegaConf.is_config(node) else node
+        out.extend(f"{key}{k}={_value(v)}" for k, v in _leaves(flat))
+    return out
+
+
+def _leaves(value, prefix: str = ""):
+    if isinstance(value, dict):
+        for k, v in value.items():
+            yield from _leaves(v, f"{prefix}.{k}")
+    else:
+        yield prefix, value
+
+
+def _value(v) -> str:
+    """A default as a value of Hydra's override grammar."""
+    if v is None:
+        return "null"
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, float)):
+        return repr(v)
+    if isinstance(v, list):
+        return "[" + ",".join(_value(x) for x in v) + "]"
+    return _quote(str(v))
+
+
 @contextlib.contextmanager
 def _hydra_at(config_dir: Path) -> Iterator[None]:
     """Hydra initialised on ``config_dir``; works inside a running Hydra job too (a sweep job that
@@ -70,6 +186,7 @@ def _hydra_at(config_dir: Path) -> Iterator[None]:
     from hydra import initialize_config_dir
     from hydra.core.global_hydra import GlobalHydra
 
+    _store_schemas()
     gh = GlobalHydra.instance()
     outer = gh.hydra
     gh.clear()
@@ -139,9 +256,10 @@ def compose(path: str | Path, overrides: Sequence[str] = ()) -> DictConfig:
     path = Path(path)
     _check_path(path)
     try:
+        overrides = _back_to_defaults(path, list(overrides))
         home, name = _primary(path)
         with _hydra_at(home):
-            return hydra_compose(config_name=name, overrides=list(overrides))
+            return hydra_compose(config_name=name, overrides=overrides)
     except HydraException as err:
         raise _explain(err, f"{path} or the command line") from None
     except RecursionError:

@@ -1,4 +1,4 @@
-"""YAML configs composed by Hydra, checked against a strict schema (``conf/base.yaml``).
+"""YAML configs composed by Hydra on the schema of :mod:`imap.schema`.
 
 A config file is a Hydra primary config: its ``defaults`` list names other configs of the same
 directory (``base``, ``interact_nav``) and options of config groups (``reward: nav``,
@@ -7,14 +7,14 @@ default last). Command-line overrides use Hydra's grammar: ``train.frames=200000
 ``+group=option`` (a group not in the defaults list), ``++key=value``, ``~key`` (back to the
 schema's default), ``key=[a,b]``; a sweep (``seed=0,1``) needs ``-m`` (:mod:`imap.conf_compose`).
 
-The composed config is merged in struct mode into the schema of ``conf/base.yaml``: an unknown key
-fails at once with the list of valid keys, and a value of the wrong type fails with the expected
-type (Hydra alone would accept ``train.frames=abc``).
+The schema is :class:`imap.schema.RunConfig` (``conf/base.yaml`` lists it first, so every config
+that extends ``base`` is composed on it): an unknown key fails at once with the list of valid keys,
+and a value of the wrong type with the expected type, both from OmegaConf as one line.
 
-:func:`validate` is a separate, schema-level step (ranges and consistency: positive integers,
-probabilities in [0, 1], finite numbers, ``train.minibatch`` within a batch, ``env.num_envs``
-divisible by ``env.num_workers``, a plain ``name``, a known ``device``). It reads only the final
-config, never how it was composed, so it stays the same whichever loader builds the config.
+:func:`validate` is a separate step (the range checks the schema's fields name, and the checks
+between fields: ``train.minibatch`` within a batch, ``env.num_envs`` divisible by
+``env.num_workers``, a plain ``name``, a known ``device``). It reads only the final config, never how
+it was composed, so it stays the same whichever loader builds the config.
 """
 
 from __future__ import annotations
@@ -24,8 +24,10 @@ import re
 from pathlib import Path
 from typing import Any, Sequence
 
-from omegaconf import DictConfig, ListConfig, OmegaConf
+from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import ConfigKeyError, OmegaConfBaseException
+
+from imap.schema import CHECKS, DEVICES, SCHEMAS, checked_fields
 
 
 def dataclass_options(cls, items, what: str, hint: str = "") -> dict:
@@ -137,8 +139,8 @@ def load_config(path: str | Path, overrides: Sequence[str] = (), schema: str | P
     cfg = _compose(path, overrides, schema_path)
     base = _compose(schema_path) if schema_path.is_file() else OmegaConf.create(OmegaConf.to_container(cfg))
     OmegaConf.set_struct(base, True)
-    try:
-        merged = OmegaConf.merge(base, cfg)
+    try:  # as a plain container: a key Hydra added (``+new=1``) is then unknown to the schema's class
+        merged = OmegaConf.merge(base, OmegaConf.create(OmegaConf.to_container(cfg)))
     except OmegaConfBaseException as err:
         key = getattr(err, "full_key", None)
         # the key itself, or (a new section: ``++foo.bar=1`` fails at ``foo``) a key under it, was set on the line
@@ -149,7 +151,6 @@ def load_config(path: str | Path, overrides: Sequence[str] = (), schema: str | P
         OmegaConf.resolve(merged)
     except OmegaConfBaseException as err:
         raise ConfigError(_explain(err, base, path)) from None
-    _check_types(merged, base)
     if check:
         validate(merged)
     return merged
@@ -160,63 +161,11 @@ def _override_keys(overrides: Sequence[str]) -> set[str]:
     return {o.lstrip("+~").split("=", 1)[0].split("@", 1)[0] for o in overrides}
 
 
-# keys whose null has a meaning (documented in conf/base.yaml); any other null is an error
-NULLABLE = ("resume", "env.enclosed_fraction")
-
-_TYPE_NAMES = {bool: "true/false", int: "an integer", float: "a number", str: "a string", list: "a list"}
-
-
-def _check_types(cfg: DictConfig, base: DictConfig, prefix: str = "") -> None:
-    """Every value must have the type of its default in the schema (ints are fine for floats;
-    a null default or a string default that names a choice accepts a string or a list)."""
-    for key in base.keys():
-        b, v = base[key], cfg[key]
-        name = f"{prefix}{key}"
-        if isinstance(b, DictConfig):
-            if not isinstance(v, DictConfig):
-                raise ConfigError(f"config key {name} must be a mapping, got {v!r}")
-            _check_types(v, b, name + ".")
-            continue
-        if b is None:
-            continue
-        if v is None and name in NULLABLE:
-            continue
-        if v is None:
-            expected = list if isinstance(b, ListConfig) else type(b)
-            raise ConfigError(f"config key {name} must be {_TYPE_NAMES.get(expected, expected.__name__)}, got null")
-        if isinstance(b, ListConfig):
-            b = []
-        if isinstance(v, ListConfig):
-            v = list(v)
-        expected = type(b)
-        ok = (isinstance(v, bool) if expected is bool else
-              (isinstance(v, int) and not isinstance(v, bool)) if expected is int else
-              (isinstance(v, (int, float)) and not isinstance(v, bool)) if expected is float else
-              isinstance(v, (str, list)) if expected is str else isinstance(v, expected))
-        if not ok:
-            raise ConfigError(f"config key {name} must be {_TYPE_NAMES.get(expected, expected.__name__)}, got {v!r}")
-
-
 # --------------------------------------------------------------------------- validation
-# Rules by dotted key; a key the config does not have is skipped, so one table serves every schema
-# (conf/base.yaml and the self-contained conf/scanbot_global.yaml).
-_POSITIVE_INT = ("env.num_envs", "env.num_workers", "env.max_steps", "model.hidden", "model.head_hidden",
-                 "train.frames", "train.steps_per_env", "train.epochs", "train.minibatch", "train.eval_episodes",
-                 "train.checkpoint_every", "rollout.steps", "rollout.image_every", "env.blocks", "env.macro_steps",
-                 "env.max_low_steps", "ppo.updates", "ppo.rollout", "ppo.epochs", "ppo.minibatch", "model.width",
-                 "model.memory_size", "train.sequence")
-_NON_NEGATIVE_INT = ("seed", "train.eval_every", "mapping.completeness_every")
-_UNIT_INTERVAL = ("train.gamma", "train.lmbda", "ppo.gamma", "ppo.lmbda")  # discount and GAE lambda
-_POSITIVE = ("train.lr", "train.clip", "train.max_grad_norm", "loss.rho_bar", "loss.c_bar", "ppo.lr", "ppo.clip",
-             "collector.cpus_per_worker")
-_NON_NEGATIVE = ("train.entropy_coef", "train.critic_coef", "ppo.entropy_coeff", "ppo.critic_coeff")
-MEMORIES = ("none", "gru")
-VOXEL_KEYS = ("voxel_gain", "object_voxel_gain")
-"""``reward.voxel_key``: what ``reward.voxel_gain`` weights (:class:`imap.transforms.PanopticMapping`'s outputs)."""
-"""``model.memory``: the paper's reactive CNN, or a GRU after it (:func:`imap.models.policy.make_policy`)."""
-DEVICES = ("cpu", "cuda", "auto")
-"""Devices the trainer runs on: collection renders with SAPIEN on the CPU and the learner runs there
-too."""
+_CHOICE_NOTES = {
+    "model.arch": " (the original code's SB3 network, imap/models/policy.py)",
+    "reward.voxel_key": " (the mapping transform's gains: objects and furniture parts, or movable objects only)",
+}
 _PLAIN_NAME = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.+-]*$")
 
 
@@ -246,17 +195,12 @@ def validate(cfg) -> None:
             if present and v is not None and not ok(v):
                 raise ConfigError(f"config key {key} must be {allowed}, got {v!r}")
 
-    def is_int(v) -> bool:
-        return isinstance(v, int) and not isinstance(v, bool)
-
-    def is_num(v) -> bool:
-        return isinstance(v, (int, float)) and not isinstance(v, bool)
-
-    each(_POSITIVE_INT, lambda v: is_int(v) and v >= 1, "a positive integer (>= 1)")
-    each(_NON_NEGATIVE_INT, lambda v: is_int(v) and v >= 0, "an integer >= 0")
-    each(_UNIT_INTERVAL, lambda v: is_num(v) and 0.0 <= v <= 1.0, "in [0, 1]")
-    each(_POSITIVE, lambda v: is_num(v) and v > 0, "a positive number (> 0)")
-    each(_NON_NEGATIVE, lambda v: is_num(v) and v >= 0, "a number >= 0")
+    for schema in SCHEMAS.values():  # the checks next to the fields; keys of another schema are absent
+        for key, check, choices in checked_fields(schema):
+            if check is not None:
+                each((key,), CHECKS[check][0], CHECKS[check][1])
+            if choices is not None:
+                each((key,), lambda v, c=choices: v in c, f"one of {', '.join(choices)}" + _CHOICE_NOTES.get(key, ""))
     each(("device",), lambda v: v in DEVICES or str(v).startswith("cuda:"),
          f"one of {', '.join(DEVICES)} or cuda:N (the learner's device; collection stays on the CPU)")
     each(("name",), lambda v: bool(_PLAIN_NAME.match(str(v))) and str(v) not in (".", ".."),
@@ -281,12 +225,6 @@ def validate(cfg) -> None:
         raise ConfigError(f"config key train.minibatch ({mb}) must be at most the frames of one batch, env.num_envs x "
                           f"train.steps_per_env = {envs} x {steps} = {envs * steps}: a larger minibatch never fills, "
                           "so no update would run")
-    each(("model.memory",), lambda v: v in MEMORIES, f"one of {', '.join(MEMORIES)}")
-    each(("model.arch",), lambda v: v in ("imap", "original"),
-         "one of imap, original (the original code's SB3 network, imap/models/policy.py)")
-    each(("reward.voxel_key",), lambda v: v in VOXEL_KEYS,
-         f"one of {', '.join(VOXEL_KEYS)} (the mapping transform's gains: objects and furniture parts, or "
-         "movable objects only)")
     (has_mem, memory), (has_q, seq) = _get(cfg, "model.memory"), _get(cfg, "train.sequence")
     if has_mem and memory != "none" and has_q and has_s and has_m:
         if steps % seq or mb % seq:
@@ -315,6 +253,11 @@ def _explain(err: OmegaConfBaseException, base: DictConfig, where) -> str:
     key = getattr(err, "full_key", None) or getattr(err, "key", None)
     if isinstance(err, ConfigKeyError) or "not in struct" in str(err):
         return _unknown(key, base, where)
+    from imap.conf_compose import type_error
+
+    typed = type_error(err)
+    if typed is not None:
+        return f"{typed} (in {where})" if where != "the command line" else typed
     msg = str(err).splitlines()[0]
     return f"invalid config value for {key!r} in {where}: {msg}"
 

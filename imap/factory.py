@@ -27,8 +27,8 @@ config section              where it acts
 What depends on the entry point rather than the config (how many envs, their seed, where episodes
 run and for how long, recordings, keys to drop) is an argument of :func:`build_env`.
 
-A missing section or key takes the default of the class it configures (``conf/base.yaml`` restates
-those defaults as the config schema; ``tests/test_factory.py`` checks that the two agree).
+A missing section or key takes the default of the class it configures, which is the schema's:
+those classes extend :mod:`imap.schema`'s options (``tests/test_factory.py``).
 
 Layering: this module imports :mod:`imap.envs` and :mod:`imap.transforms`, so it sits above both
 and below :mod:`imap.rl`, :mod:`imap.scanbot` and :mod:`imap.eval` (docs/architecture.md).

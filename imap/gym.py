@@ -49,11 +49,12 @@ from torchrl.envs.libs.gym import _torchrl_to_gym_spec_transform
 from torchrl.envs.utils import step_mdp
 
 from imap import keys
+from imap.schema import RewardSection
 from imap.sim.world import WorldConfig
 
 GYM_ID = "imap/Kitchen-v0"
 OBSERVATIONS = ("full", "policy", "image")
-REWARD_DEFAULTS = {"alpha": 1.0, "beta": 0.2, "voxel_gain": 0.0, "voxel_key": keys.VOXEL_GAIN}  # conf/base.yaml
+REWARD_DEFAULTS = dataclasses.asdict(RewardSection())  # the schema's (imap/schema.py), the paper's
 _GROUND_TRUTH = (keys.DEPTH, keys.INSTANCE, keys.K, keys.T_WORLD_CAM, keys.T_WORLD_OBJ, keys.HELD_OBJECT)
 
 
@@ -64,7 +65,7 @@ class KitchenGymEnv(gymnasium.Env):
         config: env options (a mapping, e.g. ``{"scenes": "tiny_kitchen"}``, or a
             :class:`~imap.sim.world.WorldConfig`).
         render_mode: ``None`` or ``"rgb_array"``.
-        alpha, beta, voxel_gain, voxel_key: the reward section (``conf/base.yaml``'s defaults, the
+        alpha, beta, voxel_gain, voxel_key: the reward section (:class:`imap.schema.RewardSection`'s defaults, the
             paper's); ``voxel_gain > 0`` maps in the env (``mapping``: the mapping section).
         observation: ``"full"``, ``"policy"`` or ``"image"`` (module docstring).
 

@@ -86,10 +86,32 @@ def test_configs_added_since_the_recording_differ_from_their_base_only_where_the
     assert got == want
 
 
+def _schema_types(want: dict, schema) -> dict:
+    """``want`` with an integer at a float field of ``schema`` as that float: since the schema is
+    imap/schema.py's dataclasses, OmegaConf holds a field's type (``loss.rho_bar=2`` is 2.0); the
+    recording kept the integer of the override."""
+    import dataclasses
+    import typing
+
+    hints = typing.get_type_hints(schema)
+    out = dict(want)
+    for f in dataclasses.fields(schema):
+        if f.name not in out:
+            continue
+        if isinstance(out[f.name], dict) and dataclasses.is_dataclass(f.default_factory):
+            out[f.name] = _schema_types(out[f.name], f.default_factory)
+        elif hints[f.name] is float and isinstance(out[f.name], int) and not isinstance(out[f.name], bool):
+            out[f.name] = float(out[f.name])
+    return out
+
+
 @pytest.mark.parametrize("case", sorted(BEFORE["overrides"]))
 def test_overrides_give_the_values_recorded_before_hydra(case):
+    from imap.schema import RunConfig
+
     name, overrides = case.split("|")
-    assert _canonical(_load(name, overrides.split())) == json.dumps(BEFORE["overrides"][case], sort_keys=True)
+    want = _schema_types(BEFORE["overrides"][case], RunConfig)
+    assert _canonical(_load(name, overrides.split())) == json.dumps(want, sort_keys=True)
 
 
 def test_collector_section_defaults_to_local():

@@ -19,23 +19,31 @@ from imap.transforms import InteractionNavigationReward, MapCompleteness, Panopt
 CONF = Path(__file__).resolve().parents[1] / "conf"
 
 
-def test_the_schema_restates_the_code_defaults():
-    """conf/base.yaml and the classes it configures agree, so a missing section means the same as base.yaml."""
+def test_one_schema_the_classes_extend_it_and_the_yaml_only_overrides():
+    """Issue 25: the config dataclasses are the schema. The classes the sections configure extend
+    their section's options (a default is written once), conf/base.yaml holds no value of its own
+    but its name, and a missing section means the schema's defaults wherever the env is built."""
+    import dataclasses
+
+    from omegaconf import OmegaConf
+
+    from imap.schema import CameraOptions, MapperOptions, RewardSection, RunConfig, WorldOptions
+
+    assert issubclass(WorldConfig, WorldOptions) and issubclass(CameraConfig, CameraOptions)
+    assert issubclass(MappingConfig, MapperOptions)
+    own = OmegaConf.load(CONF / "base.yaml")
+    assert set(own) == {"defaults", "name"} and list(own.defaults) == ["imap_schema", "_self_"]
     base = to_container(load_config(CONF / "base.yaml"))
+    assert base == OmegaConf.to_container(OmegaConf.structured(RunConfig))
     reward = InteractionNavigationReward()
-    assert base["reward"] == {"alpha": reward.alpha, "beta": reward.beta, "voxel_gain": reward.voxel_gain,
-                              "voxel_key": reward.voxel_key}
+    assert base["reward"] == dataclasses.asdict(RewardSection()) == {
+        "alpha": reward.alpha, "beta": reward.beta, "voxel_gain": reward.voxel_gain, "voxel_key": reward.voxel_key}
     mapping = mapping_options(base["mapping"])
     assert mapping["enabled"] is False and mapping["completeness_every"] == MapCompleteness(PanopticMapping()).every
-    for k, v in mapping["mapper"].items():
-        assert getattr(MappingConfig(), k) == v, k
-    world = WorldConfig()
-    env = sections(base)["env"]
-    for k, v in env.items():
-        if k == "camera":
-            assert all(getattr(CameraConfig(), ck) == cv for ck, cv in v.items()), v
-        else:
-            assert getattr(world, k) == v, k
+    assert mapping["mapper"] == {k: getattr(MappingConfig(), k) for k in mapping["mapper"]}
+    world, env = WorldConfig(), sections(base)["env"]
+    assert env == {k: (dataclasses.asdict(world.camera) if k == "camera" else getattr(world, k)) for k in env
+                   } | {"camera": {k: getattr(world.camera, k) for k in env["camera"]}}
     assert sections(base)["model"] == {"masked_actions": False, "memory": "none", "memory_size": 256}
     assert base["model"]["arch"] == "imap"
     from imap.rl.migrate import LEGACY_MODEL  # what a config saved before model.memory means

@@ -19,7 +19,8 @@ IMAP = Path(__file__).resolve().parents[1] / "imap"
 #: Bottom to top. A module may import from its own unit and from the units of lower layers; units on
 #: one layer are independent of each other (e.g. the pure libraries sim / mapping / planning).
 LAYERS: list[tuple[str, tuple[str, ...]]] = [
-    ("composition", ("imap.conf_compose",)),  # Hydra, under imap.config (no imap import)
+    ("schema", ("imap.schema",)),  # the config dataclasses (no imap import)
+    ("composition", ("imap.conf_compose",)),  # Hydra on the schema, under imap.config
     ("foundations", ("imap", "imap.keys", "imap.config", "imap.viz", "imap.geometry", "imap.faults", "imap.stats")),
     ("libraries", ("imap.sim", "imap.mapping", "imap.planning", "imap.io")),
     ("env", ("imap.envs",)),

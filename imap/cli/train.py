@@ -2,7 +2,7 @@
 
 Overrides use Hydra's grammar: ``key=value``, ``group=option`` (``reward=nav``, ``loss=vtrace``),
 ``+group=option`` for a group the config does not list (``+collector=ray``), ``++key=value``,
-``~key`` (back to conf/base.yaml's default), ``key=[a,b]`` for a list. ``-m``/``--multirun`` runs a
+``~key`` (back to the schema's default, :mod:`imap.schema`), ``key=[a,b]`` for a list. ``-m``/``--multirun`` runs a
 sweep through Hydra's launcher — the basic one, the runs one after another, unless
 ``hydra/launcher=submitit_slurm`` (the ``dist`` extra) sends them to Slurm — over every
 combination of the comma-separated values, for each CONFIG given; every run gets its own run
@@ -88,7 +88,9 @@ def run_one(config: str | Path, overrides: list[str], rollout: bool = False, pro
     from imap.rl.trainer import resume_config, train
 
     if _is_resume(cfg):  # the run's saved config wins; explicit overrides (e.g. train.frames) still apply
-        cfg = resume_config(cfg.resume, overrides, schema=Path(config).parent / "base.yaml")
+        from imap.conf_compose import config_home  # conf/clutter/*.yaml: the schema is conf/base.yaml's
+
+        cfg = resume_config(cfg.resume, overrides, schema=config_home(Path(config))[0] / "base.yaml")
     command = ["imap-train", str(config), *overrides]
     return train(cfg, resume=cfg.resume, progress=progress, command=command).root
 

@@ -74,10 +74,11 @@ def world_config(config: WorldConfig | Mapping[str, Any] | None = None, **overri
 
 
 def _check_types(cfg: WorldConfig) -> None:
+    """The types of a WorldConfig built in Python (a config file's are OmegaConf's, imap.schema)."""
     for f in dataclasses.fields(WorldConfig):
         v = getattr(cfg, f.name)
         default = getattr(WorldConfig(), f.name)
-        if v is None and "None" in str(f.type):  # an optional field (e.g. enclosed_fraction: null)
+        if v is None and ("None" in str(f.type) or "Optional" in str(f.type)):  # an optional field (e.g. enclosed_fraction: null)
             continue
         if isinstance(default, bool) and not isinstance(v, bool):
             raise ValueError(f"env option {f.name} must be true/false, got {v!r}")

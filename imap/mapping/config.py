@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
-from typing import Literal
+
+from imap.schema import MapperOptions
 
 
 #: Mapper settings for a consumer that reads only object and part voxels (the ``voxel_gain`` reward in
@@ -15,8 +16,10 @@ REWARD_ONLY = {"background_every": 0, "free_space_voxel_size": 0.0, "change_dete
 
 
 @dataclass
-class MappingConfig:
-    """Settings of :class:`~imap.mapping.PanopticMapper` and its stages.
+class MappingConfig(MapperOptions):
+    """Settings of :class:`~imap.mapping.PanopticMapper` and its stages: the options a config sets
+    (:class:`imap.schema.MapperOptions`: ``frame``, ``object_voxel_size``, ``background_voxel_size``,
+    ``min_distance_world``, documented and defaulted there) and the internal ones below.
 
     All lengths are metres. Invalid values raise ``ValueError`` on construction.
 
@@ -29,12 +32,6 @@ class MappingConfig:
         ...
         ValueError: MappingConfig.block_resolution must be one of (4, 8, 16), got 5
     """
-
-    object_voxel_size: float = 0.02
-    """Voxel edge of object and part submaps. 0.02–0.04 is the intended range."""
-
-    background_voxel_size: float = 0.05
-    """Voxel edge of background (room, furniture) submaps; must be >= ``object_voxel_size``."""
 
     truncation_voxels: float = 3.0
     """TSDF truncation distance in voxels of the submap (trunc = truncation_voxels * voxel_size)."""
@@ -64,15 +61,6 @@ class MappingConfig:
     background_block_count: int = 4096
     """Initial block capacity of the block store shared by background submaps (5 cm voxels:
     a 6 x 6 m floor seen from all around needs ~2000 blocks at resolution 4)."""
-
-    frame: Literal["object", "world"] = "object"
-    """Where object and part submaps live. ``"object"``: in the object's own frame, so a carried or
-    moved object keeps one consistent reconstruction. ``"world"``: in the world frame, the
-    behaviour of the paper's baseline (a moved object leaves a trail)."""
-
-    min_distance_world: float = 0.5
-    """World mode only: object pixels whose camera-ray range is below this are dropped (the paper's
-    workaround that keeps a carried object, close to the camera, out of the world-frame map)."""
 
     min_pixels: int = 4
     """An id needs at least this many valid pixels in a frame to be integrated (tracked)."""

@@ -14,6 +14,7 @@ import numpy as np
 import sapien
 
 from imap.geometry import pixel_rays
+from imap.schema import CameraOptions
 from imap.sim.render import add_camera
 from imap.sim.spec import rot_y, rot_z, translation
 
@@ -22,8 +23,9 @@ T_ENTITY_CV = np.array([[0.0, 0.0, 1.0, 0.0], [-1.0, 0.0, 0.0, 0.0], [0.0, -1.0,
 
 
 @dataclass
-class CameraConfig:
-    """The agent's camera.
+class CameraConfig(CameraOptions):
+    """The agent's camera: :class:`imap.schema.CameraOptions` (what a config sets) and its internal
+    clipping planes and shader.
 
     Attributes:
         width / height: image size in pixels (80 x 80 like the paper).
@@ -34,10 +36,6 @@ class CameraConfig:
             (SAPIEN's physically based three-pass shading). Depth and segmentation are identical.
     """
 
-    width: int = 80
-    height: int = 80
-    fovy_deg: float = 90.0
-    eye_height: float = 1.5
     near: float = 0.05
     far: float = 20.0
     shader: str = "imap"

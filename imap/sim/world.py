@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from imap import faults
+from imap.schema import WorldOptions
 from imap.sim.actions import Hand, open_close
 from imap.sim.agent import AgentCamera, AgentState, CameraConfig
 from imap.sim.clutter import PLACEMENTS, PlacementError
@@ -46,15 +47,17 @@ LEGACY_OPTIONS = dict(enclosed_fraction=None, affordance_in_reach=True, reward_p
                       pitch_min_deg=-30.0, pitch_max_deg=60.0, start_pitch_deg=0.0, agent_radius=0.2,
                       take_threshold=0.3, put_threshold=0.1, open_threshold=0.1)
 
-#: WorldConfig fields a config does not set (conf/base.yaml has every other one): how the process runs
+#: WorldConfig fields a config does not set (imap.schema.WorldOptions has every other one): how the process runs
 #: the world, not how the world behaves — settling steps of the physics, kitchens kept built, the size
 #: of the per-id arrays of the specs. Code may still pass them (tests, benchmarks).
 INTERNAL_FIELDS = ("settle_steps", "scene_cache", "max_ids")
 
 
 @dataclass
-class WorldConfig:
-    """How the kitchens and the agent behave.
+class WorldConfig(WorldOptions):
+    """How the kitchens and the agent behave: the options of :class:`imap.schema.WorldOptions` (the
+    ``env`` section of a config; defaults there), the camera's internal settings and the internal
+    fields at the end.
 
     Attributes:
         scenes: a scene name, a split (``"train"``, ``"eval"``) or a list of them; each episode
@@ -130,34 +133,9 @@ class WorldConfig:
         max_ids: size of the per-id arrays in observations (object ids are below this).
     """
 
-    scenes: str | list[str] = "train"
+    # the options a config sets are imap.schema.WorldOptions' fields (their defaults are stated there,
+    # once); the camera is the full CameraConfig, and the fields below are internal (INTERNAL_FIELDS)
     camera: CameraConfig = field(default_factory=CameraConfig)
-    interaction: bool = True
-    open_close: bool = False
-    max_steps: int = 400
-    move_step: float = 0.25
-    rotate_deg: float = 30.0
-    look_deg: float = 15.0
-    pitch_min_deg: float = -30.0
-    pitch_max_deg: float = 60.0
-    start_pitch_deg: float = 0.0
-    reach: float = 1.5
-    enclosed_fraction: float | None = 0.0
-    affordance_in_reach: bool = False
-    reward_puts: bool = True
-    affordance_novel: bool = False
-    placement: str = "spread"
-    lying_fraction: float = 0.0
-    put_yaw: str = "kept"
-    put_receptacles: str = "surface"
-    affordance_channels: str = "imap"
-    movement: str = "continuous"
-    affordance: str = "gt"
-    affordance_model: str | None = None
-    agent_radius: float = 0.2
-    take_threshold: float = 0.3
-    put_threshold: float = 0.1
-    open_threshold: float = 0.1
     settle_steps: int = 60
     scene_cache: int = 4
     max_ids: int = 192

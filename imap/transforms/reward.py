@@ -10,6 +10,7 @@ from tensordict import TensorDictBase, unravel_key
 from tensordict.utils import NestedKey
 
 from imap import keys
+from imap.schema import RewardSection
 from imap.transforms._base import StepTransform
 
 
@@ -43,8 +44,8 @@ class InteractionNavigationReward(StepTransform):
         [1.5, 1.5]
     """
 
-    def __init__(self, alpha: float = 1.0, beta: float = 0.2, voxel_gain: float = 0.0,
-                 voxel_key: NestedKey = keys.VOXEL_GAIN):
+    def __init__(self, alpha: float = RewardSection.alpha, beta: float = RewardSection.beta,
+                 voxel_gain: float = RewardSection.voxel_gain, voxel_key: NestedKey = keys.VOXEL_GAIN):
         self.alpha = _finite("alpha", alpha)
         self.beta = _finite("beta", beta)
         self.voxel_gain = _finite("voxel_gain", voxel_gain)
