@@ -138,11 +138,10 @@ def _back_to_defaults(path: Path, overrides: list[str]) -> list[str]:
     if not wanted:
         return overrides
     home, name = _primary(path)
-    with _hydra_at(home):
+    with _hydra_at(home):  # the schema is the primary config's (no override changes it)
         from hydra import compose as hydra_compose
 
-        kept = [o for o in overrides if o not in wanted]
-        typ = OmegaConf.get_type(hydra_compose(config_name=name, overrides=kept))
+        typ = OmegaConf.get_type(hydra_compose(config_name=name))
     if not dataclasses.is_dataclass(typ):
         return overrides
     defaults = OmegaConf.structured(typ)
@@ -314,7 +313,7 @@ def multirun(path: str | Path, overrides: Sequence[str], task: Callable[[list[st
 
     path = Path(path).resolve()
     _check_path(path)
-    overrides = list(overrides)
+    overrides = _back_to_defaults(path, list(overrides))
     if sweep_dir is None:
         sweep_dir = Path("multirun") / f"{path.stem}__{time.strftime('%Y%m%d-%H%M%S')}"
     if not any(o.lstrip("+").startswith("hydra.sweep.dir=") for o in overrides):

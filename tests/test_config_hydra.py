@@ -134,6 +134,9 @@ def test_groups_and_the_override_forms():
     # ~key: back to base.yaml's default; ++key: set (or add) a key
     assert inter.reward.beta == 0.0 and _load("interact", ["~reward.beta"]).reward.beta == 0.2
     assert _load("interact", ["~reward"]).reward == _load("base").reward
+    # a schema field has no key to delete: ~ sets it (or a whole section) back to the schema's default
+    assert _load("nav", ["env.camera.width=160", "~env.camera"]).env.camera == _load("base").env.camera
+    assert _load("scanbot_global", ["~env.num_envs"]).env.num_envs == 2  # its own schema's default
     assert _load("nav", ["++train.frames=5"]).train.frames == 5
     # lists and quoted strings
     assert list(_load("nav", ["env.scenes=[tiny_kitchen,kitchen_train_00]"]).env.scenes) == [
