@@ -43,15 +43,16 @@ from typing import Any, Mapping
 from torchrl.envs import TransformedEnv
 
 from imap import keys
+from imap.config import dataclass_options
 from imap.envs import KitchenEnv
 from imap.envs.kitchen_env import world_config
+from imap.schema import MappingSection, ModelSection
 from imap.transforms import MapCompleteness, MapRecording, PanopticMapping, make_transforms
 
 #: Large arrays that no training step reads (the policy sees ``rgb`` and ``affordance``): dropped
 #: before they reach the collector.
 TRAINING_EXCLUDE = (keys.DEPTH, keys.INSTANCE, keys.T_WORLD_OBJ, keys.K, keys.T_WORLD_CAM)
 _LAYOUT_KEYS = ("num_envs", "num_workers")  # how envs are spread over processes, not how one behaves
-MAPPING_OPTIONS = ("enabled", "completeness_every", "mapper")
 
 
 def _plain(section) -> dict:
@@ -82,12 +83,10 @@ def mapping_options(mapping_section) -> dict:
     Raises:
         ValueError: for an unknown key.
     """
-    m = _plain(mapping_section)
-    bad = set(m) - set(MAPPING_OPTIONS)
-    if bad:
-        raise ValueError(f"unknown mapping option(s) {sorted(bad)}; valid: {', '.join(MAPPING_OPTIONS)} "
-                         f"(the mapper's own options go under mapping.mapper)")
-    return {"enabled": bool(m.get("enabled", False)), "completeness_every": m.get("completeness_every", 0),
+    m = dataclass_options(MappingSection, _plain(mapping_section), "mapping",
+                          " (the mapper's own options go under mapping.mapper)")
+    return {"enabled": bool(m.get("enabled", MappingSection.enabled)),
+            "completeness_every": m.get("completeness_every", MappingSection.completeness_every),
             "mapper": _plain(m.get("mapper"))}
 
 
@@ -97,13 +96,19 @@ def sections(cfg: Mapping[str, Any] | None) -> dict:
     (``imap-train``'s, a checkpoint's) or any part of it; a missing section takes its defaults."""
     cfg = _plain(cfg)
     model = _plain(cfg.get("model"))
-    memory = model.get("memory", "none")
-    if memory not in ("none", "gru"):
-        raise ValueError(f"model.memory must be none or gru, got {memory!r}")
+    memory, memories = model.get("memory", ModelSection.memory), _choices(ModelSection, "memory")
+    if memory not in memories:
+        raise ValueError(f"model.memory must be one of {', '.join(memories)}, got {memory!r}")
     return {"env": world_options(cfg.get("env")), "reward": _plain(cfg.get("reward")),
             "mapping": mapping_options(cfg.get("mapping")),
-            "model": {"masked_actions": bool(model.get("masked_actions", False)), "memory": memory,
-                      "memory_size": model.get("memory_size", 256)}}
+            "model": {"masked_actions": bool(model.get("masked_actions", ModelSection.masked_actions)),
+                      "memory": memory, "memory_size": model.get("memory_size", ModelSection.memory_size)}}
+
+
+def _choices(cls, name: str) -> tuple:
+    import dataclasses
+
+    return next(f.metadata["choices"] for f in dataclasses.fields(cls) if f.name == name)
 
 
 def build_env(cfg: Mapping[str, Any] | None = None, *, num_envs: int, seed: int, env: Mapping[str, Any] | None = None,
