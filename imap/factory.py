@@ -46,7 +46,7 @@ from imap import keys
 from imap.config import dataclass_options
 from imap.envs import KitchenEnv
 from imap.envs.kitchen_env import world_config
-from imap.schema import MappingSection, ModelSection
+from imap.schema import MappingSection, ModelSection, RewardSection, WorldOptions
 from imap.transforms import MapCompleteness, MapRecording, PanopticMapping, make_transforms
 
 #: Large arrays that no training step reads (the policy sees ``rgb`` and ``affordance``): dropped
@@ -170,7 +170,7 @@ def build_env(cfg: Mapping[str, Any] | None = None, *, num_envs: int, seed: int,
     if bad:
         raise ValueError(f"build_env(mapping=...) takes enabled and completeness_every, got {sorted(bad)}")
     map_opts = {**s["mapping"], **entry_mapping}
-    voxel_gain = s["reward"].get("voxel_gain", 0.0)
+    voxel_gain = s["reward"].get("voxel_gain", RewardSection.voxel_gain)
     runs_mapping = bool(map_opts["enabled"]) or (isinstance(voxel_gain, (int, float)) and voxel_gain > 0)
     masked = s["model"]["masked_actions"] if masked_actions is None else bool(masked_actions)
     # the transforms first: they check the reward and mapper sections before any kitchen exists
@@ -193,7 +193,7 @@ def _add_sources_and_sinks(chain, env_opts: dict, mapping: tuple, record_dir, me
     """What ``build_env``'s options add around the standard chain: the learned affordance channels
     first (``env.affordance: learned``), the map's recording after the measures (before the chain
     drops any key) and the videos last."""
-    if env_opts.get("affordance", "gt") == "learned":  # the network's channels before anything reads them
+    if env_opts.get("affordance", WorldOptions.affordance) == "learned":  # the network's channels before anything reads them
         from imap.models.affordance import load_affordance_model
         from imap.transforms.affordance import LearnedAffordance
 
