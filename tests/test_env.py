@@ -167,3 +167,39 @@ def test_constructors_name_the_argument_of_the_wrong_type():
                            (dict(cfg="conf/nav.yaml", num_envs=1, seed=0), TypeError, "build_env: cfg must be a config mapping")):
         with pytest.raises(err, match=match):
             build_env(**{"env": {"scenes": "tiny_kitchen"}, **kw})
+
+
+_FIRST_PICTURE = """
+import time, numpy as np, sapien
+from imap.sim import render
+t = time.perf_counter(); render.ensure_renderer(); warm = time.perf_counter() - t
+out = {}
+for shader in ("imap", "default"):
+    scene = sapien.Scene()
+    cam = render.add_camera(scene, "cam", 80, 80, 90.0, 0.05, 10.0, shader)
+    b = scene.create_actor_builder()
+    b.add_box_visual(half_size=[0.3, 0.2, 0.4], material=[0.8, 0.2, 0.2, 1.0])
+    b.build_static(name="box").set_pose(sapien.Pose([1.2, 0.1, 0.0]))
+    scene.set_ambient_light([0.3, 0.3, 0.3])
+    scene.update_render(); cam.take_picture()
+    out[shader] = (cam.get_picture("Position"), cam.get_picture("Segmentation"))
+# what imap reads: the position's xyz (depth from z) and the segmentation's mesh and actor ids
+same = (np.array_equal(out["imap"][0][..., :3], out["default"][0][..., :3])
+        and np.array_equal(out["imap"][1][..., :2], out["default"][1][..., :2]))
+print(f"{warm:.2f} {same} {int((out['imap'][1][..., 1] > 0).sum())}")
+"""
+
+
+def test_a_new_process_renders_its_first_picture_without_the_brdf_table():
+    """svulkan2 computes a BRDF lookup table on a process's first picture when the shader pack
+    declares samplerBRDFLUT: ~9 s on lavapipe, paid by every worker, evaluation and test process.
+    The imap pack samples none and declares none (first picture ~1 s), and gives SAPIEN's default
+    pack's positions and ids, what imap reads of them (that pack is warmed only when used)."""
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-c", _FIRST_PICTURE], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    warm, same, pixels = out.stdout.split()
+    assert float(warm) < 4.0, f"warming the renderer took {warm} s (the BRDF table: ~9 s)"
+    assert same == "True" and int(pixels) > 100

@@ -2,8 +2,10 @@
 keep-alive scene so that shader pipelines are compiled once per process.
 
 SAPIEN frees its compiled pipelines when the last scene of a process dies, so a later scene would
-pay the ~5 s compilation again. :func:`ensure_renderer` keeps one tiny scene with a camera alive
-for the life of the process.
+pay the compilation again. :func:`ensure_renderer` keeps one tiny scene with an ``imap``-shader
+camera alive for the life of the process (~0.9 s to warm on lavapipe). SAPIEN's ``default`` pack
+is warmed on its first use: it samples a BRDF lookup table that svulkan2 computes on the first
+picture of a process (~9 s on lavapipe), which the ``imap`` pack does without.
 """
 
 from __future__ import annotations
@@ -53,7 +55,7 @@ def ensure_renderer() -> None:
 
         try:
             scene = sapien.Scene()
-            cams = [add_camera(scene, f"keepalive_{k}", 16, 16, 90.0, 0.05, 10.0, k) for k in SHADERS]
+            cams = [add_camera(scene, "keepalive_imap", 16, 16, 90.0, 0.05, 10.0, "imap")]
             builder = scene.create_actor_builder()
             builder.add_box_visual(half_size=[0.1, 0.1, 0.1])
             builder.build_static(name="keepalive_box").set_pose(sapien.Pose([1.0, 0.0, 0.0]))

@@ -95,8 +95,11 @@ layout(set = 3, binding = 3) uniform sampler2D samplerDirectionalLightDepths[3];
 layout(set = 3, binding = 4) uniform sampler2D samplerSpotLightDepths[10];
 layout(set = 3, binding = 5) uniform sampler2D samplerTexturedLightDepths[1];
 layout(set = 3, binding = 6) uniform sampler2D samplerTexturedLightTextures[1];
-layout(set = 3, binding = 7) uniform samplerCube samplerEnvironment;
-layout(set = 3, binding = 8) uniform sampler2D samplerBRDFLUT;
+// No samplerEnvironment / samplerBRDFLUT here (SAPIEN's default pack declares them at bindings 7
+// and 8): this shader samples neither, and a pack that declares samplerBRDFLUT makes svulkan2
+// compute its BRDF lookup table on the first picture of every process — ~9 s on lavapipe (py-spy:
+// 92 % of the first picture in generateBRDFLUT). Without them the first picture takes ~0.9 s and
+// every image is identical (checked pixel for pixel; scripts/behaviour_fingerprint.py).
 
 vec4 world2camera(vec4 pos) {
   return cameraBuffer.viewMatrix * pos;
