@@ -157,6 +157,37 @@ def _back_to_defaults(path: Path, overrides: list[str]) -> list[str]:
     return out
 
 
+def group_overrides_as_keys(path: str | Path, overrides: Sequence[str]) -> list[str]:
+    """``overrides`` with each group override (``+model=gru``, ``reward=voxel``: a sub-directory of
+    ``path``'s config directory) replaced by the ``key=value`` overrides of what it changes in
+    ``path`` — for a config that has no defaults list, a run's saved ``config.yaml`` on resume, where
+    Hydra cannot append a group (``Could not append to config. An item is already at 'model'``).
+    Key overrides are kept as they are, after those of the groups."""
+    from omegaconf import OmegaConf
+
+    path = Path(path)
+    home = _primary(path)[0]
+    groups = [o for o in overrides if "=" in o and "." not in o.split("=", 1)[0]
+              and (home / o.split("=", 1)[0].lstrip("+~").split("@", 1)[0]).is_dir()]
+    if not groups:
+        return list(overrides)
+    before = OmegaConf.to_container(compose(path), resolve=False)
+    after = OmegaConf.to_container(compose(path, groups), resolve=False)
+    changed = [f"{key[1:]}={_value(v)}" for key, v in _leaves(after)
+               if _get_leaf(before, key[1:]) != (v,)]
+    return changed + [o for o in overrides if o not in groups]
+
+
+def _get_leaf(tree: dict, dotted: str):
+    """``(value,)`` at ``dotted`` in ``tree``, ``()`` if absent."""
+    node = tree
+    for part in dotted.split("."):
+        if not isinstance(node, dict) or part not in node:
+            return ()
+        node = node[part]
+    return (node,)
+
+
 def _leaves(value, prefix: str = ""):
     if isinstance(value, dict):
         for k, v in value.items():

@@ -265,3 +265,29 @@ def test_a_config_of_a_sub_directory_takes_the_groups_of_the_top_directory():
     assert _load("clutter/interact_nav", ["reward=voxel"]).reward == _load("interact_nav", ["reward=voxel"]).reward
     with pytest.raises(ConfigError, match="no config 'model/nope'"):
         _load("clutter/interact_nav", ["+model=nope"])
+
+
+def test_a_resume_takes_the_group_overrides_of_the_command_that_started_the_run(tmp_path):
+    """The chain resumes a run with the command that started it (``+model=gru`` included): Hydra
+    cannot append a group to a saved config.yaml (no defaults list; 'An item is already at model'),
+    so the group arrives as the keys it sets, and the run's config comes back unchanged."""
+    from omegaconf import OmegaConf
+
+    from imap.conf_compose import group_overrides_as_keys
+    from imap.rl.rundir import resume_config
+
+    line = ["seed=0", "+model=gru", "name=gru_run", f"run_dir={tmp_path}"]
+    started = load_config(CONF / "clutter" / "interact_nav.yaml", line)
+    run = tmp_path / "gru_run__0__x"
+    run.mkdir()
+    OmegaConf.save(started, run / "config.yaml")
+    keyed = group_overrides_as_keys(CONF / "clutter" / "interact_nav.yaml", line + ["train.frames=5000"])
+    assert keyed[0] == "model.memory='gru'" and "+model=gru" not in keyed
+    resumed = resume_config(run, keyed, schema=CONF / "base.yaml")
+    want = to_container(started) | {"resume": str(run)}
+    want["train"] = {**want["train"], "frames": 5000}
+    assert to_container(resumed) == want
+    # a group that changes the run is a change like any key (resumes.jsonl records it)
+    nav = resume_config(run, group_overrides_as_keys(CONF / "interact_nav.yaml", ["reward=voxel"]),
+                        schema=CONF / "base.yaml")
+    assert nav.reward.voxel_gain == 0.001 and nav.model.memory == "gru"

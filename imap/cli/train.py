@@ -88,9 +88,13 @@ def run_one(config: str | Path, overrides: list[str], rollout: bool = False, pro
     from imap.rl.trainer import resume_config, train
 
     if _is_resume(cfg):  # the run's saved config wins; explicit overrides (e.g. train.frames) still apply
-        from imap.conf_compose import config_home  # conf/clutter/*.yaml: the schema is conf/base.yaml's
+        from imap.conf_compose import config_home, group_overrides_as_keys
 
-        cfg = resume_config(cfg.resume, overrides, schema=config_home(Path(config))[0] / "base.yaml")
+        # the saved config has no defaults list: a group of the command line (the same command that
+        # started the run, +model=gru) arrives as the keys it sets; conf/clutter/*.yaml: the schema
+        # is conf/base.yaml's
+        keyed = group_overrides_as_keys(config, overrides)
+        cfg = resume_config(cfg.resume, keyed, schema=config_home(Path(config))[0] / "base.yaml")
     command = ["imap-train", str(config), *overrides]
     return train(cfg, resume=cfg.resume, progress=progress, command=command).root
 
