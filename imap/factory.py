@@ -46,7 +46,7 @@ from imap import keys
 from imap.config import dataclass_options
 from imap.envs import KitchenEnv
 from imap.envs.kitchen_env import world_config
-from imap.schema import MappingSection, ModelSection, RewardSection, WorldOptions
+from imap.schema import MappingSection, ModelSection, RewardSection, WorldOptions, choices
 from imap.transforms import MapCompleteness, MapRecording, PanopticMapping, make_transforms
 
 #: Large arrays that no training step reads (the policy sees ``rgb`` and ``affordance``): dropped
@@ -96,7 +96,7 @@ def sections(cfg: Mapping[str, Any] | None) -> dict:
     (``imap-train``'s, a checkpoint's) or any part of it; a missing section takes its defaults."""
     cfg = _plain(cfg)
     model = _plain(cfg.get("model"))
-    memory, memories = model.get("memory", ModelSection.memory), _choices(ModelSection, "memory")
+    memory, memories = model.get("memory", ModelSection.memory), choices(ModelSection, "memory")
     if memory not in memories:
         raise ValueError(f"model.memory must be one of {', '.join(memories)}, got {memory!r}")
     return {"env": world_options(cfg.get("env")), "reward": _plain(cfg.get("reward")),
@@ -104,11 +104,6 @@ def sections(cfg: Mapping[str, Any] | None) -> dict:
             "model": {"masked_actions": bool(model.get("masked_actions", ModelSection.masked_actions)),
                       "memory": memory, "memory_size": model.get("memory_size", ModelSection.memory_size)}}
 
-
-def _choices(cls, name: str) -> tuple:
-    import dataclasses
-
-    return next(f.metadata["choices"] for f in dataclasses.fields(cls) if f.name == name)
 
 
 def build_env(cfg: Mapping[str, Any] | None = None, *, num_envs: int, seed: int, env: Mapping[str, Any] | None = None,

@@ -362,6 +362,11 @@ def checked_fields(cls, prefix: str = ""):
             yield key, f.metadata.get("check"), f.metadata.get("choices")
 
 
+def choices(cls, name: str) -> tuple:
+    """The choices the field ``name`` of ``cls`` names in its metadata."""
+    return next(f.metadata["choices"] for f in dataclasses.fields(cls) if f.name == name)
+
+
 def _section_type(f):
     """The dataclass a field holds (annotations are strings here: ``from __future__``)."""
     if f.default_factory is not dataclasses.MISSING and dataclasses.is_dataclass(f.default_factory):
