@@ -87,6 +87,8 @@ def mapping_options(mapping_section) -> dict:
                           " (the mapper's own options go under mapping.mapper)")
     return {"enabled": bool(m.get("enabled", MappingSection.enabled)),
             "completeness_every": m.get("completeness_every", MappingSection.completeness_every),
+            "segmentation": m.get("segmentation", MappingSection.segmentation),
+            "segmentation_model": m.get("segmentation_model", MappingSection.segmentation_model),
             "mapper": _plain(m.get("mapper"))}
 
 
@@ -169,18 +171,31 @@ def build_env(cfg: Mapping[str, Any] | None = None, *, num_envs: int, seed: int,
     runs_mapping = bool(map_opts["enabled"]) or (isinstance(voxel_gain, (int, float)) and voxel_gain > 0)
     masked = s["model"]["masked_actions"] if masked_actions is None else bool(masked_actions)
     # the transforms first: they check the reward and mapper sections before any kitchen exists
-    panoptic = completeness = None
-    if runs_mapping:
-        panoptic = PanopticMapping({**map_opts["mapper"], **_plain(mapper)})
-        completeness = MapCompleteness(panoptic, map_opts["completeness_every"])
+    segments, panoptic, completeness = _mapping_stage(map_opts, _plain(mapper)) if runs_mapping else (None, None, None)
     memory_size = s["model"]["memory_size"] if s["model"]["memory"] != "none" else None
-    chain = make_transforms(s["reward"], observation=False, mapping=None if panoptic is None else [panoptic, completeness],
+    chain = make_transforms(s["reward"], observation=False, mapping=None if panoptic is None else [t for t in (segments, panoptic, completeness) if t is not None],
                             masked_actions=masked, exclude=tuple(exclude), memory_size=memory_size)
     env_opts = {**s["env"], **_plain(env)}
     _add_sources_and_sinks(chain, env_opts, (panoptic, completeness), record_dir, mesh_every, video_dir,
                            min(int(video_envs), num_envs), record_label)
     base = KitchenEnv(env_opts, num_envs=num_envs, seed=seed, partition_scenes=partition_scenes)
     return TransformedEnv(base, chain)
+
+
+def _mapping_stage(map_opts: dict, mapper: dict) -> tuple:
+    """``(LearnedSegments or None, PanopticMapping, MapCompleteness)`` of the mapping section (with the
+    entry point's ``mapper`` options over its own); ``segmentation: learned`` loads the model file."""
+    segmented = map_opts["segmentation"] == "learned"
+    panoptic = PanopticMapping({**map_opts["mapper"], **mapper}, segmented=segmented)
+    completeness = MapCompleteness(panoptic, map_opts["completeness_every"])
+    segments = None
+    if segmented:  # the network's instances right before the mapper reads them
+        from imap.models.segmentation import Segmenter, load_segmentation_model
+        from imap.transforms.segmentation import LearnedSegments
+
+        net, thresholds, _ = load_segmentation_model(map_opts["segmentation_model"])
+        segments = LearnedSegments(Segmenter(net, thresholds, min_pixels=panoptic.map_config.min_pixels))
+    return segments, panoptic, completeness
 
 
 def _add_sources_and_sinks(chain, env_opts: dict, mapping: tuple, record_dir, mesh_every: int, video_dir,

@@ -9,6 +9,7 @@ without the batch dimensions.
 RGB = "rgb"  # uint8 (3, H, W)
 DEPTH = "depth"  # float32 (1, H, W), metres along the camera z axis; 0 = nothing
 INSTANCE = "instance"  # int32 (1, H, W), object id per pixel; 0 = nothing
+SEGMENTS = "segments"  # int32 (1, H, W), a segmentation's instances of this frame (1..n, anonymous); 0 = no object
 AFFORDANCE = "affordance"  # uint8 (A, H, W), one 0/1 channel per interaction action
 ACTION_MASK = "action_mask"  # bool (n_actions,), which actions can succeed now
 K = "K"  # float32 (3, 3), OpenCV intrinsics

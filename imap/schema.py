@@ -169,6 +169,10 @@ class MappingSection:
     enabled: bool = False  # run it (it also runs whenever reward.voxel_gain > 0)
     # steps between completeness evaluations against ground truth (0: never)
     completeness_every: int = _f(0, "non_negative_int")
+    # where the mapper's instance ids come from: "gt" the simulator's masks; "learned" a segmentation
+    # network's (imap.models.segmentation; needs mapper.frame: world, docs/mapping.md)
+    segmentation: str = _f("gt", choices=("gt", "learned"))
+    segmentation_model: Optional[str] = None  # its model file (null: the shipped one)
     mapper: MapperOptions = _section(MapperOptions)
 
 

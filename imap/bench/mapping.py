@@ -10,6 +10,10 @@ single global ``VoxelBlockGrid`` fed the same frames at the object voxel size:
   the depth image, which subsamples pixels and touches ~half the truncation band's blocks);
 * ``single full-alloc``: every pixel's band allocated, as the mapper does.
 
+Also the mapper without ground-truth instances (:class:`~imap.mapping.segmented.SegmentingMapper`
+on the same frames with their object ids renumbered at random in each frame, against the
+world-frame mapper: ``segmented_over_world_frame``) and the shipped segmentation network per frame.
+
 Variants are interleaved and the best of ``--repeats`` passes is kept, because other processes on
 a 2-core machine move single passes by 2x. Prints a table (with the integration sub-stages) and,
 as the last line, a JSON summary.
@@ -235,6 +239,67 @@ def time_single(frames, config: MappingConfig, alloc: str = "open3d", block_reso
     return float(np.mean(times) * 1e3)
 
 
+def _anonymous(frames):
+    """Each frame's object ids renumbered 1..n at random (a segmentation's labels: new in every
+    frame), for :class:`~imap.mapping.segmented.SegmentingMapper`."""
+    rng = np.random.default_rng(0)
+    out = []
+    for f, objects in frames:
+        ids = np.array(sorted(i for i, o in objects.items() if o.kind == "object"))
+        lut = np.zeros(max(int(f.instance.max()), int(ids.max(initial=0))) + 1, np.int32)
+        lut[ids] = rng.permutation(len(ids)) + 1
+        out.append(lut[f.instance])
+    return out
+
+
+def time_segmented(frames, config: MappingConfig, warmup: int = 10) -> tuple[float, float]:
+    """Steady-state ms per frame of :class:`~imap.mapping.segmented.SegmentingMapper` (world frame)
+    on anonymous labels of the same frames, as :func:`time_mapper`; and of its tracker alone."""
+    from imap.mapping.segmented import SegmentingMapper
+
+    segs = _anonymous(frames)
+    mapper = SegmentingMapper(config, first_id=1024)
+    for (f, o), seg in list(zip(frames, segs))[:warmup]:
+        mapper.integrate(f, o, seg)
+    times, tracking = [], []
+    tracker = mapper.segment_tracker
+    track = tracker.track
+
+    def timed_track(*a, **k):
+        t = time.perf_counter()
+        out = track(*a, **k)
+        tracking.append(time.perf_counter() - t)
+        return out
+
+    tracker.track = timed_track
+    for (f, o), seg in zip(frames, segs):
+        t = time.perf_counter()
+        mapper.integrate(f, o, seg)
+        times.append(time.perf_counter() - t)
+    return float(np.mean(times) * 1e3), float(np.mean(tracking) * 1e3)
+
+
+def time_segmenter(frames, repeats: int = 3) -> float | None:
+    """ms per frame of the shipped segmentation network and instance split on one 80x80 frame at a
+    time (``None`` without the model file)."""
+    import torch
+
+    from imap.models.segmentation import SHIPPED_MODEL, Segmenter, load_segmentation_model
+
+    if not SHIPPED_MODEL.is_file():
+        print(f"  (no segmentation model at {SHIPPED_MODEL}: the segmenter is not timed)")
+        return None
+    net, thr, _ = load_segmentation_model(SHIPPED_MODEL)
+    seg = Segmenter(net, thr)
+    best = float("inf")
+    for _ in range(repeats):
+        t = time.perf_counter()
+        for f, _ in frames:
+            seg(torch.from_numpy(f.rgb.transpose(2, 0, 1)[None].copy()), torch.from_numpy(f.depth_m[None, None].copy()))
+        best = min(best, (time.perf_counter() - t) / len(frames))
+    return best * 1e3
+
+
 def main(argv: list[str] | None = None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--frames", type=int, default=60, help="frames per orbit")
@@ -257,9 +322,11 @@ def main(argv: list[str] | None = None) -> dict:
     runs: dict = {job: [] for job in jobs}
     baselines = {"open3d": ("open3d", None), "open3d_res8": ("open3d", 8), "full": ("full", None)}
     singles: dict = {(size, b): [] for size in (80, 160) for b in baselines}
+    segmented: list = []
     for _ in range(args.repeats):  # interleaved, best of repeats: robust to other load on the machine
         for size, name in jobs:
             runs[(size, name)].append(time_mapper(frames[size], variants[name]))
+        segmented.append(time_segmented(frames[80], variants["world frame"]))
         for size, b in singles:
             singles[(size, b)].append(time_single(frames[size], config, *baselines[b]))
     rows = []
@@ -289,6 +356,12 @@ def main(argv: list[str] | None = None) -> dict:
         else:
             st = ""
         print(f"{name:<24}{size:>5}{ms:10.2f}{st}")
+    seg_ms, track_ms = min(segmented)
+    world_ms = min(r[0] for r in runs[(80, "world frame")])
+    print(f"{'mapper segmented':<24}{80:>5}{seg_ms:10.2f}   (world frame, anonymous labels; tracker {track_ms:.2f} ms)")
+    segmenter_ms = time_segmenter(frames[80])
+    if segmenter_ms is not None:
+        print(f"{'segmentation network':<24}{80:>5}{segmenter_ms:10.2f}   (U-Net + instance split, one frame)")
     print(f"ids per frame (80x80): {np.mean([len(np.unique(f.instance)) - 1 for f, _ in frames[80]]):.1f}")
     mapper = best[80][1]
     obj = [s for s in mapper.submaps if s.kind != "background"]
@@ -308,7 +381,12 @@ def main(argv: list[str] | None = None) -> dict:
         "single_volume_full_alloc_ms_80": round(best["single_full_80"], 3),
         "ratio_vs_full_alloc": round(best[80][0] / best["single_full_80"], 3),
         "total_map_bytes": int(mapper.memory_bytes),
+        "segmented_ms_per_frame_80": round(seg_ms, 3),
+        "segmented_over_world_frame": round(seg_ms / world_ms, 3),
+        "tracker_ms": round(track_ms, 3),
     }
+    if segmenter_ms is not None:
+        out["segmenter_ms"] = round(segmenter_ms, 3)
     print(json.dumps(out))
     return out
 

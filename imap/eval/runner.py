@@ -148,7 +148,9 @@ def run_job(job: Job, progress=None) -> dict:
             from imap.eval.scene_metrics import scene_metrics
 
             out.update(_final_geometry(job, base, mapping))
-            out["scene_metrics"] = [scene_metrics(k, m) for k, m in zip(base.kitchens, mapping.mappers)]
+            # a segmented map under ground-truth ids (objects only: its furniture is one background
+            # submap, so its SC counts the objects alone; OQ is the objects' as for any map)
+            out["scene_metrics"] = [scene_metrics(k, mapping.scored(e)) for e, k in enumerate(base.kitchens)]
             recording = find_transform(env, MapRecording)
             out["recordings"] = [] if recording is None else [str(p) for p in recording.close_recordings()]
         video = find_transform(env, EpisodeVideo)
@@ -173,7 +175,8 @@ def _final_geometry(job: Job, base, mapping) -> dict:
     points, gt, final = {}, {}, []
     if not job.keep_points:
         return {"points": points, "gt": gt, "final": final}
-    for e, (kitchen, mapper) in enumerate(zip(base.kitchens, mapping.mappers)):
+    for e, kitchen in enumerate(base.kitchens):
+        mapper = mapping.scored(e)  # the ground-truth ids' submaps (of a segmentation: each object's best)
         per = {}
         for info in _kept(job, kitchen):
             T = info.T_world_obj

@@ -7,8 +7,9 @@ from pathlib import Path
 
 CHECKPOINT_DIR = Path(__file__).resolve().parent.parent / "checkpoints"
 #: Files of imap/checkpoints/ that are not policies: the affordance model
-#: (:data:`imap.models.affordance.SHIPPED_MODEL`, read by ``env.affordance: learned``).
-NOT_POLICIES = frozenset({"affordance_unet"})
+#: (:data:`imap.models.affordance.SHIPPED_MODEL`, read by ``env.affordance: learned``) and the
+#: segmentation model (:data:`imap.models.segmentation.SHIPPED_MODEL`, ``mapping.segmentation: learned``).
+NOT_POLICIES = frozenset({"affordance_unet", "segmentation_unet"})
 
 
 def shipped_checkpoints() -> dict[str, Path]:

@@ -44,6 +44,16 @@ def preflight(cfg) -> None:
             load_affordance_model(OmegaConf.select(cfg, "env.affordance_model"))
         except ValueError as err:
             raise ConfigError(f"env.affordance: learned: {err}") from None
+    if OmegaConf.select(cfg, "mapping.segmentation", default="gt") == "learned":
+        from imap.models.segmentation import load_segmentation_model
+
+        if OmegaConf.select(cfg, "mapping.mapper.frame", default="object") != "world":
+            raise ConfigError("mapping.segmentation: learned needs mapping.mapper.frame: world (a predicted "
+                              "segment has no object pose)")
+        try:
+            load_segmentation_model(OmegaConf.select(cfg, "mapping.segmentation_model"))
+        except ValueError as err:
+            raise ConfigError(f"mapping.segmentation: learned: {err}") from None
 
 
 def learner_device(cfg):

@@ -21,6 +21,13 @@ the room and furniture coarse background submaps. A reset clears the reset envs'
 only maps: scoring its maps against the ground truth is :class:`MapCompleteness`'s job (``completeness``,
 right after it), recording them :class:`~imap.transforms.recording.MapRecording`'s, a sink later in
 the chain.
+
+With ``segmented=True`` the ids come from a segmentation instead (``segments``, written by
+:class:`~imap.transforms.segmentation.LearnedSegments` before it): each env's mapper is a
+:class:`~imap.mapping.segmented.SegmentingMapper` (world frame) that tracks the frame's anonymous
+segments into lasting submaps; ``observed_voxels`` per ground-truth id and :class:`MapCompleteness`
+then read its :meth:`~imap.mapping.segmented.SegmentingMapper.scored` view (each object's best
+submap), and the gains count every object submap's new voxels.
 """
 
 from __future__ import annotations
@@ -40,6 +47,7 @@ from imap.transforms._base import reset_envs
 from imap.keys import COMPLETENESS, MAP_OBSERVED_VOXELS, OBJECT_VOXEL_GAIN, OBSERVED_VOXELS, VOXEL_GAIN
 from imap.mapping import Frame, MappingConfig, ObjectStates, PanopticMapper
 from imap.mapping.metrics import CompletenessMonitor
+from imap.mapping.segmented import SegmentingMapper
 
 #: the mapper's submap kind of each ground-truth kind
 KIND = {"object": "object", "part": "part", "fixture": "background", "structure": "background"}
@@ -72,6 +80,8 @@ class PanopticMapping(Transform):
 
     Args:
         config: mapper settings (:class:`~imap.mapping.MappingConfig` or a mapping of its fields).
+        segmented: map the ``segments`` of a segmentation, not the simulator's ``instance`` ids
+            (module docstring; needs ``frame: world``).
 
     Examples:
         >>> from torchrl.envs import TransformedEnv                                       # doctest: +SKIP
@@ -80,10 +90,15 @@ class PanopticMapping(Transform):
         torch.Size([1, 10, 1])
     """
 
-    def __init__(self, config: MappingConfig | Mapping[str, Any] | None = None):
-        super().__init__(in_keys=[keys.RGB, keys.DEPTH, keys.INSTANCE, keys.K, keys.T_WORLD_CAM, keys.T_WORLD_OBJ],
+    def __init__(self, config: MappingConfig | Mapping[str, Any] | None = None, segmented: bool = False):
+        in_keys = [keys.RGB, keys.DEPTH, keys.INSTANCE, keys.K, keys.T_WORLD_CAM, keys.T_WORLD_OBJ]
+        super().__init__(in_keys=in_keys + ([keys.SEGMENTS] if segmented else []),
                          out_keys=[OBSERVED_VOXELS, MAP_OBSERVED_VOXELS, VOXEL_GAIN, OBJECT_VOXEL_GAIN])
         self.map_config = mapping_config(config)
+        self.segmented = bool(segmented)
+        if self.segmented and self.map_config.frame != "world":
+            raise ValueError("mapping.segmentation: learned needs mapping.mapper.frame: world (a predicted "
+                             f"segment has no object pose), got {self.map_config.frame!r}")
         self._envs: list[_EnvMap] = []
 
     # ------------------------------------------------------------------ helpers
@@ -96,7 +111,9 @@ class PanopticMapping(Transform):
     def _ensure(self, n: int) -> None:
         max_ids = self._base().cfg.max_ids if len(self._envs) < n else 0
         while len(self._envs) < n:
-            self._envs.append(_EnvMap(PanopticMapper(self.map_config), np.zeros(max_ids, dtype=np.int64)))
+            mapper = (SegmentingMapper(self.map_config, first_id=max_ids) if self.segmented
+                      else PanopticMapper(self.map_config))
+            self._envs.append(_EnvMap(mapper, np.zeros(max_ids, dtype=np.int64)))
 
     def _start_episode(self, i: int) -> None:
         e = self._envs[i]
@@ -118,6 +135,7 @@ class PanopticMapping(Transform):
         K = flat.get(keys.K).numpy().astype(np.float64)
         T_cam = flat.get(keys.T_WORLD_CAM).numpy().astype(np.float64)
         T_obj = flat.get(keys.T_WORLD_OBJ).numpy().astype(np.float64)
+        segments = flat.get(keys.SEGMENTS).numpy() if self.segmented else None
         observed = np.zeros((n, max_ids), dtype=np.int64)
         totals = np.zeros((n, 1), dtype=np.int64)
         gains = np.zeros((n, 1), dtype=np.float32)
@@ -129,7 +147,8 @@ class PanopticMapping(Transform):
                 continue
             kitchen = base.kitchens[i]  # the ground truth: each id's kind, pose and mesh
             frame = Frame(np.ascontiguousarray(rgb[i].transpose(1, 2, 0)), depth[i, 0], inst[i, 0], K[i], T_cam[i])
-            totals[i, 0], gains[i, 0], object_gains[i, 0] = self._integrate(e, kitchen, frame, T_obj[i], observed[i])
+            totals[i, 0], gains[i, 0], object_gains[i, 0] = self._integrate(
+                e, kitchen, frame, T_obj[i], observed[i], None if segments is None else segments[i, 0])
         shape = td.batch_size
         td.set(OBSERVED_VOXELS, torch.from_numpy(observed).reshape(*shape, max_ids))
         td.set(MAP_OBSERVED_VOXELS, torch.from_numpy(totals).reshape(*shape, 1))
@@ -138,7 +157,8 @@ class PanopticMapping(Transform):
         return td
 
     @staticmethod
-    def _integrate(e: _EnvMap, kitchen, frame: Frame, T_world_obj: np.ndarray, observed: np.ndarray) -> tuple[int, float, float]:
+    def _integrate(e: _EnvMap, kitchen, frame: Frame, T_world_obj: np.ndarray, observed: np.ndarray,
+                   segments: np.ndarray | None = None) -> tuple[int, float, float]:
         """Fuse an env's frame; fills ``observed`` (per id) and returns (total observed, new voxels
         of objects and parts, new voxels of movable objects)."""
         if e.kitchen is not kitchen:  # ids and kinds per kitchen, poses per step
@@ -146,6 +166,14 @@ class PanopticMapping(Transform):
             e.objects = np.array([f.id for f in kitchen.infos[1:] if f.kind == "object" and f.id < observed.shape[0]],
                                  dtype=np.int64)
             e.states = ObjectStates({info.id: KIND[info.kind] for info in kitchen.infos[1:]})
+        if segments is not None:  # a segmentation's ids: per ground-truth id through the scored view
+            result = e.mapper.integrate(frame, e.states.update(T_world_obj), segments)
+            view = e.mapper.scored()
+            for gid in e.objects.tolist():
+                observed[gid] = view.observed_voxels(gid)
+            e.last_observed, e.last_total = observed.copy(), int(result["observed_voxels"])
+            e.steps += 1
+            return int(result["observed_voxels"]), float(result["new_voxels"]), float(result["new_voxels"])
         result = e.mapper.integrate(frame, e.states.update(T_world_obj))
         for oid, r in result["objects"].items():
             if oid < observed.shape[0]:
@@ -174,6 +202,8 @@ class PanopticMapping(Transform):
     def transform_observation_spec(self, observation_spec: Composite) -> Composite:
         B = tuple(observation_spec.shape)
         max_ids = self._base().cfg.max_ids
+        if self.segmented and keys.SEGMENTS not in observation_spec.keys():
+            raise ValueError("PanopticMapping(segmented=True) needs the segments key: put LearnedSegments before it")
         observation_spec[OBSERVED_VOXELS] = Unbounded(B + (max_ids,), dtype=torch.int64, device=observation_spec.device)
         observation_spec[MAP_OBSERVED_VOXELS] = Unbounded(B + (1,), dtype=torch.int64, device=observation_spec.device)
         observation_spec[VOXEL_GAIN] = Unbounded(B + (1,), dtype=torch.float32, device=observation_spec.device)
@@ -188,6 +218,13 @@ class PanopticMapping(Transform):
     def mappers(self) -> list[PanopticMapper]:
         """The per-env mappers (this process)."""
         return [e.mapper for e in self._envs]
+
+    def scored(self, env_index: int):
+        """What the completeness metrics read of env ``env_index``'s map: its mapper, or with
+        ``segmented`` the mapper's :meth:`~imap.mapping.segmented.SegmentingMapper.scored` view
+        under ground-truth ids."""
+        mapper = self._envs[env_index].mapper
+        return mapper.scored() if self.segmented else mapper
 
     def export_ply(self, directory: str | Path, env_index: int = 0) -> list[Path]:
         """Write the current map of env ``env_index`` as one coloured ``.ply`` per submap."""
@@ -231,7 +268,7 @@ class MapCompleteness(Transform):
             for i in range(n):
                 if (only is not None and not only[i]) or self.mapping.steps(i) % self.every:
                     continue
-                mapper = self.mapping.mappers[i]
+                mapper = self.mapping.scored(i)
                 for info in base.kitchens[i].infos[1:]:
                     if info.kind in ("object", "part") and mapper.observed_voxels(info.id) > 0:
                         self._scores[i][info.id] = self._monitors[i].update(
