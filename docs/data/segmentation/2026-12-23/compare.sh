@@ -9,3 +9,4 @@ COMMON=(--policies nav_clutter interact_clutter --scenes eval --episodes 1 --ste
 .venv/bin/imap-eval voxels --config conf/clutter/nav_world_frame.yaml "${COMMON[@]}" --out $E/gt_masks_eval
 .venv/bin/imap-eval voxels --config conf/clutter/nav_segmented.yaml "${COMMON[@]}" --out $E/learned_eval
 .venv/bin/python scripts/compare_segmentation.py $E/gt_masks_eval $E/learned_eval --json $D/compare_eval.json
+# (2026-12-23 13:14) stopped by SIGTERM after ~20 min in the first run, to leave the machine to the GRU training; not measured yet
