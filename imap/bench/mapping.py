@@ -300,6 +300,20 @@ def time_segmenter(frames, repeats: int = 3) -> float | None:
     return best * 1e3
 
 
+def _segmented_figures(segmented: list, world_ms: float, frames) -> dict:
+    """Print and return the segmenting mapper's figures (best of its passes) against the world-frame
+    mapper's ``world_ms``, and the segmentation network's."""
+    seg_ms, track_ms = min(segmented)
+    print(f"{'mapper segmented':<24}{80:>5}{seg_ms:10.2f}   (world frame, anonymous labels; tracker {track_ms:.2f} ms)")
+    out = {"segmented_ms_per_frame_80": round(seg_ms, 3), "segmented_over_world_frame": round(seg_ms / world_ms, 3),
+           "tracker_ms": round(track_ms, 3)}
+    segmenter_ms = time_segmenter(frames)
+    if segmenter_ms is not None:
+        print(f"{'segmentation network':<24}{80:>5}{segmenter_ms:10.2f}   (U-Net + instance split, one frame)")
+        out["segmenter_ms"] = round(segmenter_ms, 3)
+    return out
+
+
 def main(argv: list[str] | None = None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--frames", type=int, default=60, help="frames per orbit")
@@ -356,12 +370,7 @@ def main(argv: list[str] | None = None) -> dict:
         else:
             st = ""
         print(f"{name:<24}{size:>5}{ms:10.2f}{st}")
-    seg_ms, track_ms = min(segmented)
-    world_ms = min(r[0] for r in runs[(80, "world frame")])
-    print(f"{'mapper segmented':<24}{80:>5}{seg_ms:10.2f}   (world frame, anonymous labels; tracker {track_ms:.2f} ms)")
-    segmenter_ms = time_segmenter(frames[80])
-    if segmenter_ms is not None:
-        print(f"{'segmentation network':<24}{80:>5}{segmenter_ms:10.2f}   (U-Net + instance split, one frame)")
+    segmented_out = _segmented_figures(segmented, min(r[0] for r in runs[(80, "world frame")]), frames[80])
     print(f"ids per frame (80x80): {np.mean([len(np.unique(f.instance)) - 1 for f, _ in frames[80]]):.1f}")
     mapper = best[80][1]
     obj = [s for s in mapper.submaps if s.kind != "background"]
@@ -381,12 +390,8 @@ def main(argv: list[str] | None = None) -> dict:
         "single_volume_full_alloc_ms_80": round(best["single_full_80"], 3),
         "ratio_vs_full_alloc": round(best[80][0] / best["single_full_80"], 3),
         "total_map_bytes": int(mapper.memory_bytes),
-        "segmented_ms_per_frame_80": round(seg_ms, 3),
-        "segmented_over_world_frame": round(seg_ms / world_ms, 3),
-        "tracker_ms": round(track_ms, 3),
+        **segmented_out,
     }
-    if segmenter_ms is not None:
-        out["segmenter_ms"] = round(segmenter_ms, 3)
     print(json.dumps(out))
     return out
 

@@ -23,6 +23,7 @@ def migrate(saved: Mapping[str, Any]) -> dict:
     * ``env`` options it predates get their old values (:data:`imap.sim.world.LEGACY_OPTIONS`);
     * ``model`` options it predates get the values its network had (:data:`LEGACY_MODEL`);
     * the mapper's options, once beside ``mapping.enabled``, move to ``mapping.mapper``;
+    * ``mapping.segmentation`` is ``gt`` (before it existed the mapper read the simulator's masks);
     * ``reward.voxel_key`` is ``voxel_gain`` (before it existed the gain counted every voxel).
 
     A config of today's schema comes back equal to itself.
@@ -42,7 +43,7 @@ def migrate(saved: Mapping[str, Any]) -> dict:
         flat = {k: m.pop(k) for k in list(m) if k in mapper_fields}
         if flat or "mapper" in m:
             m["mapper"] = {**flat, **dict(m.get("mapper") or {})}
-        cfg["mapping"] = m
+        cfg["mapping"] = {"segmentation": "gt", "segmentation_model": None, **m}  # before 2026-12-23: the GT masks
     if "reward" in cfg:
         cfg["reward"] = {"voxel_key": "voxel_gain", **dict(cfg.get("reward") or {})}
     return cfg
