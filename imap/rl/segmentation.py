@@ -236,14 +236,12 @@ def train_model(data_dir: str | Path, out: str | Path, epochs: int = 10, batch: 
     return path
 
 
-@torch.no_grad()
 def predict(model, rgb: torch.Tensor, depth: torch.Tensor, batch: int = 256) -> np.ndarray:
-    """Sigmoid probabilities (N, C, H, W) of the model on uint8 rgb and metre depth."""
-    from imap.models.unet import network_input
+    """Sigmoid probabilities (N, C, H, W) of the model on uint8 rgb and metre depth (numpy; the
+    affordance commands' :func:`imap.rl.affordance.predict`)."""
+    from imap.rl.affordance import predict as predict_tensor
 
-    out = [torch.sigmoid(model(network_input(rgb[i:i + batch], depth[i:i + batch].to(torch.float32))))
-           for i in range(0, len(rgb), batch)]
-    return torch.cat(out).numpy() if out else np.zeros((0,), np.float32)
+    return predict_tensor(model, rgb, depth, batch).numpy()
 
 
 # --------------------------------------------------------------------------- evaluation
