@@ -5,7 +5,7 @@
 set -eu
 D=docs/data/segmentation/2026-12-23
 E=docs/data/eval/segmentation
-COMMON=(--policies nav_clutter interact_clutter --scenes eval --episodes 1 --steps 1024 --no-record --workers 1 --no-progress --overwrite)
+COMMON=(--policies nav_clutter interact_clutter --scenes eval --episodes 1 --steps 1024 --no-record --workers 2 --no-progress --overwrite)
 .venv/bin/imap-eval voxels --config conf/clutter/nav_world_frame.yaml "${COMMON[@]}" --out $E/gt_masks_eval
 .venv/bin/imap-eval voxels --config conf/clutter/nav_segmented.yaml "${COMMON[@]}" --out $E/learned_eval
 .venv/bin/python scripts/compare_segmentation.py $E/gt_masks_eval $E/learned_eval --json $D/compare_eval.json
