@@ -12,7 +12,8 @@ Unset (always, outside tests), a point costs one comparison: the variable is rea
 Points: ``cli.start`` (an entry point, after its signal handlers), ``eval.out`` (``--out`` prepared,
 nothing run), ``env.reset`` (inside a reset, the scene built, the episode not), ``env.step`` (an env
 step done), ``eval.pool`` (the parent, its worker processes running), ``eval.step`` (after a job's
-first env step), ``eval.write`` (the results computed, before ``summary.json``).
+first env step), ``eval.write`` (the results computed, before ``summary.json``), ``pixelnet.epoch``
+(``python -m imap.rl.{affordance,segmentation} train``: an epoch's state saved).
 """
 
 from __future__ import annotations

@@ -261,3 +261,42 @@ def test_a_cut_or_foreign_affordance_model_is_one_line_before_any_kitchen(made, 
                                                    "affordance_model": str(bad)}}, num_envs=1, seed=0))
         assert "bad_model.pt" in msg and "python -m imap.rl.affordance" in msg, (what, msg)
         assert bad.read_bytes() == before, what
+
+
+# --------------------------------------------------------------------------- the pixel networks' commands
+@pytest.mark.slow
+def test_the_pixel_network_commands_stop_with_one_line_keep_whole_files_and_resume(tmp_path):
+    """``python -m imap.rl.segmentation`` (and the affordance command, the same code:
+    imap/rl/pixelnet.py): SIGTERM while collecting leaves the whole shards as they were; SIGINT after an
+    epoch keeps that epoch's state and no model, and the same command resumes it; a wrong destination is
+    one line before any work."""
+    from imap.rl.segmentation import collect
+    from imap.rl.segmentation import main as segmentation_main
+
+    data = collect(tmp_path / "data", scenes="tiny_kitchen", samples=20, envs=2, shard=20, progress=False,
+                   max_steps=20)
+    before = _digest(data)
+    rc, err = _run("imap.rl.segmentation", ["collect", "--out", str(data), "--scenes", "tiny_kitchen", "--samples",
+                                            "1000", "--envs", "1", "--no-progress"], "env.step@3:SIGTERM")
+    assert rc == 143 and len(err) == 1 and err[0].startswith("imap-segmentation: interrupted by SIGTERM"), (rc, err)
+    assert _digest(data) == before  # no new, cut or temporary shard
+
+    model = tmp_path / "m.pt"
+    args = ["train", "--data", str(data), "--out", str(model), "--epochs", "2", "--no-progress"]
+    rc, err = _run("imap.rl.segmentation", args, "pixelnet.epoch:SIGINT")
+    assert rc == 130 and len(err) == 1 and err[0].startswith("imap-segmentation: interrupted by SIGINT"), (rc, err)
+    assert not model.exists() and (tmp_path / "m.pt.state").is_file()
+    p = subprocess.run([sys.executable, "-m", "imap.rl.segmentation", *args], cwd=ROOT, capture_output=True,
+                       text=True, timeout=240)
+    assert p.returncode == 0 and "resuming" in p.stdout and "after epoch 1" in p.stdout, p.stdout + p.stderr
+    assert model.is_file() and not (tmp_path / "m.pt.state").exists()
+
+    (tmp_path / "state_cut.pt.state").write_bytes(b"\x80\x02cut")  # a cut training state: one line
+    for argv, why in ((["train", "--data", str(data), "--out", str(tmp_path)], "is a directory"),
+                      (["train", "--data", str(data), "--out", str(tmp_path / "state_cut.pt")], "not a readable training state"),
+                      (["collect", "--out", str(model), "--scenes", "tiny_kitchen"], "is a file, not a directory"),
+                      (["evaluate", "--model", str(model), "--data", str(data), "--json", str(tmp_path)], "is a directory")):
+        with pytest.raises(SystemExit) as stop:  # in-process: the same entry point, no interpreter start
+            segmentation_main(argv)
+        msg = str(stop.value.code)
+        assert "\n" not in msg and why in msg and msg.startswith("imap-segmentation: "), (argv, msg)

@@ -21,9 +21,6 @@ continues after the last one; training saves its state after every epoch.
 
 from __future__ import annotations
 
-import argparse
-import json
-import math
 import sys
 import time
 from pathlib import Path
@@ -32,6 +29,8 @@ import numpy as np
 import torch
 
 from imap import keys
+from imap.rl import pixelnet
+from imap.rl.pixelnet import average_precision, best_f1_threshold, predict  # noqa: F401 (this module's API)
 from imap.stats import cluster_interval
 
 SHARD_SAMPLES = 1000
@@ -72,19 +71,6 @@ class Explorer:
         return out
 
 
-def _shards(directory: Path) -> list[Path]:
-    return sorted(directory.glob("shard_*.npz"))
-
-
-def _shard_len(path: Path) -> int:
-    try:
-        with np.load(path) as z:
-            return int(len(z["attempt"]))
-    except Exception as err:
-        raise ValueError(f"{path} is not a readable affordance shard ({type(err).__name__}): delete it and run "
-                         "collect again (it continues after the last whole shard)") from None
-
-
 def collect(out: str | Path, scenes: str = "train", samples: int = 8000, envs: int = 4, seed: int = 0,
             p_interact: float = 0.3, every: int = 4, max_steps: int = 200, progress: bool = True,
             shard: int = SHARD_SAMPLES) -> Path:
@@ -93,105 +79,66 @@ def collect(out: str | Path, scenes: str = "train", samples: int = 8000, envs: i
     the evaluation: each sample keeps the simulator's channels and whether take / put would succeed);
     ``samples`` is rounded up to whole shards of ``shard`` samples.
     Resumes after the shards already in ``out`` (new episodes: the seed moves on with them)."""
-    from tqdm.auto import tqdm
-
     from imap.envs import KitchenEnv
 
     out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise ValueError(f"--out {out} is a file, not a directory")
+    pixelnet.check_out_dir(out)
     out.mkdir(parents=True, exist_ok=True)
-    done = sum(_shard_len(p) for p in _shards(out))
+    done = sum(len(pixelnet.read_shard(p, "affordance")["attempt"]) for p in pixelnet.shards(out))
     if done >= samples:
         print(f"imap-affordance: {out} already holds {done} samples")
         return out
     rng = np.random.default_rng([seed, done])
     env = KitchenEnv({"scenes": scenes, "max_steps": int(max_steps)}, num_envs=int(envs),
-                     seed=int(seed) * 1000 + len(_shards(out)))
+                     seed=int(seed) * 1000 + len(pixelnet.shards(out)))
     actions = tuple(env.actions)
     if "take" not in actions:
-        raise ValueError("the explorer needs the take and put actions (env.interaction)")
-    explorer = Explorer(actions, int(envs), rng, p_interact)
-    ia = {actions.index("take"): 0, actions.index("put"): 1}
-    buf: dict[str, list] = {k: [] for k in ("rgb", "depth", "gt", "attempt", "success", "feasible", "held", "scene")}
-    names = list(env.worlds[0].scene_names) if hasattr(env.worlds[0], "scene_names") else []
-    bar = tqdm(total=samples, initial=done, desc="collecting affordance samples", unit="sample", disable=not progress)
-    try:
-        td = env.reset()
-        t = 0
-        while done < samples:
-            held = td.get(keys.HELD_OBJECT).reshape(-1).numpy() > 0
-            action = explorer.act(held)
-            td.set(keys.ACTION, torch.from_numpy(action))
-            stepped, root = env.step_and_maybe_reset(td)  # ended episodes start again
-            nxt = stepped.get("next")
-            success = nxt.get(keys.ACTION_SUCCESS).reshape(-1).numpy()
-            mask = td.get(keys.ACTION_MASK).reshape(len(action), -1).numpy()
-            for i, a in enumerate(action.tolist()):
-                attempt = ia.get(a, ATTEMPT_NONE)
-                if attempt == ATTEMPT_NONE and t % every:
-                    continue
-                buf["rgb"].append(td.get(keys.RGB)[i].numpy())
-                buf["depth"].append(td.get(keys.DEPTH)[i].numpy().astype(np.float16))
-                buf["gt"].append(td.get(keys.AFFORDANCE)[i].numpy()[:2].astype(bool))
-                buf["attempt"].append(attempt)
-                buf["success"].append(bool(success[i]) if attempt != ATTEMPT_NONE else False)
-                buf["feasible"].append(mask[i, [actions.index("take"), actions.index("put")]])
-                buf["held"].append(bool(held[i]))
-                w = env.worlds[i]
-                buf["scene"].append(names.index(w.built.kitchen.spec.name) if w.built.kitchen.spec.name in names else -1)
-                if len(buf["rgb"]) == shard:
-                    _write_shard(out, buf, names)
-                    done += shard
-                    bar.update(shard)
-                    if done >= samples:
-                        break
-            for i in np.flatnonzero(nxt.get(keys.DONE).reshape(-1).numpy()):
-                explorer.reset(int(i))
-            td = root
-            t += 1
-    finally:
-        bar.close()
         env.close()
-    return out
+        raise ValueError("the explorer needs the take and put actions (env.interaction)")
+    ia = {actions.index("take"): 0, actions.index("put"): 1}
+    names = list(env.worlds[0].scene_names) if hasattr(env.worlds[0], "scene_names") else []
 
+    def record(t, td, nxt, action, buf):
+        success = nxt.get(keys.ACTION_SUCCESS).reshape(-1).numpy()
+        mask = td.get(keys.ACTION_MASK).reshape(len(action), -1).numpy()
+        held = td.get(keys.HELD_OBJECT).reshape(-1).numpy() > 0
+        for i, a in enumerate(action.tolist()):
+            attempt = ia.get(a, ATTEMPT_NONE)
+            if attempt == ATTEMPT_NONE and t % every:
+                continue
+            name = env.worlds[i].built.kitchen.spec.name
+            for k, v in (("rgb", td.get(keys.RGB)[i].numpy()), ("depth", td.get(keys.DEPTH)[i].numpy().astype(np.float16)),
+                         ("gt", td.get(keys.AFFORDANCE)[i].numpy()[:2].astype(bool)), ("attempt", attempt),
+                         ("success", bool(success[i]) if attempt != ATTEMPT_NONE else False),
+                         ("feasible", mask[i, [actions.index("take"), actions.index("put")]]),
+                         ("held", bool(held[i])), ("scene", names.index(name) if name in names else -1)):
+                buf.setdefault(k, []).append(v)
 
-def _write_shard(out: Path, buf: dict, scene_names: list[str]) -> Path:
-    """One shard, written to a temporary name and renamed: a kill leaves whole shards only."""
-    import os
+    def pack(buf):
+        return {"rgb": np.stack(buf["rgb"]), "depth": np.stack(buf["depth"]), "gt": np.stack(buf["gt"]),
+                "attempt": np.array(buf["attempt"], np.int8), "success": np.array(buf["success"], bool),
+                "feasible": np.stack(buf["feasible"]).astype(bool), "held": np.array(buf["held"], bool),
+                "scene": np.array(buf["scene"], np.int16), "scene_names": np.array(names)}
 
-    k = len(_shards(out))
-    path = out / f"shard_{k:05d}.npz"
-    tmp = out / f".shard_{k:05d}.tmp.npz"
-    arrays = {"rgb": np.stack(buf["rgb"]), "depth": np.stack(buf["depth"]), "gt": np.stack(buf["gt"]),
-              "attempt": np.array(buf["attempt"], np.int8), "success": np.array(buf["success"], bool),
-              "feasible": np.stack(buf["feasible"]).astype(bool), "held": np.array(buf["held"], bool),
-              "scene": np.array(buf["scene"], np.int16), "scene_names": np.array(scene_names)}
-    np.savez_compressed(tmp, **arrays)
-    os.replace(tmp, path)
-    for v in buf.values():
-        v.clear()
-    return path
+    explorer = Explorer(actions, int(envs), rng, p_interact)
+    return pixelnet.collect_frames(out, env, explorer, samples, done, shard, record, pack,
+                                   "collecting affordance samples", progress)
 
 
 def load_samples(directory: str | Path) -> dict[str, np.ndarray]:
     """Every shard of ``directory`` concatenated (one line for a missing, empty or cut one)."""
     d = Path(directory)
-    shards = _shards(d) if d.is_dir() else []
+    shards = pixelnet.shards(d) if d.is_dir() else []
     if not shards:
         raise ValueError(f"no affordance samples in {d}: collect them with: python -m imap.rl.affordance collect "
                          f"--out {d}")
     parts = []
-    for s in shards:
-        try:
-            with np.load(s) as z:
-                part = {k: z[k] for k in z.files if k != "scene_names"}
-                part["scene_name"] = z["scene_names"][part["scene"]] if "scene_names" in z.files and len(
-                    z["scene_names"]) else part["scene"].astype(str)  # each shard names its own indices
-                parts.append(part)
-        except Exception as err:
-            raise ValueError(f"{s} is not a readable affordance shard ({type(err).__name__}): delete it and run "
-                             "collect again (it continues after the last whole shard)") from None
+    for path in shards:
+        part = pixelnet.read_shard(path, "affordance")
+        names = part.pop("scene_names", np.array([]))
+        # each shard names its own indices
+        part["scene_name"] = names[part["scene"]] if len(names) else part["scene"].astype(str)
+        parts.append(part)
     return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
 
 
@@ -227,65 +174,40 @@ def train_model(data_dir: str | Path, out: str | Path, supervision: str = "inter
     """Train the U-Net on ``data_dir``'s samples and write the model file ``out`` (with each
     channel's threshold: the best F1 on the held-out tenth of the labelled pixels). The training
     state is saved next to ``out`` after every epoch (``<out>.state``) and a second call resumes it."""
-    from tqdm.auto import tqdm
-
     from imap.models.affordance import AffordanceUNet, network_input, save_affordance_model
 
     out = Path(out)
-    if out.exists() and out.is_dir():
-        raise ValueError(f"--out {out} is a directory: give the model file's path (e.g. affordance_unet.pt)")
+    pixelnet.check_file_out(out, "affordance_unet.pt")
     data = load_samples(data_dir)
-    out.parent.mkdir(parents=True, exist_ok=True)
     n, _, H, W = data["rgb"].shape
     target, weight = targets(data, supervision, H, W)
     keep = weight.reshape(n, -1).any(axis=1)
     if keep.sum() < 10:
         raise ValueError(f"{data_dir}: only {int(keep.sum())} labelled samples for supervision={supervision}; collect more")
+    out.parent.mkdir(parents=True, exist_ok=True)
     rgb, depth = torch.from_numpy(data["rgb"][keep]), torch.from_numpy(data["depth"][keep].astype(np.float32))
     target, weight = torch.from_numpy(target[keep]), torch.from_numpy(weight[keep])
     gen = torch.Generator().manual_seed(seed)
     tr, va = _split(len(rgb), np.random.default_rng(seed))
     model = AffordanceUNet(("take", "put"), width=width)
-    opt = torch.optim.Adam(model.parameters(), lr=lr)
     # positives are rare (a random try succeeds seldom): weight them by the labelled pixels' ratio
     pos = (target * weight).sum((0, 2, 3))
     neg = ((1 - target) * weight).sum((0, 2, 3))
     pos_weight = (neg / pos.clamp_min(1.0)).clamp(1.0, 50.0).reshape(1, 2, 1, 1)
+    train_idx = torch.from_numpy(tr)
+
+    def batch_loss(order, flip):
+        idx = train_idx[order]
+        x, y, w = network_input(rgb[idx], depth[idx]), target[idx], weight[idx]
+        if flip:  # left-right (the centre cell is symmetric)
+            x, y, w = x.flip(-1), y.flip(-1), w.flip(-1)
+        return torch.nn.functional.binary_cross_entropy_with_logits(model(x), y, weight=w, pos_weight=pos_weight,
+                                                                    reduction="sum") / w.sum().clamp_min(1.0)
+
     state_path = out.with_name(out.name + ".state")
-    start = 0
-    if state_path.is_file():
-        st = torch.load(state_path, weights_only=False)
-        if st.get("supervision") == supervision and st.get("samples") == len(rgb):
-            model.load_state_dict(st["model"])
-            opt.load_state_dict(st["opt"])
-            gen.set_state(st["gen"])
-            start = int(st["epoch"])
-            print(f"imap-affordance: resuming {state_path} after epoch {start}")
-    steps = math.ceil(len(tr) / batch)
-    bar = tqdm(total=epochs * steps, initial=start * steps, desc=f"training ({supervision})", unit="batch",
-               disable=not progress)
     t0 = time.perf_counter()
-    for epoch in range(start, epochs):
-        model.train()
-        for g in opt.param_groups:  # cosine decay over the epochs
-            g["lr"] = lr * 0.5 * (1 + math.cos(math.pi * epoch / epochs))
-        order = torch.from_numpy(tr)[torch.randperm(len(tr), generator=gen)]
-        for b in range(steps):
-            idx = order[b * batch:(b + 1) * batch]
-            x, y, w = network_input(rgb[idx], depth[idx]), target[idx], weight[idx]
-            if torch.rand((), generator=gen) < 0.5:  # left-right flip (the centre cell is symmetric)
-                x, y, w = x.flip(-1), y.flip(-1), w.flip(-1)
-            loss = torch.nn.functional.binary_cross_entropy_with_logits(model(x), y, weight=w, pos_weight=pos_weight,
-                                                                        reduction="sum") / w.sum().clamp_min(1.0)
-            opt.zero_grad()
-            loss.backward()
-            opt.step()
-            bar.update(1)
-            bar.set_postfix(loss=f"{float(loss.detach()):.3f}")
-        torch.save({"model": model.state_dict(), "opt": opt.state_dict(), "gen": gen.get_state(), "epoch": epoch + 1,
-                    "supervision": supervision, "samples": len(rgb)}, state_path)
-    bar.close()
-    model.eval()
+    pixelnet.fit(model, len(tr), batch_loss, state_path, {"supervision": supervision, "samples": len(rgb)},
+                 epochs, batch, lr, gen, f"training ({supervision})", "imap-affordance", progress)
     thresholds = _thresholds(model, rgb[va], depth[va], target[va], weight[va])
     info = {"supervision": supervision, "data": str(data_dir), "samples": int(len(rgb)), "epochs": int(epochs),
             "train_s": round(time.perf_counter() - t0, 1), "seed": int(seed),
@@ -298,16 +220,6 @@ def train_model(data_dir: str | Path, out: str | Path, supervision: str = "inter
     return path
 
 
-@torch.no_grad()
-def predict(model, rgb: torch.Tensor, depth: torch.Tensor, batch: int = 256) -> torch.Tensor:
-    """Sigmoid probabilities (N, C, H, W) of the model on uint8 rgb and metre depth."""
-    from imap.models.affordance import network_input
-
-    out = [torch.sigmoid(model(network_input(rgb[i:i + batch], depth[i:i + batch].to(torch.float32))))
-           for i in range(0, len(rgb), batch)]
-    return torch.cat(out) if out else torch.empty(0)
-
-
 def _thresholds(model, rgb, depth, target, weight) -> dict[str, float]:
     p = predict(model, rgb, depth)
     out = {}
@@ -318,30 +230,7 @@ def _thresholds(model, rgb, depth, target, weight) -> dict[str, float]:
     return out
 
 
-def best_f1_threshold(scores: np.ndarray, labels: np.ndarray) -> float:
-    """The score threshold of the best F1 (0.5 when there is no positive)."""
-    if labels.sum() == 0 or len(scores) == 0:
-        return 0.5
-    order = np.argsort(-scores)
-    s, y = scores[order], labels[order]
-    tp = np.cumsum(y)
-    precision, recall = tp / np.arange(1, len(y) + 1), tp / y.sum()
-    f1 = 2 * precision * recall / np.maximum(precision + recall, 1e-12)
-    return float(s[int(np.argmax(f1))])
-
-
 # --------------------------------------------------------------------------- evaluation
-def average_precision(scores: np.ndarray, labels: np.ndarray) -> float:
-    """Non-interpolated AP (the mean precision at each positive, ranked by score; NaN without positives)."""
-    labels = np.asarray(labels, bool)
-    if labels.sum() == 0:
-        return float("nan")
-    order = np.argsort(-np.asarray(scores), kind="stable")
-    y = labels[order]
-    tp = np.cumsum(y)
-    return float((tp[y] / (np.flatnonzero(y) + 1)).mean())
-
-
 def fires_at_centre(channel: np.ndarray, threshold_fraction: float = 0.05) -> np.ndarray:
     """(N,) whether a channel (N, H, W) says yes at the centre cell (:class:`~imap.sim.targets.CentreCell`,
     where take and put aim): it marks more than ``threshold_fraction`` of the cell (5 %: 13 of 256
@@ -392,42 +281,23 @@ def evaluate_model(model_path: str | Path, data_dir: str | Path) -> dict:
 
 # --------------------------------------------------------------------------- command line
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m imap.rl.affordance", description=__doc__.splitlines()[0])
-    sub = p.add_subparsers(dest="cmd", required=True)
-    c = sub.add_parser("collect", help="collect an explorer's interaction attempts (resumable)")
-    c.add_argument("--out", type=Path, default=Path("runs/affordance/data"))
-    c.add_argument("--scenes", default="train")
-    c.add_argument("--samples", type=int, default=8000)
-    c.add_argument("--envs", type=int, default=4)
-    c.add_argument("--seed", type=int, default=0)
+    p, c, t, _ = pixelnet.parser("imap.rl.affordance", __doc__, "samples", 8000, 12, (
+        "collect an explorer's interaction attempts (resumable)", "train the U-Net on collected samples (resumable)",
+        "AP, IoU and take/put success against the simulator's channels"))
     c.add_argument("--p-interact", type=float, default=0.3)
-    t = sub.add_parser("train", help="train the U-Net on collected samples (resumable)")
-    t.add_argument("--data", type=Path, default=Path("runs/affordance/data"))
-    t.add_argument("--out", type=Path, default=Path("runs/affordance/affordance_unet.pt"))
     t.add_argument("--supervision", choices=("interaction", "gt"), default="interaction")
-    t.add_argument("--epochs", type=int, default=12)
-    t.add_argument("--seed", type=int, default=0)
-    e = sub.add_parser("evaluate", help="AP, IoU and take/put success against the simulator's channels")
-    e.add_argument("--model", type=Path, required=True)
-    e.add_argument("--data", type=Path, required=True, help="samples collected on the kitchens to measure on")
-    e.add_argument("--json", type=Path, default=None, help="also write the figures there")
-    for s in (c, t, e):
-        s.add_argument("--no-progress", action="store_true", help="no progress bar (evaluate shows none)")
     a = p.parse_args(argv)
-    try:
+
+    def body() -> None:
+        pixelnet.check_counts(a)
         if a.cmd == "collect":
-            if a.samples < 1 or a.envs < 1 or not 0 < a.p_interact <= 1:
-                raise ValueError("--samples and --envs must be >= 1 and --p-interact in (0, 1]")
+            if not 0 < a.p_interact <= 1:
+                raise ValueError(f"--p-interact must be in (0, 1], got {a.p_interact}")
             print(f"imap-affordance: samples in {collect(a.out, a.scenes, a.samples, a.envs, a.seed, a.p_interact, progress=not a.no_progress)}")
         elif a.cmd == "train":
-            if a.epochs < 1:
-                raise ValueError(f"--epochs must be >= 1, got {a.epochs}")
             print(f"imap-affordance: model {train_model(a.data, a.out, a.supervision, a.epochs, seed=a.seed, progress=not a.no_progress)}")
         else:
-            res = evaluate_model(a.model, a.data)
-            if a.json is not None:
-                a.json.parent.mkdir(parents=True, exist_ok=True)
-                a.json.write_text(json.dumps(res, indent=2))
+            res = pixelnet.evaluate_to_json(a, evaluate_model)
             for name, r in res["channels"].items():
                 print(f"{name:5s} AP {r['ap']:.3f}  IoU {r['iou']:.3f} (threshold {r['threshold']:.2f})  success when "
                       f"it fires at the centre {r['success_when_learned_fires']:.3f} ({r['learned_fires']} frames) "
@@ -436,9 +306,8 @@ def main(argv: list[str] | None = None) -> int:
                 if d is not None:
                     print(f"      learned - simulator's, by kitchen: {d['mean']:+.3f} "
                           f"[{d['ci95'][0]:+.3f}, {d['ci95'][1]:+.3f}] over {d['clusters']} kitchens")
-    except ValueError as err:
-        raise SystemExit(f"imap-affordance: {err}") from None
-    return 0
+
+    return pixelnet.run_command("imap-affordance", body)
 
 
 if __name__ == "__main__":

@@ -21,9 +21,6 @@ matched IoU and the fraction of predicted instances that match nothing (false in
 
 from __future__ import annotations
 
-import argparse
-import json
-import math
 import sys
 import time
 from pathlib import Path
@@ -32,23 +29,11 @@ import numpy as np
 import torch
 
 from imap import keys
-from imap.rl.affordance import average_precision, best_f1_threshold
+from imap.rl import pixelnet
+from imap.rl.pixelnet import average_precision, best_f1_threshold
 from imap.stats import cluster_interval
 
 SHARD_SAMPLES = 500
-
-
-def _shards(directory: Path) -> list[Path]:
-    return sorted(directory.glob("shard_*.npz"))
-
-
-def _read_shard(path: Path) -> dict[str, np.ndarray]:
-    try:
-        with np.load(path) as z:
-            return {k: z[k] for k in z.files}
-    except Exception as err:
-        raise ValueError(f"{path} is not a readable segmentation shard ({type(err).__name__}): delete it and run "
-                         "collect again (it continues after the last whole shard)") from None
 
 
 def object_and_edge(instance: np.ndarray, object_ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -77,84 +62,52 @@ def collect(out: str | Path, config: str | Path | None = None, scenes: str = "tr
             shard: int = SHARD_SAMPLES) -> Path:
     """Collect ``samples`` frames (rounded up to whole shards) of the explorer in ``config``'s world
     into ``out``; resumes after the shards already there (new episodes: the seed moves on)."""
-    from tqdm.auto import tqdm
-
     from imap.config import load_config, to_container
     from imap.envs import KitchenEnv
     from imap.factory import world_options
     from imap.rl.affordance import Explorer
 
     out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise ValueError(f"--out {out} is a file, not a directory")
+    pixelnet.check_out_dir(out)
     world = world_options(to_container(load_config(config))["env"]) if config is not None else {}
     out.mkdir(parents=True, exist_ok=True)
-    done = sum(len(_read_shard(p)["scene"]) for p in _shards(out))
+    done = sum(len(pixelnet.read_shard(p, "segmentation")["scene"]) for p in pixelnet.shards(out))
     if done >= samples:
         print(f"imap-segmentation: {out} already holds {done} samples")
         return out
     rng = np.random.default_rng([seed, done])
     env = KitchenEnv({**world, "scenes": scenes, "max_steps": int(max_steps)}, num_envs=int(envs),
-                     seed=int(seed) * 1000 + len(_shards(out)))
+                     seed=int(seed) * 1000 + len(pixelnet.shards(out)))
+
+    def record(t, td, nxt, action, buf):
+        if t % every:
+            return
+        for i, k in enumerate(env.kitchens):
+            ids = np.zeros(env.cfg.max_ids, bool)
+            ids[[f.id for f in k.infos[1:] if f.kind == "object" and f.id < env.cfg.max_ids]] = True
+            for key, v in (("rgb", nxt.get(keys.RGB)[i].numpy()), ("depth", nxt.get(keys.DEPTH)[i].numpy().astype(np.float16)),
+                           ("instance", nxt.get(keys.INSTANCE)[i].numpy().astype(np.int16)), ("objects", ids),
+                           ("scene", k.spec.name)):
+                buf.setdefault(key, []).append(v)
+
+    def pack(buf):
+        return {"rgb": np.stack(buf["rgb"]), "depth": np.stack(buf["depth"]), "instance": np.stack(buf["instance"]),
+                "objects": np.stack(buf["objects"]), "scene": np.array(buf["scene"])}
+
     explorer = Explorer(tuple(env.actions), int(envs), rng, p_interact=0.1 if "take" in env.actions else 0.0)
-    buf: dict[str, list] = {k: [] for k in ("rgb", "depth", "instance", "objects", "scene")}
-    bar = tqdm(total=samples, initial=done, desc="collecting segmentation frames", unit="frame", disable=not progress)
-    try:
-        td = env.reset()
-        t = 0
-        while done < samples:
-            held = td.get(keys.HELD_OBJECT).reshape(-1).numpy() > 0
-            td.set(keys.ACTION, torch.from_numpy(explorer.act(held)))
-            stepped, root = env.step_and_maybe_reset(td)
-            nxt = stepped.get("next")
-            if t % every == 0:
-                for i, k in enumerate(env.kitchens):
-                    ids = np.zeros(env.cfg.max_ids, bool)
-                    ids[[f.id for f in k.infos[1:] if f.kind == "object" and f.id < env.cfg.max_ids]] = True
-                    buf["rgb"].append(nxt.get(keys.RGB)[i].numpy())
-                    buf["depth"].append(nxt.get(keys.DEPTH)[i].numpy().astype(np.float16))
-                    buf["instance"].append(nxt.get(keys.INSTANCE)[i].numpy().astype(np.int16))
-                    buf["objects"].append(ids)
-                    buf["scene"].append(k.spec.name)
-                    if len(buf["rgb"]) == shard:
-                        _write_shard(out, buf)
-                        done += shard
-                        bar.update(shard)
-                        if done >= samples:
-                            break
-            for i in np.flatnonzero(nxt.get(keys.DONE).reshape(-1).numpy()):
-                explorer.reset(int(i))
-            td = root
-            t += 1
-    finally:
-        bar.close()
-        env.close()
-    return out
-
-
-def _write_shard(out: Path, buf: dict) -> Path:
-    """One shard, written to a temporary name and renamed: a kill leaves whole shards only."""
-    import os
-
-    k = len(_shards(out))
-    path, tmp = out / f"shard_{k:05d}.npz", out / f".shard_{k:05d}.tmp.npz"
-    np.savez_compressed(tmp, rgb=np.stack(buf["rgb"]), depth=np.stack(buf["depth"]), instance=np.stack(buf["instance"]),
-                        objects=np.stack(buf["objects"]), scene=np.array(buf["scene"]))
-    os.replace(tmp, path)
-    for v in buf.values():
-        v.clear()
-    return path
+    return pixelnet.collect_frames(out, env, explorer, samples, done, shard, record, pack,
+                                   "collecting segmentation frames", progress)
 
 
 def load_frames(directory: str | Path) -> dict[str, np.ndarray]:
     """Every shard of ``directory`` concatenated, with the targets ``object`` and ``edge`` (one line
     for a missing, empty or cut shard)."""
     d = Path(directory)
-    shards = _shards(d) if d.is_dir() else []
+    shards = pixelnet.shards(d) if d.is_dir() else []
     if not shards:
         raise ValueError(f"no segmentation frames in {d}: collect them with: python -m imap.rl.segmentation collect "
                          f"--out {d}")
-    parts = [_read_shard(s) for s in shards]
+    parts = [pixelnet.read_shard(s, "segmentation") for s in shards]
     data = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
     inst = data["instance"][:, 0].astype(np.int64)
     obj = np.take_along_axis(data["objects"], inst.reshape(len(inst), -1), axis=1).reshape(inst.shape)
@@ -171,14 +124,11 @@ def train_model(data_dir: str | Path, out: str | Path, epochs: int = 10, batch: 
     """Train the network on ``data_dir``'s frames and write the model file ``out`` (each channel's
     threshold: the best F1 on a held-out tenth of the frames). The state is saved next to ``out``
     after every epoch (``<out>.state``) and a second call resumes it."""
-    from tqdm.auto import tqdm
-
     from imap.models.segmentation import CHANNELS, save_segmentation_model
     from imap.models.unet import UNet, network_input
 
     out = Path(out)
-    if out.exists() and out.is_dir():
-        raise ValueError(f"--out {out} is a directory: give the model file's path (e.g. segmentation_unet.pt)")
+    pixelnet.check_file_out(out, "segmentation_unet.pt")
     data = load_frames(data_dir)
     out.parent.mkdir(parents=True, exist_ok=True)
     rgb, depth = torch.from_numpy(data["rgb"]), torch.from_numpy(data["depth"].astype(np.float32))
@@ -188,43 +138,21 @@ def train_model(data_dir: str | Path, out: str | Path, epochs: int = 10, batch: 
     k = max(1, len(rgb) // 10)
     va, tr = order0[:k], order0[k:]
     model = UNet(CHANNELS, width=width)
-    opt = torch.optim.Adam(model.parameters(), lr=lr)
     pos = target[tr].sum((0, 2, 3))
     pos_weight = ((target[tr].numel() / 2 - pos) / pos.clamp_min(1.0)).clamp(1.0, 20.0).reshape(1, 2, 1, 1)
+    train_idx = torch.from_numpy(tr)
+
+    def batch_loss(order, flip):
+        idx = train_idx[order]
+        x, y = network_input(rgb[idx], depth[idx]), target[idx]
+        if flip:  # left-right
+            x, y = x.flip(-1), y.flip(-1)
+        return torch.nn.functional.binary_cross_entropy_with_logits(model(x), y, pos_weight=pos_weight)
+
     state_path = out.with_name(out.name + ".state")
-    start = 0
-    if state_path.is_file():
-        st = torch.load(state_path, weights_only=False)
-        if st.get("samples") == len(rgb):
-            model.load_state_dict(st["model"])
-            opt.load_state_dict(st["opt"])
-            gen.set_state(st["gen"])
-            start = int(st["epoch"])
-            print(f"imap-segmentation: resuming {state_path} after epoch {start}")
-    steps = math.ceil(len(tr) / batch)
-    bar = tqdm(total=epochs * steps, initial=start * steps, desc="training segmentation", unit="batch",
-               disable=not progress)
     t0 = time.perf_counter()
-    for epoch in range(start, epochs):
-        model.train()
-        for g in opt.param_groups:  # cosine decay over the epochs
-            g["lr"] = lr * 0.5 * (1 + math.cos(math.pi * epoch / epochs))
-        order = torch.from_numpy(tr)[torch.randperm(len(tr), generator=gen)]
-        for b in range(steps):
-            idx = order[b * batch:(b + 1) * batch]
-            x, y = network_input(rgb[idx], depth[idx]), target[idx]
-            if torch.rand((), generator=gen) < 0.5:  # left-right flip
-                x, y = x.flip(-1), y.flip(-1)
-            loss = torch.nn.functional.binary_cross_entropy_with_logits(model(x), y, pos_weight=pos_weight)
-            opt.zero_grad()
-            loss.backward()
-            opt.step()
-            bar.update(1)
-            bar.set_postfix(loss=f"{float(loss.detach()):.3f}")
-        torch.save({"model": model.state_dict(), "opt": opt.state_dict(), "gen": gen.get_state(), "epoch": epoch + 1,
-                    "samples": len(rgb)}, state_path)
-    bar.close()
-    model.eval()
+    pixelnet.fit(model, len(tr), batch_loss, state_path, {"samples": len(rgb)}, epochs, batch, lr, gen,
+                 "training segmentation", "imap-segmentation", progress)
     p = predict(model, rgb[va], depth[va])
     thresholds = {name: best_f1_threshold(p[:, c].reshape(-1), target[va][:, c].reshape(-1).numpy() > 0.5)
                   for c, name in enumerate(CHANNELS)}
@@ -238,10 +166,8 @@ def train_model(data_dir: str | Path, out: str | Path, epochs: int = 10, batch: 
 
 def predict(model, rgb: torch.Tensor, depth: torch.Tensor, batch: int = 256) -> np.ndarray:
     """Sigmoid probabilities (N, C, H, W) of the model on uint8 rgb and metre depth (numpy; the
-    affordance commands' :func:`imap.rl.affordance.predict`)."""
-    from imap.rl.affordance import predict as predict_tensor
-
-    return predict_tensor(model, rgb, depth, batch).numpy()
+    tensor one is :func:`imap.rl.pixelnet.predict`)."""
+    return pixelnet.predict(model, rgb, depth, batch).numpy()
 
 
 # --------------------------------------------------------------------------- evaluation
@@ -310,43 +236,22 @@ def evaluate_model(model_path: str | Path, data_dir: str | Path) -> dict:
 
 # --------------------------------------------------------------------------- command line
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m imap.rl.segmentation", description=__doc__.splitlines()[0])
-    sub = p.add_subparsers(dest="cmd", required=True)
-    c = sub.add_parser("collect", help="collect an explorer's frames with the simulator's masks (resumable)")
-    c.add_argument("--out", type=Path, default=Path("runs/segmentation/data"))
+    p, c, _, _ = pixelnet.parser("imap.rl.segmentation", __doc__, "frames", 4000, 10, (
+        "collect an explorer's frames with the simulator's masks (resumable)",
+        "train the U-Net on collected frames (resumable)", "pixel AP / IoU and instances against the simulator's masks"))
     c.add_argument("--config", type=Path, default=None, help="the world's config (e.g. conf/clutter/nav.yaml)")
-    c.add_argument("--scenes", default="train")
-    c.add_argument("--samples", type=int, default=4000)
-    c.add_argument("--envs", type=int, default=4)
-    c.add_argument("--seed", type=int, default=0)
-    t = sub.add_parser("train", help="train the U-Net on collected frames (resumable)")
-    t.add_argument("--data", type=Path, default=Path("runs/segmentation/data"))
-    t.add_argument("--out", type=Path, default=Path("runs/segmentation/segmentation_unet.pt"))
-    t.add_argument("--epochs", type=int, default=10)
-    t.add_argument("--seed", type=int, default=0)
-    e = sub.add_parser("evaluate", help="pixel AP / IoU and instances against the simulator's masks")
-    e.add_argument("--model", type=Path, required=True)
-    e.add_argument("--data", type=Path, required=True, help="frames collected on the kitchens to measure on")
-    e.add_argument("--json", type=Path, default=None, help="also write the figures there")
-    for s in (c, t, e):
-        s.add_argument("--no-progress", action="store_true", help="no progress bar (evaluate shows none)")
     a = p.parse_args(argv)
-    try:
+
+    def body() -> None:
+        pixelnet.check_counts(a)
         if a.cmd == "collect":
-            if a.samples < 1 or a.envs < 1:
-                raise ValueError("--samples and --envs must be >= 1")
             if a.config is not None and not a.config.is_file():
                 raise ValueError(f"--config {a.config}: no such file")
             print(f"imap-segmentation: frames in {collect(a.out, a.config, a.scenes, a.samples, a.envs, a.seed, progress=not a.no_progress)}")
         elif a.cmd == "train":
-            if a.epochs < 1:
-                raise ValueError(f"--epochs must be >= 1, got {a.epochs}")
-            print(f"imap-segmentation: model {train_model(a.data, a.out, a.epochs, seed=a.seed, progress=not a.no_progress)}")
+            print(f"imap-segmentation: model {train_model(a.data, a.out, epochs=a.epochs, seed=a.seed, progress=not a.no_progress)}")
         else:
-            res = evaluate_model(a.model, a.data)
-            if a.json is not None:
-                a.json.parent.mkdir(parents=True, exist_ok=True)
-                a.json.write_text(json.dumps(res, indent=2))
+            res = pixelnet.evaluate_to_json(a, evaluate_model)
             for name, r in res["channels"].items():
                 print(f"{name:6s} AP {r['ap']:.3f}  IoU {r['iou']:.3f} (threshold {r['threshold']:.2f})")
             ins = res["instances"]
@@ -354,9 +259,8 @@ def main(argv: list[str] | None = None) -> int:
             ci = "" if d is None else f" (by kitchen {d['mean']:.3f} [{d['ci95'][0]:.3f}, {d['ci95'][1]:.3f}], {d['clusters']} kitchens)"
             print(f"objects found (IoU >= 0.5) {ins['found']}/{ins['objects']} = {ins['found_fraction']:.3f}{ci}; "
                   f"mean IoU {ins['mean_matched_iou']:.3f}; false instances {ins['false_fraction']:.3f} of {ins['predicted']}")
-    except ValueError as err:
-        raise SystemExit(f"imap-segmentation: {err}") from None
-    return 0
+
+    return pixelnet.run_command("imap-segmentation", body)
 
 
 if __name__ == "__main__":
