@@ -276,6 +276,7 @@ class SegmentingMapper(PanopticMapper):
         self._created_pose: dict[tuple[int, int], np.ndarray] = {}  # (submap, gt id) -> object pose when first voted
         self._gt_pose: dict[int, np.ndarray] = {}  # gt id -> its latest pose
         self._placed: dict[int, _PlacedSubmap] = {}  # gt id -> its view (kept: the completeness cache sees one object)
+        self._scored: ScoredView | None = None  # the view of the map since the last integrate (read several times a step)
 
     def reset(self) -> None:
         super().reset()
@@ -284,6 +285,7 @@ class SegmentingMapper(PanopticMapper):
         self._created_pose.clear()
         self._gt_pose.clear()
         self._placed.clear()
+        self._scored = None
 
     def integrate(self, frame: Frame, objects: dict[int, ObjectState], segments: np.ndarray | None = None) -> dict:
         """Integrate one frame under the ids of its ``segments`` (int (H, W), 0: no object).
@@ -291,6 +293,7 @@ class SegmentingMapper(PanopticMapper):
         ``frame.instance`` and ``objects`` are the ground truth: read for :meth:`scored` only."""
         if segments is None:
             raise ValueError("SegmentingMapper.integrate needs the frame's predicted segments")
+        self._scored = None
         c = self.config
         depth = frame.depth_m
         valid = (depth > c.depth_min_m) & (depth < c.depth_max_m)
@@ -331,7 +334,10 @@ class SegmentingMapper(PanopticMapper):
         return out
 
     def scored(self) -> "ScoredView":
-        """The map as the ground-truth ids see it (module docstring), for the completeness metrics."""
+        """The map as the ground-truth ids see it (module docstring), for the completeness metrics; one
+        view per integrated frame (the transform, the completeness scorer and the evaluation read it)."""
+        if self._scored is not None:
+            return self._scored
         best: dict[int, tuple[int, int]] = {}  # gt id -> (pixels, submap id)
         for sid, (gid, n) in self.owners().items():
             if sid in self.submaps and (gid not in best or n > best[gid][0]):
@@ -346,7 +352,8 @@ class SegmentingMapper(PanopticMapper):
                 view = self._placed[gid] = _PlacedSubmap(self.submaps[sid], T)
             view.T_world_submap = T
             placed[gid] = view
-        return ScoredView(self.config, placed, self.submaps_per_object())
+        self._scored = ScoredView(self.config, placed, self.submaps_per_object())
+        return self._scored
 
     def submaps_per_object(self) -> dict[int, int]:
         """Ground-truth id -> how many submaps it is the main object of (above 1: split)."""
