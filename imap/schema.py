@@ -222,6 +222,10 @@ class TrainSection:
     eval_scenes: Any = "eval"  # a scene, a split or a list
     eval_video: bool = False  # true: each evaluation films its first episode (runs/<run>/videos/, W&B / MLflow)
     checkpoint_every: int = _f(1, "positive_int")  # batches between checkpoints
+    # true: each update uses only the cores other processes left free (faster on a shared machine), but
+    # PyTorch's results depend on its thread count, so the run is then not bitwise reproducible and a
+    # resume need not repeat it exactly; false: every update uses the same threads (docs/run_safety.md)
+    adapt_threads: bool = False
 
 
 @dataclass

@@ -240,6 +240,37 @@ def test_original_arch_is_the_sb3_network_of_the_original_code():
     assert td["logits"].shape == (2, 7) and td["hidden"].abs().max() <= 1.0  # the shared layer's Tanh
 
 
+def test_the_update_threads_follow_the_load_only_when_asked(tmp_path, monkeypatch, capsys):
+    """PyTorch's results depend on its thread count, so an update that took fewer threads while other
+    processes were busy made a run (and its resume) depend on the machine's load — the cause of this
+    file's flaky exact-equality tests on a busy machine. By default every update uses the same threads;
+    ``train.adapt_threads=true`` lowers them to the free cores, and the one-line notice says which."""
+    import csv
+
+    import imap.rl.cpu as cpu
+
+    cpus = cpu.available_cpus()
+    if cpus < 2:
+        pytest.skip("needs 2 CPUs to lower the threads")
+    busy = cpu.CpuSample(ours=1.0, others=cpus - 1.0, cpus=cpus)  # one core left free
+    monkeypatch.setattr(cpu.CpuMonitor, "sample", lambda self: busy)
+    args = TINY + ["train.frames=128", "train.eval_every=0"]
+    rows = {}
+    for adapt in (False, True):
+        run = train(load_config(CONF / "nav.yaml", args + [f"train.adapt_threads={str(adapt).lower()}",
+                                                           f"run_dir={tmp_path / str(adapt)}"]), progress=True)
+        with open(run.root / "metrics.csv") as f:
+            rows[adapt] = {int(float(r["threads"])) for r in csv.DictReader(f)}
+    said = capsys.readouterr()
+    err = said.out + said.err  # tqdm.write: beside the bar
+    assert rows[True] == {1} and rows[False] == {min(torch.get_num_threads(), cpus)}, rows
+    assert "update threads lowered to 1" in err and "train.adapt_threads=true would lower" in err, err
+    # a run saved before the option existed adapted: resumed, it goes on doing so
+    from imap.rl.migrate import migrate
+
+    assert migrate({"train": {"frames": 1}})["train"]["adapt_threads"] is True
+
+
 def test_a_separate_learner_trains_exactly_as_one_that_is_the_collectors_policy(tmp_path, monkeypatch):
     """``device: cuda``'s path, on the CPU: the learner's modules and the policy the collector and the
     evaluation run are separate (a CPU copy, as with a GPU learner), the learner's weights pushed to

@@ -24,7 +24,8 @@ def migrate(saved: Mapping[str, Any]) -> dict:
     * ``model`` options it predates get the values its network had (:data:`LEGACY_MODEL`);
     * the mapper's options, once beside ``mapping.enabled``, move to ``mapping.mapper``;
     * ``mapping.segmentation`` is ``gt`` (before it existed the mapper read the simulator's masks);
-    * ``reward.voxel_key`` is ``voxel_gain`` (before it existed the gain counted every voxel).
+    * ``reward.voxel_key`` is ``voxel_gain`` (before it existed the gain counted every voxel);
+    * ``train.adapt_threads`` is true (before it existed every update adapted its threads to the load).
 
     A config of today's schema comes back equal to itself.
     """
@@ -46,4 +47,6 @@ def migrate(saved: Mapping[str, Any]) -> dict:
         cfg["mapping"] = {"segmentation": "gt", "segmentation_model": None, **m}  # before 2026-12-23: the GT masks
     if "reward" in cfg:
         cfg["reward"] = {"voxel_key": "voxel_gain", **dict(cfg.get("reward") or {})}
+    if "train" in cfg:
+        cfg["train"] = {"adapt_threads": True, **dict(cfg.get("train") or {})}  # before 2026-12-23 15:20
     return cfg

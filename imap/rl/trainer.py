@@ -296,9 +296,10 @@ def _learn(trainer: Trainer, batch: TensorDict, monitor: CpuMonitor, clock: _Clo
     row (without evaluation) and the CPU load seen during its collection."""
     lr = trainer.set_learning_rate()
     # an update's threads on cores that other processes also use wait for each other at every
-    # barrier: use only the cores others left free during the collection (imap.rl.cpu)
+    # barrier; train.adapt_threads uses only the cores others left free during the collection
+    # (imap.rl.cpu), at the price of bitwise reproducibility (the results depend on the thread count)
     load = monitor.sample()
-    torch.set_num_threads(monitor.threads(trainer.threads, load))
+    torch.set_num_threads(monitor.threads(trainer.threads, load) if trainer.cfg.train.adapt_threads else trainer.threads)
     stats = trainer.update(batch)
     stats.update(trainer.action_stats(batch), threads=torch.get_num_threads(), cpu_others=round(load.others, 2))
     torch.set_num_threads(trainer.threads)
@@ -368,7 +369,7 @@ def _train(cfg, run: RunPaths, resuming: bool, progress: bool, interrupted: list
             if saved:
                 at["checkpoint"] = trainer.frames
             log.write(row, trainer.frames)
-            bar.show(batch.numel(), row, trainer.last, load)
+            bar.show(batch.numel(), row, trainer.last, load, trainer.threads)
             clock.prev = time.perf_counter()
             if trainer.frames >= total:
                 break
