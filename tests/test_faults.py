@@ -265,7 +265,7 @@ def test_a_cut_or_foreign_affordance_model_is_one_line_before_any_kitchen(made, 
 
 # --------------------------------------------------------------------------- the pixel networks' commands
 @pytest.mark.slow
-def test_the_pixel_network_commands_stop_with_one_line_keep_whole_files_and_resume(tmp_path):
+def test_the_pixel_network_commands_stop_with_one_line_keep_whole_files_and_resume(tmp_path, capsys):
     """``python -m imap.rl.segmentation`` (and the affordance command, the same code:
     imap/rl/pixelnet.py): SIGTERM while collecting leaves the whole shards as they were; SIGINT after an
     epoch keeps that epoch's state and no model, and the same command resumes it; a wrong destination is
@@ -286,9 +286,9 @@ def test_the_pixel_network_commands_stop_with_one_line_keep_whole_files_and_resu
     rc, err = _run("imap.rl.segmentation", args, "pixelnet.epoch:SIGINT")
     assert rc == 130 and len(err) == 1 and err[0].startswith("imap-segmentation: interrupted by SIGINT"), (rc, err)
     assert not model.exists() and (tmp_path / "m.pt.state").is_file()
-    p = subprocess.run([sys.executable, "-m", "imap.rl.segmentation", *args], cwd=ROOT, capture_output=True,
-                       text=True, timeout=240)
-    assert p.returncode == 0 and "resuming" in p.stdout and "after epoch 1" in p.stdout, p.stdout + p.stderr
+    assert segmentation_main(args) == 0  # the same command, in-process (no second interpreter start)
+    said = capsys.readouterr().out
+    assert "resuming" in said and "after epoch 1" in said, said
     assert model.is_file() and not (tmp_path / "m.pt.state").exists()
 
     (tmp_path / "state_cut.pt.state").write_bytes(b"\x80\x02cut")  # a cut training state: one line
