@@ -73,8 +73,12 @@ def observation_panels(obs: dict, affordance_names: Sequence[str]) -> list[tuple
     return panels
 
 
-def save_grid(rows: Sequence[tuple[str, list[tuple[str, np.ndarray]]]], path: str | Path, scale: float = 1.6) -> Path:
-    """Save a grid of panels: one row per (row title, panels) to ``path`` (PNG)."""
+def save_grid(rows: Sequence[tuple[str, list[tuple[str, np.ndarray]]]], path: str | Path, scale: float = 1.6,
+              title: str | None = None, cmap: str = "viridis", vmin: float | None = None, vmax: float | None = None,
+              decorate=None) -> Path:
+    """Save a grid of panels: one row per (row title, panels) to ``path`` (PNG). Single-channel panels
+    are drawn with ``cmap`` over ``[vmin, vmax]`` (default: each panel's range); ``decorate(ax)``, when
+    given, draws over every panel (e.g. the cell take and put aim at); ``title`` above the grid."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -82,17 +86,21 @@ def save_grid(rows: Sequence[tuple[str, list[tuple[str, np.ndarray]]]], path: st
 
     n_cols = max(len(p) for _, p in rows)
     fig, axes = plt.subplots(len(rows), n_cols, figsize=(scale * n_cols, scale * len(rows) + 0.3), squeeze=False)
-    for r, (title, panels) in enumerate(rows):
+    for r, (row_title, panels) in enumerate(rows):
         for c in range(n_cols):
             ax = axes[r][c]
             ax.axis("off")
             if c < len(panels):
                 name, img = panels[c]
-                ax.imshow(img, cmap="viridis" if img.ndim == 2 else None, interpolation="nearest")
+                ax.imshow(img, cmap=cmap if img.ndim == 2 else None, vmin=vmin, vmax=vmax, interpolation="nearest")
+                if decorate is not None:
+                    decorate(ax)
                 if r == 0:
                     ax.set_title(name, fontsize=7)
-        axes[r][0].text(-0.08, 0.5, title, transform=axes[r][0].transAxes, rotation=90, va="center", ha="right",
+        axes[r][0].text(-0.08, 0.5, row_title, transform=axes[r][0].transAxes, rotation=90, va="center", ha="right",
                         fontsize=7)
+    if title:
+        fig.suptitle(title, fontsize=9)
     fig.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -25,7 +25,7 @@ def main() -> None:
 
     from imap.models.affordance import load_affordance_model
     from imap.rl.affordance import load_samples, predict
-    from imap.viz import affordance_overlay
+    from imap.viz import affordance_overlay, save_grid
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--data", type=Path, required=True)
@@ -48,23 +48,17 @@ def main() -> None:
         net, thr, _ = load_affordance_model(path)
         prob = predict(net, rgb, depth).numpy()
         columns.append((f"{label} (learned)", prob >= np.array([thr["take"], thr["put"]]).reshape(1, 2, 1, 1)))
-    fig, axes = plt.subplots(len(idx), 1 + len(columns), figsize=(2.0 * (1 + len(columns)), 2.0 * len(idx)),
-                             squeeze=False)
+    rows = []
     for r, i in enumerate(idx):
         img = data["rgb"][i].transpose(1, 2, 0)
-        panels = [("rgb", img)] + [(t, affordance_overlay(img, ch[r], ["take", "put"])) for t, ch in columns]
-        for c, (title, im) in enumerate(panels):
-            ax = axes[r, c]
-            ax.imshow(im, interpolation="nearest")
-            ax.add_patch(plt.Rectangle((31.5, 31.5), 16, 16, fill=False, ec="white", lw=0.8, ls="--"))
-            ax.set_xticks([]), ax.set_yticks([])
-            if r == 0:
-                ax.set_title(title, fontsize=8)
-        axes[r, 0].set_ylabel(f"{data['scene_name'][i]}\n#{i}", fontsize=7)
-    fig.suptitle("take (green) and put (blue): simulator vs learned, held-out kitchens", fontsize=9)
-    fig.tight_layout()
-    a.out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(a.out, dpi=110)
+        rows.append((f"{data['scene_name'][i]} #{i}",
+                     [("rgb", img)] + [(t, affordance_overlay(img, ch[r], ["take", "put"])) for t, ch in columns]))
+
+    def centre_cell(ax):  # where take and put aim
+        ax.add_patch(plt.Rectangle((31.5, 31.5), 16, 16, fill=False, ec="white", lw=0.8, ls="--"))
+
+    save_grid(rows, a.out, scale=2.0, decorate=centre_cell,
+              title="take (green) and put (blue): simulator vs learned, held-out kitchens")
     print(f"wrote {a.out}")
 
 

@@ -26,12 +26,9 @@ def _colour(labels: np.ndarray) -> np.ndarray:
 
 
 def main() -> None:
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     from imap.models.segmentation import Segmenter, load_segmentation_model
     from imap.rl.segmentation import load_frames, predict
+    from imap.viz import save_grid
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--data", type=Path, required=True)
@@ -52,23 +49,15 @@ def main() -> None:
     depth = torch.from_numpy(data["depth"][idx].astype(np.float32))
     prob = predict(net, rgb, depth)
     labels = Segmenter(net, thr)(rgb, depth)
-    fig, axes = plt.subplots(len(idx), 5, figsize=(10.0, 2.0 * len(idx)), squeeze=False)
+    rows = []
     for r, i in enumerate(idx):
         _, gt_lab = np.unique(objects[i], return_inverse=True)
-        panels = [("rgb", data["rgb"][i].transpose(1, 2, 0)), ("simulator's objects", _colour(gt_lab.reshape(80, 80))),
-                  (f"object p (thr {thr['object']:.2f})", prob[r, 0]), (f"edge p (thr {thr['edge']:.2f})", prob[r, 1]),
-                  ("network's instances", _colour(labels[r]))]
-        for c, (title, im) in enumerate(panels):
-            ax = axes[r, c]
-            ax.imshow(im, interpolation="nearest", vmin=0, vmax=1, cmap="magma" if im.ndim == 2 else None)
-            ax.set_xticks([]), ax.set_yticks([])
-            if r == 0:
-                ax.set_title(title, fontsize=8)
-        axes[r, 0].set_ylabel(f"{data['scene'][i]}\n#{i}", fontsize=7)
-    fig.suptitle("instances: simulator vs segmentation network, held-out kitchens", fontsize=9)
-    fig.tight_layout()
-    a.out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(a.out, dpi=110)
+        rows.append((f"{data['scene'][i]} #{i}", [
+            ("rgb", data["rgb"][i].transpose(1, 2, 0)), ("simulator's objects", _colour(gt_lab.reshape(80, 80))),
+            (f"object p (thr {thr['object']:.2f})", prob[r, 0]), (f"edge p (thr {thr['edge']:.2f})", prob[r, 1]),
+            ("network's instances", _colour(labels[r]))]))
+    save_grid(rows, a.out, scale=2.0, cmap="magma", vmin=0, vmax=1,
+              title="instances: simulator vs segmentation network, held-out kitchens")
     print(f"wrote {a.out}")
 
 
