@@ -84,7 +84,7 @@ def collect(out: str | Path, scenes: str = "train", samples: int = 8000, envs: i
     out = Path(out)
     pixelnet.check_out_dir(out)
     out.mkdir(parents=True, exist_ok=True)
-    done = sum(len(pixelnet.read_shard(p, "affordance")["attempt"]) for p in pixelnet.shards(out))
+    done = sum(len(pixelnet.read_shard(p, "affordance", ("attempt",))["attempt"]) for p in pixelnet.shards(out))
     if done >= samples:
         print(f"imap-affordance: {out} already holds {done} samples")
         return out

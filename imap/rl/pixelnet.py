@@ -29,11 +29,12 @@ def shards(directory: Path) -> list[Path]:
     return sorted(Path(directory).glob("shard_*.npz"))
 
 
-def read_shard(path: Path, what: str) -> dict[str, np.ndarray]:
-    """Every array of one shard; a cut or foreign file is a one-line ``ValueError`` that says what to do."""
+def read_shard(path: Path, what: str, only: tuple[str, ...] | None = None) -> dict[str, np.ndarray]:
+    """The arrays of one shard (``only`` those named: an npz decompresses each array on access); a cut
+    or foreign file is a one-line ``ValueError`` that says what to do."""
     try:
         with np.load(path) as z:
-            return {k: z[k] for k in z.files}
+            return {k: z[k] for k in (z.files if only is None else only)}
     except Exception as err:
         raise ValueError(f"{path} is not a readable {what} shard ({type(err).__name__}): delete it and run "
                          "collect again (it continues after the last whole shard)") from None

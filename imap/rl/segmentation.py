@@ -71,7 +71,7 @@ def collect(out: str | Path, config: str | Path | None = None, scenes: str = "tr
     pixelnet.check_out_dir(out)
     world = world_options(to_container(load_config(config))["env"]) if config is not None else {}
     out.mkdir(parents=True, exist_ok=True)
-    done = sum(len(pixelnet.read_shard(p, "segmentation")["scene"]) for p in pixelnet.shards(out))
+    done = sum(len(pixelnet.read_shard(p, "segmentation", ("scene",))["scene"]) for p in pixelnet.shards(out))
     if done >= samples:
         print(f"imap-segmentation: {out} already holds {done} samples")
         return out
