@@ -127,7 +127,7 @@ def fit(model: torch.nn.Module, n_train: int, batch_loss: Callable, state_path: 
     start = 0
     if state_path.is_file():
         try:
-            st = torch.load(state_path, weights_only=False)
+            st = torch.load(state_path, weights_only=True)  # tensors and plain data only: no code runs
         except Exception as err:
             raise ValueError(f"{state_path} is not a readable training state ({type(err).__name__}): delete it to "
                              "start the training again") from None
