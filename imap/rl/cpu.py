@@ -2,9 +2,10 @@
 
 A PPO update on a few cores slows down sharply when its torch threads must share those cores with
 other processes (a test suite, an evaluation): every thread waits at each barrier for the slowest
-one. The trainer therefore sizes its torch threads to the CPUs actually free — the CPUs this
-process may run on (affinity and cgroup quota) minus what other processes used since the last
-sample — and says in its progress bar when the machine is oversubscribed.
+one. With ``train.adapt_threads`` the trainer therefore sizes its torch threads to the CPUs actually
+free — the CPUs this process may run on (affinity and cgroup quota) minus what other processes used
+since the last sample; by default it keeps them fixed (PyTorch's results depend on the thread count,
+docs/run_safety.md) and only says in its progress bar when the machine is oversubscribed.
 
 Examples:
     >>> monitor = CpuMonitor()          # doctest: +SKIP
