@@ -59,7 +59,7 @@ class ObjectStates(Mapping):
         >>> import numpy as np
         >>> states = ObjectStates({3: "object", 5: "background"})
         >>> T = np.tile(np.eye(4), (8, 1, 1)); T[3, 0, 3] = 1.0
-        >>> states.update(T)[3].T_world_obj[0, 3], states[5].kind, len(states)
+        >>> float(states.update(T)[3].T_world_obj[0, 3]), states[5].kind, len(states)
         (1.0, 'background', 2)
     """
 

@@ -263,6 +263,12 @@ class SegmentingMapper(PanopticMapper):
         ...                   {5: ObjectState(np.eye(4)), 2: ObjectState(np.eye(4), "background")}, seg)
         >>> sorted(out["objects"]), m.scored().submaps.get(5).id
         ([64, 65], 65)
+        >>> m.scored() is m.scored()  # one view per integrated frame
+        True
+        >>> view = m.scored(); _ = m.integrate(Frame(np.zeros((80, 80, 3), np.uint8), np.ones((80, 80), np.float32), gt,
+        ...     K, np.eye(4)), {5: ObjectState(np.eye(4)), 2: ObjectState(np.eye(4), "background")}, seg)
+        >>> m.scored() is view  # a new frame: a new view
+        False
     """
 
     def __init__(self, config: MappingConfig | None = None, first_id: int = 1024, **tracker) -> None:

@@ -48,7 +48,7 @@ class NavGrid:
 
     Examples:
         >>> g = NavGrid((2.0, 2.0), [Footprint(1.0, 1.0, 0.0, 0.2, 0.2)])
-        >>> g.reachable.sum() > 0
+        >>> bool(g.reachable.sum() > 0)
         True
     """
 
