@@ -254,7 +254,7 @@ def test_the_update_threads_follow_the_load_only_when_asked(tmp_path, monkeypatc
         pytest.skip("needs 2 CPUs to lower the threads")
     busy = cpu.CpuSample(ours=1.0, others=cpus - 1.0, cpus=cpus)  # one core left free
     monkeypatch.setattr(cpu.CpuMonitor, "sample", lambda self: busy)
-    args = TINY + ["train.frames=128", "train.eval_every=0"]
+    args = TINY + ["train.frames=64", "train.eval_every=0"]  # one batch each
     rows = {}
     for adapt in (False, True):
         run = train(load_config(CONF / "nav.yaml", args + [f"train.adapt_threads={str(adapt).lower()}",
