@@ -21,7 +21,8 @@ IMAP = Path(__file__).resolve().parents[1] / "imap"
 LAYERS: list[tuple[str, tuple[str, ...]]] = [
     ("schema", ("imap.schema",)),  # the config dataclasses (no imap import)
     ("composition", ("imap.conf_compose",)),  # Hydra on the schema, under imap.config
-    ("foundations", ("imap", "imap.keys", "imap.config", "imap.viz", "imap.geometry", "imap.faults", "imap.stats")),
+    ("foundations", ("imap", "imap.keys", "imap.config", "imap.viz", "imap.geometry", "imap.faults", "imap.signals",
+                     "imap.stats")),
     ("libraries", ("imap.sim", "imap.mapping", "imap.planning", "imap.io")),
     ("env", ("imap.envs",)),
     ("transforms and models", ("imap.transforms", "imap.models")),

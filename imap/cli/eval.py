@@ -54,7 +54,7 @@ def default_policies() -> list[str]:
 
 
 def main(argv=None) -> None:
-    from imap.cli import signals
+    from imap import signals
 
     saved = signals.install()  # SIGINT/SIGTERM from here on: one line, 130/143, partial output undone
     import warnings
@@ -237,7 +237,7 @@ class _OutState:
         """Undo the partial output; returns what was done, for the one line ('' when nothing was)."""
         if self.out is None:
             return ""
-        from imap.cli import signals
+        from imap import signals
 
         signals.ignore()  # a second Ctrl-C must not leave half of it undone
         out, self.out = self.out, None

@@ -206,7 +206,7 @@ def _check_writable_dir(d: Path, name: str) -> None:
 
 def main(argv=None) -> None:
     from imap import faults
-    from imap.cli import signals
+    from imap import signals
 
     saved = signals.install()  # outside the trainer's own handlers (start-up, config): one line, 130/143
     p = argparse.ArgumentParser(prog="imap-train", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)

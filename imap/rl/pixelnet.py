@@ -248,9 +248,9 @@ def evaluate_to_json(args, evaluate: Callable) -> dict:
 
 def run_command(prog: str, body: Callable[[], None]) -> int:
     """Run a command's ``body``: a ``ValueError`` is one line ``prog: ...`` (exit 1), SIGINT/SIGTERM at any
-    phase one line and exit 130/143 (:mod:`imap.cli.signals`); what is already written stays whole
+    phase one line and exit 130/143 (:mod:`imap.signals`); what is already written stays whole
     (shards and training states are written under temporary names and renamed)."""
-    from imap.cli import signals
+    from imap import signals
 
     saved = signals.install()
     try:
