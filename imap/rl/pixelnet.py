@@ -52,13 +52,18 @@ def write_shard(out: Path, arrays: dict[str, np.ndarray]) -> Path:
     return path
 
 
+def _nearest_existing(path: Path) -> Path:
+    """``path`` or its nearest ancestor that exists (where a destination would be created)."""
+    while not path.exists():
+        path = path.parent
+    return path
+
+
 def check_out_dir(out: Path) -> None:
     """A directory destination, checked before any work: not a file, its nearest existing parent writable."""
     if out.exists() and not out.is_dir():
         raise ValueError(f"--out {out} is a file, not a directory")
-    parent = out.parent if not out.exists() else out
-    while not parent.exists():
-        parent = parent.parent
+    parent = _nearest_existing(out)
     if not os.access(parent, os.W_OK):
         raise ValueError(f"--out {out}: {parent} is not writable")
 
@@ -68,9 +73,7 @@ def check_file_out(out: Path, example: str, option: str = "--out") -> None:
     writable directory."""
     if out.is_dir():
         raise ValueError(f"{option} {out} is a directory: give a file's path (e.g. {example})")
-    parent = out.parent
-    while not parent.exists():
-        parent = parent.parent
+    parent = _nearest_existing(out.parent)
     if not parent.is_dir() or not os.access(parent, os.W_OK):
         raise ValueError(f"{option} {out}: {parent} is not a writable directory")
 
