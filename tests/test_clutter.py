@@ -276,5 +276,23 @@ def test_seeds_named_per_seed_are_one_training_family():
     s1 = to_container(load_config(conf / "nav.yaml", ["seed=1", "name=nav_clutter_s1", "run_dir=/b"]))
     other = to_container(load_config(conf / "interact_nav.yaml", ["seed=0", "name=nav_clutter_s0"]))
     lr = to_container(load_config(conf / "nav.yaml", ["seed=1", "name=nav_clutter_s1", "train.lr=0.001"]))
+    # a seed trained before train.adapt_threads existed resumes adapting (imap.rl.migrate): same family
+    adapting = to_container(load_config(conf / "nav.yaml", ["seed=2", "name=nav_clutter_s2", "train.adapt_threads=true"]))
     assert training_family(s0) == training_family(s1) and training_family(s0).startswith("nav_clutter#")
+    assert training_family(adapting) == training_family(s0)
     assert training_family(other) != training_family(s0) and training_family(lr) != training_family(s0)
+
+
+def test_a_merged_output_groups_seeds_by_the_checkpoint_files_not_by_stale_stored_families():
+    """``--include`` merges outputs written by older imap versions, whose stored ``meta["family"]`` was
+    digested by another rule (or is missing): the family is read again from the checkpoint while its
+    file is there, the stored one used only when it is gone."""
+    from imap.eval.policies import training_family
+    from imap.eval.protocols import _family
+    from imap.rl.checkpoint import load_checkpoint, policy_config
+
+    file = Path(__file__).resolve().parents[1] / "imap" / "checkpoints" / "nav_clutter.pt"
+    today = training_family(policy_config(load_checkpoint(file, policy=True)))
+    assert _family({"file": str(file), "family": "nav_clutter#000000", "config": "nav_clutter"}) == today
+    assert _family({"file": "/gone.pt", "family": "nav_clutter#000000", "config": "nav_clutter"}) == "nav_clutter#000000"
+    assert _family({"file": "/gone.pt", "config": "nav_clutter"}) == "nav_clutter"

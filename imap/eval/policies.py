@@ -94,8 +94,10 @@ def training_family(cfg: dict) -> str:
     """Which trained checkpoints are seeds of one config (a family, compared seed by seed in
     :func:`imap.eval.stats.compare`): the config's name without a trailing ``_s<seed>`` (runs named
     per seed, as issue 22's ``nav_clutter_s0``), and a digest of the config without its seed, name and
-    where and how the run was kept (``run_dir``, ``resume``, ``device``, ``logger``, ``collector``), so
-    that two configs of one name that train differently are not one family."""
+    where and how the run was kept (``run_dir``, ``resume``, ``device``, ``logger``, ``collector``, and
+    ``train.adapt_threads``: how many threads the update used, which changes results only in their last
+    bits, see docs/run_safety.md), so that two configs of one name that train differently are not one
+    family."""
     import hashlib
     import json
     import re
@@ -103,6 +105,8 @@ def training_family(cfg: dict) -> str:
     name, seed = str(cfg.get("name", "")), cfg.get("seed")
     base = re.sub(rf"_s{seed}$", "", name) if isinstance(seed, int) else name
     rest = {k: v for k, v in cfg.items() if k not in ("seed", "name", "run_dir", "resume", "device", "logger", "collector")}
+    if isinstance(rest.get("train"), dict):
+        rest["train"] = {k: v for k, v in rest["train"].items() if k != "adapt_threads"}
     digest = hashlib.sha1(json.dumps(rest, sort_keys=True, default=str).encode()).hexdigest()[:6]
     return f"{base}#{digest}"
 

@@ -307,17 +307,17 @@ def _families(per: dict) -> dict[str, str]:
 
 
 def _family(meta: dict) -> str:
-    """The training family of a checkpoint's ``meta``; for outputs written before ``meta["family"]``
-    existed, read from its checkpoint file, and the config name when the file is gone or unreadable."""
-    if meta.get("family"):
-        return str(meta["family"])
+    """The training family of a checkpoint's ``meta``: read again from its checkpoint file while the
+    file is there (so that outputs merged by ``--include`` from older imap versions, whose stored
+    ``meta["family"]`` may be digested differently or missing, group their seeds with today's rule);
+    else the stored family, else the config name."""
     from imap.eval.policies import training_family
     from imap.rl.checkpoint import load_checkpoint, policy_config
 
     try:
         return training_family(policy_config(load_checkpoint(Path(meta["file"]), policy=True)))
-    except Exception:  # noqa: BLE001 (a missing or foreign file: the config name is the family)
-        return str(meta["config"])
+    except Exception:  # noqa: BLE001 (a missing or foreign file: the stored family, or the config name)
+        return str(meta.get("family") or meta["config"])
 
 
 def _policy_info(p: PolicySpec) -> dict:
