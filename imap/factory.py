@@ -205,10 +205,12 @@ def _add_sources_and_sinks(chain, env_opts: dict, mapping: tuple, record_dir, me
     drops any key) and the videos last."""
     if env_opts.get("affordance", WorldOptions.affordance) == "learned":  # the network's channels before anything reads them
         from imap.models.affordance import load_affordance_model
+        from imap.models.unet import inference_net
         from imap.transforms.affordance import LearnedAffordance
 
         world = world_config(world_options(env_opts))  # its errors first: a bad option, not a model
         net, thresholds, _ = load_affordance_model(world.affordance_model)
+        net = inference_net(net, world.affordance_runtime)
         chain.insert(1, LearnedAffordance(net, thresholds, channels=world.affordances))
     if mapping[0] is not None and record_dir is not None:  # frames, meshes, OC, PC, completeness, reward
         from torchrl.envs.transforms import ExcludeTransform

@@ -113,6 +113,9 @@ class WorldOptions:
     # (imap.transforms.affordance, docs/affordances.md)
     affordance: str = "gt"
     affordance_model: Optional[str] = None  # affordance: learned: the model file (null: the shipped U-Net)
+    # affordance: learned: how the U-Net runs in the env workers: torch, or onnxruntime (the onnx extra,
+    # ~4x faster at batch 1; probabilities equal to ~1e-6, not bitwise: imap.models.unet.OnnxRuntimeUNet)
+    affordance_runtime: str = "torch"
     agent_radius: float = 0.2  # the agent's disc for collisions with furniture (m)
     # an id is the take target when it covers this fraction of the centre cell (or of its own pixels);
     # likewise for the put surface and the door or drawer to open/close

@@ -125,3 +125,42 @@ def test_the_shipped_model_loads_and_is_not_a_policy():
     assert info["supervision"] == "interaction" and set(thr) == {"take", "put"}
     p = net.probabilities(torch.zeros(2, 3, 80, 80, dtype=torch.uint8), torch.ones(2, 1, 80, 80))
     assert p.shape == (2, 2, 80, 80) and bool(((p >= 0) & (p <= 1)).all())
+
+
+def test_onnx_runtime_gives_the_networks_channels_on_real_frames_and_its_absence_is_one_line(monkeypatch):
+    """``env.affordance_runtime: onnxruntime`` (the env's learned channels ~4x faster): on a real
+    kitchen's frames its probabilities are PyTorch's to 1e-4 and its channels the same pixels; the
+    env passes TorchRL's spec check and survives a copy (the session is exported again); without
+    ONNX Runtime the config is one line naming the extra."""
+    import copy
+    import importlib.util
+
+    from torchrl.envs.utils import check_env_specs
+
+    from imap.factory import build_env
+    from imap.models.unet import OnnxRuntimeUNet, inference_net, require_runtime
+
+    pytest.importorskip("onnxruntime")
+    env = build_env({"env": {**TINY, "interaction": True, "affordance": "learned", "affordance_runtime": "onnxruntime"}},
+                    num_envs=2, seed=0)
+    check_env_specs(env)
+    lat = env.transform[1]
+    assert isinstance(lat.net, OnnxRuntimeUNet)
+    td = env.rollout(6, break_when_any_done=False)
+    rgb, depth = td["next", keys.RGB].flatten(0, 1), td["next", keys.DEPTH].flatten(0, 1)
+    net, thresholds, _ = load_affordance_model(None)
+    with torch.inference_mode():
+        want = net.probabilities(rgb, depth)
+    got = lat.net.probabilities(rgb, depth)
+    assert got.shape == want.shape == (12, 2, 80, 80) and float((got - want).abs().max()) < 1e-4
+    t = torch.tensor([thresholds[c] for c in net.channels]).reshape(1, -1, 1, 1)
+    assert float(((got >= t) != (want >= t)).float().mean()) < 1e-3
+    assert float(copy.deepcopy(lat.net).probabilities(rgb[:1], depth[:1]).sub(want[:1]).abs().max()) < 1e-4
+    env.close()
+    assert inference_net(net, "torch") is net
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "onnxruntime" else real(name, *a))
+    with pytest.raises(ValueError, match=r"^runtime onnxruntime needs onnxruntime \(the onnx extra: pip install"):
+        require_runtime("onnxruntime")
+    with pytest.raises(ValueError, match="must be one of torch, onnxruntime, got 'tvm'"):
+        require_runtime("tvm")

@@ -19,6 +19,14 @@
   default the shipped one, skipped when there is none), interleaved too; ``learned_speed_ratio`` =
   its steps/s over the plain step's (the target: >= 0.8).
 
+* ``built_gt_env_ms`` / ``built_learned_env_ms`` / ``built_learned_ort_env_ms``: the env as
+  :func:`imap.factory.build_env` builds it for training (imap's transform chain: init tracker, reward,
+  coverage, return), with the simulator's channels, with the U-Net run by PyTorch and by ONNX Runtime
+  (``env.affordance_runtime: onnxruntime``; skipped without the ``onnx`` extra), interleaved with the
+  rest; ``built_learned_ratio`` / ``built_learned_ort_ratio``: their steps/s over the built GT env's —
+  the learned channels' cost in the env a run steps, which the ratio against a bare ``KitchenEnv``
+  above also charges with TorchRL's transform machinery.
+
 Last line: ``{"bench": "env", "steps_per_s": ..., "env_ms": ..., "bare_ms": ..., "overhead_ratio": ...,
 "clutter_env_ms": ..., "clutter_ratio": ..., ...}``.
 """
@@ -88,17 +96,23 @@ def main(argv=None) -> dict:
     env = KitchenEnv(world, num_envs=1, seed=0)
     cenv = KitchenEnv({**world, **CLUTTER}, num_envs=1, seed=0)
     lenv = _learned_env(world, args.affordance_model)
+    built = _built_envs(world, args.affordance_model)
     gen = torch.Generator().manual_seed(0)
     random_rollout_ms(env, 100, gen), _bare(env, 100), random_rollout_ms(cenv, 100, gen)  # warm-up: shaders, caches
     if lenv is not None:
         random_rollout_ms(lenv, 100, gen)
+    for benv in built.values():
+        random_rollout_ms(benv, 100, gen)
     env_ms, bare_ms, clutter_ms, learned_ms = [], [], [], []
+    built_ms = {name: [] for name in built}
     for _ in range(args.repeats):  # interleaved, so that machine noise hits all alike
         env_ms.append(random_rollout_ms(env, args.steps, gen))
         bare_ms.append(_bare(env, args.steps))
         clutter_ms.append(random_rollout_ms(cenv, args.steps, gen))
         if lenv is not None:
             learned_ms.append(random_rollout_ms(lenv, args.steps, gen))
+        for name, benv in built.items():
+            built_ms[name].append(random_rollout_ms(benv, args.steps, gen))
     e, b, c = min(env_ms), min(bare_ms), min(clutter_ms)
     r_s, r_c = _reset(env, 10), _reset(cenv, 10)
     print(f"scene {args.scene}, 80x80, {args.steps} steps x {args.repeats} repeats (best of)")
@@ -116,12 +130,39 @@ def main(argv=None) -> dict:
         lm = min(learned_ms)
         print(f"  learned affordance {lm:7.3f} ms   ({1e3 / lm:6.1f} steps/s)   speed ratio {e / lm:6.3f}")
         out.update(learned_env_ms=round(lm, 3), learned_speed_ratio=round(e / lm, 3))
+    if built:
+        g = min(built_ms["gt"])
+        out["built_gt_env_ms"] = round(g, 3)
+        print(f"  built env, simulator's channels {g:7.3f} ms   ({1e3 / g:6.1f} steps/s)")
+        for name, key in (("learned", "built_learned"), ("learned_ort", "built_learned_ort")):
+            if name in built_ms:
+                m = min(built_ms[name])
+                print(f"  built env, {name:<19} {m:7.3f} ms   ({1e3 / m:6.1f} steps/s)   speed ratio {g / m:6.3f}")
+                out.update({f"{key}_env_ms": round(m, 3), f"{key}_ratio": round(g / m, 3)})
     print(json.dumps(out))
-    env.close()
-    cenv.close()
-    if lenv is not None:
-        lenv.close()
+    for e in (env, cenv, lenv, *built.values()):
+        if e is not None:
+            e.close()
     return out
+
+
+def _built_envs(world: dict, model) -> dict:
+    """``{"gt", "learned", "learned_ort"}``: the env of a training run (:func:`imap.factory.build_env`)
+    with each kind of affordance channels (``{}`` without a model file; no ``learned_ort`` without
+    ONNX Runtime)."""
+    from imap.factory import build_env
+    from imap.models.affordance import affordance_model_path
+    from imap.models.unet import require_runtime
+
+    if not affordance_model_path(model).is_file():
+        return {}
+    kinds = {"gt": {}, "learned": {"affordance": "learned", "affordance_model": model}}
+    try:
+        require_runtime("onnxruntime")
+        kinds["learned_ort"] = {**kinds["learned"], "affordance_runtime": "onnxruntime"}
+    except ValueError as err:
+        print(f"  ({err}: the ONNX Runtime env is skipped)")
+    return {name: build_env({"env": {**world, **opts}}, num_envs=1, seed=0) for name, opts in kinds.items()}
 
 
 def _learned_env(world: dict, model):

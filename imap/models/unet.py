@@ -138,3 +138,91 @@ def load_model_file(path: str | Path, fmt: str, what: str, hint: str) -> tuple[U
         raise ValueError(f"{p}: its weights do not fit the network ({str(err).splitlines()[0]}): {hint}") from None
     model.eval()
     return model, dict(state["thresholds"]), dict(state.get("info") or {})
+
+
+# --------------------------------------------------------------------------- inference runtimes
+#: how a network runs in the env workers (``env.affordance_runtime``): PyTorch's eager forward, or the
+#: same network exported to ONNX and run by ONNX Runtime (the ``onnx`` extra)
+RUNTIMES = ("torch", "onnxruntime")
+ONNX_EXTRA = "pip install -e '.[onnx]'"
+
+
+def require_runtime(runtime: str) -> None:
+    """Raise a one-line ``ValueError`` unless ``runtime`` is one of :data:`RUNTIMES` and installed."""
+    if runtime not in RUNTIMES:
+        raise ValueError(f"the network runtime must be one of {', '.join(RUNTIMES)}, got {runtime!r}")
+    if runtime == "onnxruntime":
+        import importlib.util
+
+        missing = [m for m in ("onnxruntime", "onnx") if importlib.util.find_spec(m) is None]
+        if missing:
+            raise ValueError(f"runtime onnxruntime needs {' and '.join(missing)} (the onnx extra: {ONNX_EXTRA}); "
+                             "or run the network with PyTorch (runtime torch)")
+
+
+def inference_net(net: UNet, runtime: str = "torch") -> nn.Module:
+    """``net`` for inference with ``runtime`` (:data:`RUNTIMES`): itself, or :class:`OnnxRuntimeUNet`.
+    Both have ``channels`` and ``probabilities(rgb, depth_m)``."""
+    require_runtime(runtime)
+    return net.eval() if runtime == "torch" else OnnxRuntimeUNet(net)
+
+
+class _Probabilities(nn.Module):
+    """What :class:`OnnxRuntimeUNet` exports: the env's keys to probabilities, the input's scaling and
+    the sigmoid included, so that one ONNX Runtime call does the whole step."""
+
+    def __init__(self, net: UNet):
+        super().__init__()
+        self.net = net
+
+    def forward(self, rgb: torch.Tensor, depth_m: torch.Tensor) -> torch.Tensor:
+        return torch.sigmoid(self.net(network_input(rgb, depth_m)))
+
+
+class OnnxRuntimeUNet(nn.Module):
+    """:meth:`UNet.probabilities` run by ONNX Runtime on one thread.
+
+    Why not PyTorch: at these sizes (a batch of a few 80 x 80 frames, 8-64 channels) PyTorch's CPU
+    convolutions take ATen's slow im2col path for 14 of the U-Net's 15 layers and the eager forward is
+    overhead-bound; ONNX Runtime runs the same graph ~4x faster (docs/affordances.md). The network is
+    exported from the PyTorch weights in memory on the first call, at that call's image size (batch
+    size free), so the model file stays the one source of truth; the session is not pickled (a copy
+    exports again). The probabilities equal PyTorch's to ~1e-6, not bitwise: a run keeps its runtime
+    (``env.affordance_runtime`` is part of its config).
+    """
+
+    def __init__(self, net: UNet):
+        super().__init__()
+        require_runtime("onnxruntime")
+        self.net, self.channels = net.eval(), net.channels
+        self._session, self._size = None, None
+
+    def __getstate__(self):
+        return {**self.__dict__, "_session": None, "_size": None}
+
+    def _export(self, shape_rgb: torch.Size, shape_depth: torch.Size):
+        import io
+        import warnings
+
+        import onnxruntime
+
+        buf = io.BytesIO()
+        with torch.inference_mode(False), torch.no_grad(), warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # the exporter's notes on tracing and on its own deprecation
+            rgb = torch.zeros(tuple(shape_rgb), dtype=torch.uint8)
+            depth = torch.ones(tuple(shape_depth), dtype=torch.float32)
+            torch.onnx.export(_Probabilities(self.net), (rgb, depth), buf, dynamo=False, opset_version=17,
+                              input_names=["rgb", "depth_m"], output_names=["p"],
+                              dynamic_axes={"rgb": {0: "n"}, "depth_m": {0: "n"}, "p": {0: "n"}})
+        opts = onnxruntime.SessionOptions()
+        opts.intra_op_num_threads = opts.inter_op_num_threads = 1  # an env worker steps on one thread
+        opts.log_severity_level = 3
+        return onnxruntime.InferenceSession(buf.getvalue(), opts, providers=["CPUExecutionProvider"])
+
+    def probabilities(self, rgb: torch.Tensor, depth_m: torch.Tensor) -> torch.Tensor:
+        rgb = rgb.reshape(-1, *rgb.shape[-3:]).contiguous()
+        depth_m = depth_m.reshape(-1, *depth_m.shape[-3:]).to(torch.float32).contiguous()
+        if self._session is None or self._size != tuple(rgb.shape[-2:]):
+            self._session, self._size = self._export(rgb.shape, depth_m.shape), tuple(rgb.shape[-2:])
+        (p,) = self._session.run(None, {"rgb": rgb.numpy(), "depth_m": depth_m.numpy()})
+        return torch.from_numpy(p)

@@ -39,9 +39,11 @@ def preflight(cfg) -> None:
             raise ConfigError(f"config section {section}: {str(err).splitlines()[0]}") from None
     if OmegaConf.select(cfg, "env.affordance", default="gt") == "learned":  # the model file, before any worker
         from imap.models.affordance import load_affordance_model
+        from imap.models.unet import require_runtime
 
         try:
             load_affordance_model(OmegaConf.select(cfg, "env.affordance_model"))
+            require_runtime(OmegaConf.select(cfg, "env.affordance_runtime", default="torch"))
         except ValueError as err:
             raise ConfigError(f"env.affordance: learned: {err}") from None
     if OmegaConf.select(cfg, "mapping.segmentation", default="gt") == "learned":

@@ -34,6 +34,7 @@ PUT_RECEPTACLES = ("surface", "counter_run")
 AFFORDANCE_CHANNELS = ("imap", "original")
 MOVEMENTS = ("continuous", "grid")
 AFFORDANCES = ("gt", "learned")
+AFFORDANCE_RUNTIMES = ("torch", "onnxruntime")  # imap.models.unet.RUNTIMES (the sim does not import the models)
 TAKEABLE_SAMPLES = 64  # surface samples per object for the takeability check of a cluttered world
 
 
@@ -43,6 +44,7 @@ TAKEABLE_SAMPLES = 64  # surface samples per object for the takeability check of
 LEGACY_OPTIONS = dict(enclosed_fraction=None, affordance_in_reach=True, reward_puts=False, affordance_novel=False,
                       placement="spread", lying_fraction=0.0, put_yaw="kept", put_receptacles="surface",
                       affordance_channels="imap", movement="continuous", affordance="gt", affordance_model=None,
+                      affordance_runtime="torch",
                       # settable from YAML since 2026-12-22, always with these values before
                       pitch_min_deg=-30.0, pitch_max_deg=60.0, start_pitch_deg=0.0, agent_radius=0.2,
                       take_threshold=0.3, put_threshold=0.1, open_threshold=0.1)
@@ -126,6 +128,8 @@ class WorldConfig(WorldOptions):
             itself always computes the simulator's, which its action mask needs). docs/affordances.md.
         affordance_model: the model file of ``affordance: learned`` (``None``: the shipped
             ``imap/checkpoints/affordance_unet.pt``).
+        affordance_runtime: how ``affordance: learned`` runs its network (:data:`imap.models.unet.RUNTIMES`):
+            ``"torch"`` or ``"onnxruntime"`` (:class:`~imap.models.unet.OnnxRuntimeUNet`, the ``onnx`` extra).
         agent_radius: the agent's disc for collision with furniture (m).
         take_threshold / put_threshold / open_threshold: target thresholds (fractions).
         settle_steps: physics steps after ``put``/``open``/``close`` so objects come to rest.
@@ -177,6 +181,8 @@ class WorldConfig(WorldOptions):
             (self.movement in MOVEMENTS, f"movement must be one of {', '.join(MOVEMENTS)}, got {self.movement!r}"),
             (self.affordance in AFFORDANCES,
              f"affordance must be one of {', '.join(AFFORDANCES)}, got {self.affordance!r}"),
+            (self.affordance_runtime in AFFORDANCE_RUNTIMES,
+             f"affordance_runtime must be one of {', '.join(AFFORDANCE_RUNTIMES)}, got {self.affordance_runtime!r}"),
             (self.affordance == "gt" or self.interaction,
              "affordance: learned predicts the take and put channels: it needs interaction: true"),
             (0 < self.agent_radius < 1, f"agent_radius must be in (0, 1) m, got {self.agent_radius}"),
