@@ -92,6 +92,9 @@ def main(argv=None) -> dict:
     p.add_argument("--episode-steps", type=int, default=1024, help="episode length of both worlds (resets count)")
     p.add_argument("--affordance-model", default=None, help="model file of the learned-affordance env (default: shipped)")
     args = p.parse_args(argv)
+    # one thread, as in the collector's env workers (TorchRL's num_sub_threads=1): the learned channels'
+    # network runs there (SAPIEN's rendering does not use torch's threads)
+    torch.set_num_threads(1)
     world = {"scenes": args.scene, "max_steps": args.episode_steps, "interaction": True}
     env = KitchenEnv(world, num_envs=1, seed=0)
     cenv = KitchenEnv({**world, **CLUTTER}, num_envs=1, seed=0)
