@@ -89,6 +89,7 @@ def mapping_options(mapping_section) -> dict:
             "completeness_every": m.get("completeness_every", MappingSection.completeness_every),
             "segmentation": m.get("segmentation", MappingSection.segmentation),
             "segmentation_model": m.get("segmentation_model", MappingSection.segmentation_model),
+            "segmentation_runtime": m.get("segmentation_runtime", MappingSection.segmentation_runtime),
             "mapper": _plain(m.get("mapper"))}
 
 
@@ -193,7 +194,10 @@ def _mapping_stage(map_opts: dict, mapper: dict) -> tuple:
         from imap.models.segmentation import Segmenter, load_segmentation_model
         from imap.transforms.segmentation import LearnedSegments
 
+        from imap.models.unet import inference_net
+
         net, thresholds, _ = load_segmentation_model(map_opts["segmentation_model"])
+        net = inference_net(net, map_opts["segmentation_runtime"])
         segments = LearnedSegments(Segmenter(net, thresholds, min_pixels=panoptic.map_config.min_pixels))
     return segments, panoptic, completeness
 

@@ -176,6 +176,8 @@ class MappingSection:
     # network's (imap.models.segmentation; needs mapper.frame: world, docs/mapping.md)
     segmentation: str = _f("gt", choices=("gt", "learned"))
     segmentation_model: Optional[str] = None  # its model file (null: the shipped one)
+    # how its network runs: torch, or onnxruntime (the onnx extra; imap.models.unet.OnnxRuntimeUNet)
+    segmentation_runtime: str = _f("torch", choices=("torch", "onnxruntime"))
     mapper: MapperOptions = _section(MapperOptions)
 
 

@@ -35,6 +35,7 @@ ADDED_SINCE = {("env", "affordance_novel"): False, ("env", "placement"): "spread
                ("env", "pitch_min_deg"): -30.0, ("env", "pitch_max_deg"): 60.0, ("env", "start_pitch_deg"): 0.0,
                ("env", "agent_radius"): 0.2, ("env", "take_threshold"): 0.3, ("env", "put_threshold"): 0.1,
                ("env", "open_threshold"): 0.1, ("mapping", "segmentation"): "gt", ("mapping", "segmentation_model"): None,
+               ("mapping", "segmentation_runtime"): "torch",
                # the one exception to "keeps the old behaviour", on purpose: before it existed the update's
                # threads followed the load, which made runs not repeatable (docs/run_safety.md)
                ("train", "adapt_threads"): False}

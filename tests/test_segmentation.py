@@ -147,6 +147,7 @@ def test_collect_train_evaluate_and_an_env_that_maps_learned_segments(tmp_path):
     from imap.rl.checks import preflight
     from imap.rl.segmentation import collect, evaluate_model, load_frames, train_model
     from imap.transforms import PanopticMapping
+    from imap.transforms.segmentation import LearnedSegments
     from imap.factory import find_transform
 
     data = collect(tmp_path / "data", scenes="tiny_kitchen", samples=40, envs=2, shard=20, progress=False, max_steps=20)
@@ -169,6 +170,21 @@ def test_collect_train_evaluate_and_an_env_that_maps_learned_segments(tmp_path):
         assert td["next", keys.OBSERVED_VOXELS].shape[-1] == env.base_env.cfg.max_ids
     finally:
         env.close()
+    # mapping.segmentation_runtime: onnxruntime segments these frames as PyTorch does
+    from imap.models.segmentation import Segmenter, load_segmentation_model
+    from imap.models.unet import OnnxRuntimeUNet, inference_net
+
+    net, thresholds, _ = load_segmentation_model(model)
+    rgb, depth = td["next", keys.RGB].flatten(0, 1), td["next", keys.DEPTH].flatten(0, 1)
+    with torch.inference_mode():
+        want = Segmenter(net, thresholds)(rgb, depth)
+    got = Segmenter(inference_net(net, "onnxruntime"), thresholds)(rgb, depth)
+    assert got.shape == want.shape and float((got == want).mean()) > 0.999
+    ort_env = build_env({"env": TINY, "mapping": {**mapping, "segmentation_runtime": "onnxruntime"}}, num_envs=1, seed=0)
+    try:
+        assert isinstance(find_transform(ort_env, LearnedSegments).segmenter.net, OnnxRuntimeUNet)
+    finally:
+        ort_env.close()
     # the object frame, a missing model: one line before any kitchen, from build_env and the trainer's checks
     with pytest.raises(ValueError, match="needs mapping.mapper.frame: world"):
         build_env({"env": TINY, "mapping": {**mapping, "mapper": {"frame": "object"}}}, num_envs=1, seed=0)
@@ -180,6 +196,8 @@ def test_collect_train_evaluate_and_an_env_that_maps_learned_segments(tmp_path):
         preflight(cfg)
     with pytest.raises(ConfigError, match="segmentation"):
         load_config("conf/nav.yaml", ["mapping.segmentation=sam"])
+    with pytest.raises(ConfigError, match="segmentation_runtime"):
+        load_config("conf/nav.yaml", ["mapping.segmentation_runtime=tvm"])
 
 
 def test_the_comparison_pairs_objects_and_clusters_by_kitchen(tmp_path):

@@ -48,12 +48,14 @@ def preflight(cfg) -> None:
             raise ConfigError(f"env.affordance: learned: {err}") from None
     if OmegaConf.select(cfg, "mapping.segmentation", default="gt") == "learned":
         from imap.models.segmentation import load_segmentation_model
+        from imap.models.unet import require_runtime
 
         if OmegaConf.select(cfg, "mapping.mapper.frame", default="object") != "world":
             raise ConfigError("mapping.segmentation: learned needs mapping.mapper.frame: world (a predicted "
                               "segment has no object pose)")
         try:
             load_segmentation_model(OmegaConf.select(cfg, "mapping.segmentation_model"))
+            require_runtime(OmegaConf.select(cfg, "mapping.segmentation_runtime", default="torch"))
         except ValueError as err:
             raise ConfigError(f"mapping.segmentation: learned: {err}") from None
 

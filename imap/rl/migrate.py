@@ -44,7 +44,7 @@ def migrate(saved: Mapping[str, Any]) -> dict:
         flat = {k: m.pop(k) for k in list(m) if k in mapper_fields}
         if flat or "mapper" in m:
             m["mapper"] = {**flat, **dict(m.get("mapper") or {})}
-        cfg["mapping"] = {"segmentation": "gt", "segmentation_model": None, **m}  # before 2026-12-23: the GT masks
+        cfg["mapping"] = {"segmentation": "gt", "segmentation_model": None, "segmentation_runtime": "torch", **m}  # before 2026-12-23: the GT masks
     if "reward" in cfg:
         cfg["reward"] = {"voxel_key": "voxel_gain", **dict(cfg.get("reward") or {})}
     if "train" in cfg:
