@@ -32,3 +32,17 @@ def shelf_world() -> KitchenWorld:
 @pytest.fixture(scope="session")
 def train_world() -> KitchenWorld:
     return KitchenWorld(WorldConfig(scenes="kitchen_train_00", open_close=True, enclosed_fraction=None))
+
+
+# The README's test command runs the files on two processes (pytest-xdist, --dist loadfile), handed
+# out in collection order: the longest files first, so that the last file to finish is a short one
+# (longest-first scheduling). Seconds of each file in the clean-clone run of 2026-12-23
+# (docs/data/suite/2026-12-23b_clean_clone_114a1fa_junit.xml); a file not listed keeps its place
+# after these, and a stale figure only costs balance, never a test.
+LONGEST_FILES = {"test_distributed.py": 142, "test_train.py": 142, "test_faults.py": 67, "test_world.py": 44,
+                 "test_config_hydra.py": 43, "test_eval.py": 41, "test_run_safety.py": 40, "test_sb3.py": 38,
+                 "test_memory.py": 20, "test_transforms.py": 18}
+
+
+def pytest_collection_modifyitems(session, config, items):
+    items.sort(key=lambda item: -LONGEST_FILES.get(item.path.name, 0))  # stable: within a file, its order
