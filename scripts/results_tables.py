@@ -99,6 +99,16 @@ def paired(s: dict, metrics: dict) -> list[str]:
             won = f"{kc['a_better_kitchens']} of {kc['kitchens']}" if kc else "—"
             rows.append(f"| {pair} | {name} | {_ci(kc, k, nd) if kc else '—'} | {won} | "
                         f"{_ci(ep, k, nd) if ep else '—'} | {shown(kc)} |")
+    seeds = [(pair, m, ms[m]["seeds"]) for pair, ms in pairs.items() for m in metrics
+             if (ms.get(m) or {}).get("seeds")]
+    if seeds:  # two families of checkpoints (seeds of one config each): Welch's t over the seed means
+        rows += ["", "| seed-level difference (families) | measure | mean [95 % CI, Welch over seed means] | seeds | "
+                 "seed means | df | |", "|---|---|---|---|---|---|---|"]
+        for pair, m, d in seeds:
+            name, k, nd = metrics[m]
+            means = " / ".join(", ".join(f"{k * x:.{nd}f}" for x in side) for side in d["seed_means"])
+            rows.append(f"| {pair} | {name} | {_ci(d, k, nd)} | {d['seeds'][0]} vs {d['seeds'][1]} | {means} | "
+                        f"{d['df']:.1f} | {shown(d)} |")
     return rows
 
 
