@@ -243,7 +243,7 @@ def test_the_ablation_group_sets_what_each_file_says():
     want = {"legacy": {"enclosed_fraction": None, "affordance_in_reach": True, "reward_puts": False},
             "reach1": {"reach": 1.0}, "counter_run": {"put_receptacles": "counter_run"},
             "channels_original": {"affordance_channels": "original"}, "grid": {"movement": "grid"},
-            "learned_affordance": {"affordance": "learned"}}
+            "learned_affordance": {"affordance": "learned", "affordance_runtime": "onnxruntime"}}
     names = sorted(p.stem for p in (conf / "ablation").glob("*.yaml"))
     assert set(want) <= set(names)
     for name in names:

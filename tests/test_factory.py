@@ -77,7 +77,7 @@ def test_every_world_field_is_settable_from_yaml_or_declared_internal():
 def test_sections_split_the_mapping_section_without_popping():
     cfg = load_config(CONF / "interact_nav_voxel.yaml", ["mapping.mapper.object_voxel_size=0.03"])
     s = sections(cfg)
-    assert s["mapping"] == {"enabled": True, "completeness_every": 0, "segmentation": "gt", "segmentation_model": None,
+    assert s["mapping"] == {"enabled": True, "completeness_every": 0, "segmentation": "gt", "segmentation_model": None, "segmentation_runtime": "torch",
                             "mapper": {"frame": "object", "object_voxel_size": 0.03, "background_voxel_size": 0.05,
                                        "min_distance_world": 0.5}}
     assert "num_envs" not in s["env"] and "num_workers" not in s["env"]
@@ -93,7 +93,7 @@ def test_configs_saved_before_the_split_are_read_through_the_one_migration():
     legacy = {"enabled": False, "frame": "world", "object_voxel_size": 0.03, "background_voxel_size": 0.05,
               "min_distance_world": 0.5, "completeness_every": 5}
     assert mapping_options(migrate({"mapping": legacy})["mapping"]) == {
-        "enabled": False, "completeness_every": 5, "segmentation": "gt", "segmentation_model": None,
+        "enabled": False, "completeness_every": 5, "segmentation": "gt", "segmentation_model": None, "segmentation_runtime": "torch",
         "mapper": {"frame": "world", "object_voxel_size": 0.03, "background_voxel_size": 0.05, "min_distance_world": 0.5}}
     with pytest.raises(ValueError, match="unknown mapping option.*under mapping.mapper"):
         mapping_options(legacy)
