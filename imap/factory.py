@@ -192,9 +192,8 @@ def _mapping_stage(map_opts: dict, mapper: dict) -> tuple:
     segments = None
     if segmented:  # the network's instances right before the mapper reads them
         from imap.models.segmentation import Segmenter, load_segmentation_model
-        from imap.transforms.segmentation import LearnedSegments
-
         from imap.models.unet import inference_net
+        from imap.transforms.segmentation import LearnedSegments
 
         net, thresholds, _ = load_segmentation_model(map_opts["segmentation_model"])
         net = inference_net(net, map_opts["segmentation_runtime"])

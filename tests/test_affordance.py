@@ -158,6 +158,10 @@ def test_onnx_runtime_gives_the_networks_channels_on_real_frames_and_its_absence
     assert float(copy.deepcopy(lat.net).probabilities(rgb[:1], depth[:1]).sub(want[:1]).abs().max()) < 1e-4
     env.close()
     assert inference_net(net, "torch") is net
+    from imap.models.unet import RUNTIMES
+    from imap.sim.world import AFFORDANCE_RUNTIMES
+
+    assert AFFORDANCE_RUNTIMES == RUNTIMES  # the sim's copy of the names (the sim does not import the models)
     real = importlib.util.find_spec
     monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "onnxruntime" else real(name, *a))
     with pytest.raises(ValueError, match=r"^runtime onnxruntime needs onnxruntime \(the onnx extra: pip install"):
