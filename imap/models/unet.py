@@ -176,7 +176,7 @@ class _Probabilities(nn.Module):
         self.net = net
 
     def forward(self, rgb: torch.Tensor, depth_m: torch.Tensor) -> torch.Tensor:
-        return torch.sigmoid(self.net(network_input(rgb, depth_m)))
+        return self.net.probabilities(rgb, depth_m)
 
 
 class OnnxRuntimeUNet(nn.Module):
