@@ -2,6 +2,7 @@
 # One-shot, idempotent set-up of imap on a fresh Debian 12/13 machine (run as root, or with sudo).
 #   1. system packages: Mesa lavapipe >= 24.3 (SAPIEN's CPU Vulkan renderer) and libusb (Open3D)
 #   2. a virtual environment in .venv with torch==2.13.0 (CPU) installed first, then imap, pinned
+#      (scripts/lean_install.py: headless OpenCV, no Open3D notebook extras)
 # A second call checks each step and skips it, so it returns in a few seconds.
 #
 # Usage: bash scripts/bootstrap.sh [--dist]
@@ -80,7 +81,7 @@ if ! "$VPY" -c "import torch, sys; sys.exit(0 if torch.__version__.startswith('2
 fi
 # Reinstall the package only when its dependency list or the extras asked for changed.
 stamp="$VENV/.imap-installed"
-want="$(sha256sum pyproject.toml | cut -d' ' -f1) [$EXTRAS]"
+want="$(cat pyproject.toml scripts/lean_install.py | sha256sum | cut -d' ' -f1) [$EXTRAS]"
 if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ] || ! "$VPY" -c "import imap" 2>/dev/null; then
   log "installing imap[$EXTRAS] and its pinned dependencies"
   # an older venv holds the CUDA `open3d` build: both own site-packages/open3d, so remove it first
@@ -91,7 +92,9 @@ if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ] || ! "$VPY" -c "import 
   fi
   # the distribution was called "imap" before it became imap-mapping (PyPI's imap is another project)
   if "$VPY" -m pip show -q imap >/dev/null 2>&1; then "$VPY" -m pip uninstall -q -y imap; fi
-  "$VPY" -m pip install -q -e ".[$EXTRAS]"
+  # pip's resolution, less SAPIEN's GUI build of OpenCV (the headless one instead) and Open3D's
+  # notebook extras, installed with --no-deps (scripts/lean_install.py says why each is safe)
+  "$VPY" scripts/lean_install.py "$EXTRAS"
   echo "$want" > "$stamp"
 fi
 log "ready: $VENV"

@@ -4,7 +4,8 @@
 
 Sums the files of every distribution reachable from ``imap``'s requirements (with the named extra)
 in the running environment, so one venv with every extra answers for each install; prints the
-largest distributions too. ``du -sh .venv`` is the whole venv (pip, caches, the test extras).
+largest distributions too. The requirements are walked as scripts/lean_install.py installs them
+(its SWAP replaces a distribution, its DROP edges are not followed). ``du -sh .venv`` is the whole venv (pip, caches, the test extras).
 """
 
 from __future__ import annotations
@@ -15,7 +16,11 @@ import os
 from packaging.requirements import Requirement
 from packaging.utils import canonicalize_name
 
+from lean_install import DROP, SWAP
+
 DISTS = {canonicalize_name(d.metadata["Name"]): d for d in md.distributions()}
+# a venv of scripts/lean_install.py (bootstrap.sh) holds the SWAP targets; a plain `pip install` the originals
+LEAN = all(t in DISTS for t in SWAP.values())
 
 
 def size_bytes(name: str) -> int:
@@ -40,13 +45,17 @@ def closure(root: str, extras: tuple[str, ...] = ()) -> set[str]:
         seen.add((name, ex))
         for r in DISTS[name].requires or []:
             req = Requirement(r)
+            dep = canonicalize_name(req.name)
+            if LEAN and (name, dep) in DROP:
+                continue
             if req.marker is None or any(req.marker.evaluate({"extra": e}) for e in ("", *ex)):
-                todo.append((canonicalize_name(req.name), tuple(sorted(req.extras))))
+                todo.append((SWAP.get(dep, dep) if LEAN else dep, tuple(sorted(req.extras))))
     return {n for n, _ in seen}
 
 
 def main() -> None:
     root = next(n for n in ("imap-mapping", "imap") if n in DISTS)
+    print("installed by", "scripts/lean_install.py (bootstrap.sh)" if LEAN else "a plain pip install")
     extras = tuple(DISTS[root].metadata.get_all("Provides-Extra") or ())
     for ex in [(), *[(e,) for e in extras]]:
         names = closure(root, ex)
