@@ -19,7 +19,7 @@ ray = pytest.importorskip("ray")
 from imap.cli.eval import main as eval_main  # noqa: E402
 from imap.config import load_config  # noqa: E402
 from imap.distributed import ImapRayCollector, ray_session  # noqa: E402
-from imap.rl.trainer import METRIC_FIELDS, Trainer, RunPaths, resume_config, train  # noqa: E402
+from imap.rl.trainer import METRIC_FIELDS, Trainer, resume_config, train  # noqa: E402
 
 pytestmark = pytest.mark.slow
 ROOT = Path(__file__).resolve().parents[1]
@@ -57,32 +57,36 @@ def cluster():
     assert not ray.is_initialized()
 
 
-def test_ray_training_checkpoints_resumes_and_logs_like_local(tmp_path, cluster):
+def test_ray_training_checkpoints_resumes_and_logs_like_local(tmp_path, cluster, monkeypatch):
     cfg = load_config(CONF / "interact_nav.yaml", TINY + ["+collector=ray", "train.frames=128",
                                                          "train.eval_every=0", f"run_dir={tmp_path}"])
-    trainer = Trainer(cfg, RunPaths(tmp_path / "probe"))
-    collector = trainer.make_collector(64)
-    try:
+    make, probed = Trainer.make_collector, []
+
+    def make_and_probe(trainer, total_frames):
+        """The run's own collector (of the start and of the resume), checked before its first batch:
+        new weights reach every worker (through Ray's object store), and nothing of this run listens
+        on a non-loopback interface (issue 27: TorchRL's default weight sync opened a TCPStore on every
+        interface). The run's weights are put back before it collects."""
+        collector = make(trainer, total_frames)
         assert isinstance(collector, ImapRayCollector) and collector.stats()["workers_alive"] == 2
-        batch = next(iter(collector))
-        assert batch.numel() == 64 and batch.shape[-1] == 32  # (workers, envs per worker, steps)
-        # new weights reach every worker (through Ray's object store) ...
+        policy = trainer.actor.collect_policy
+        before = {k: v.clone() for k, v in policy.state_dict().items()}
         with torch.no_grad():
-            for p in trainer.modules.collect_policy.parameters():
+            for p in policy.parameters():
                 p.add_(0.5)
         collector.update_policy_weights_()
-        want = {k: v for k, v in trainer.modules.collect_policy.state_dict().items()}
+        want = policy.state_dict()
         for remote in collector.remote_collectors:
             got = ray.get(remote.state_dict.remote())["policy_state_dict"]
             for k, v in want.items():
                 torch.testing.assert_close(got[k], v, msg=k)
-        # ... and nothing of this run listens on a non-loopback interface (issue 27: TorchRL's default
-        # weight sync opened a TCPStore on every interface)
+        policy.load_state_dict(before)
+        collector.update_policy_weights_()
         assert _non_loopback_listeners() == []
-    finally:
-        collector.shutdown()
-    assert ray.is_initialized()  # the cluster of the fixture is left running
+        probed.append(total_frames)
+        return collector
 
+    monkeypatch.setattr(Trainer, "make_collector", make_and_probe)
     run = train(cfg, progress=False)
     ckpt = torch.load(run.latest, weights_only=False)
     assert ckpt["frames"] == 128 and ckpt["config"]["collector"]["backend"] == "ray"
@@ -99,6 +103,8 @@ def test_ray_training_checkpoints_resumes_and_logs_like_local(tmp_path, cluster)
         for k in ("collect_fps", "loss_objective", "loss_critic", "kl_approx", "entropy"):
             assert np.isfinite(float(r[k])), (k, r[k])
     assert rows[-1]["eval_return"] != ""  # evaluated at the end, in this (the learner's) process
+    assert probed == [128, 64]  # the start's collector and the resume's, each probed
+    assert ray.is_initialized()  # the cluster of the fixture is left running
 
 
 def test_ray_evaluation_gives_the_in_process_arrays(tmp_path, cluster):

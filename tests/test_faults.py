@@ -93,18 +93,18 @@ def test_a_dead_eval_worker_reruns_its_job_once_and_twice_is_one_line(tmp_path):
 
     from tqdm import tqdm
 
-    from imap.eval.protocols import WorkerDied, _run_in_pool
+    from imap.process_pool import WorkerDied, run_in_pool
     from tests import _pool_jobs as pj
 
     jobs = [pj.Job(pj.Policy("a"), "s0"), pj.Job(pj.Policy("b"), "s1", die="once", flag=str(tmp_path / "f"))]
     with warnings.catch_warnings(record=True) as w:
         warnings.simplefilter("always")
-        out = _run_in_pool(jobs, 2, tqdm(total=2, disable=True), run=pj.run)
+        out = run_in_pool(jobs, 2, tqdm(total=2, disable=True), pj.run)
     assert [r["scene"] for r in out] == ["s0", "s1"]  # every job's result, in order
     assert any("an evaluation worker died; running again: b @ s1" in str(x.message) for x in w)
     jobs = [pj.Job(pj.Policy("a"), "s0"), pj.Job(pj.Policy("b"), "s1", die="always")]
     with pytest.raises(WorkerDied, match="an evaluation worker died twice") as exc:
-        _run_in_pool(jobs, 2, tqdm(total=2, disable=True), run=pj.run)
+        run_in_pool(jobs, 2, tqdm(total=2, disable=True), pj.run)
     assert "b @ s1" in str(exc.value) and "\n" not in str(exc.value)
 
 

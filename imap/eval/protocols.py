@@ -23,7 +23,6 @@ import gzip
 import json
 import os
 import pickle
-import signal
 import time
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
@@ -31,6 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from imap import faults
+from imap.process_pool import WorkerDied, report, run_in_pool
 from imap.eval.policies import PolicySpec
 from imap.eval.runner import Job, run_job
 
@@ -96,27 +96,12 @@ class EvalSettings:
 
 
 # --------------------------------------------------------------------------- running jobs
-_COUNTER = None
-
-
-def _init_worker(counter) -> None:
+def _run_in_worker(job: Job) -> dict:
+    """A job in a worker of :func:`imap.process_pool.run_in_pool`: one core, its steps reported."""
     import torch
 
-    global _COUNTER
-    _COUNTER = counter
     torch.set_num_threads(1)
-    # Ctrl-C reaches the whole process group: the parent ends the workers (and says so in one line);
-    # a worker left to the default handler would print a KeyboardInterrupt traceback of its own
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-
-
-def _report(n: int) -> None:
-    with _COUNTER.get_lock():
-        _COUNTER.value += n
-
-
-def _run_in_worker(job: Job) -> dict:
-    return run_job(job, progress=_report)
+    return run_job(job, progress=report)
 
 
 def _run_as_ray_task(job: Job) -> dict:
@@ -210,73 +195,9 @@ def run_jobs(jobs: list[Job], workers: int | None = 1, progress: bool = True, de
                 bar.set_postfix_str(f"{j.policy.label} @ {j.scene}")
                 results.append(run_job(j, progress=bar.update))
             return results
-        return _run_in_pool(jobs, workers, bar)
+        return run_in_pool(jobs, workers, bar, _run_in_worker)
     finally:
         bar.close()
-
-
-class WorkerDied(RuntimeError):
-    """An evaluation worker process died (a crash, a kill) twice on the same job."""
-
-
-def _run_in_pool(jobs: list[Job], workers: int, bar, run=None) -> list[dict]:
-    """Run ``jobs`` in ``workers`` spawned processes. A worker that dies (a segfault, the OOM killer,
-    a ``kill``) breaks the whole pool: the jobs already finished are kept, the rest run again in a new
-    pool, once; a job whose worker dies twice ends the run with one line naming it. ``run``: what a
-    worker does with a job (default :func:`run_job`; tests give a light one)."""
-    import multiprocessing as mp
-    from concurrent.futures import ProcessPoolExecutor
-    from concurrent.futures.process import BrokenProcessPool
-
-    ctx = mp.get_context("spawn")  # SAPIEN and torch do not survive fork
-    results: dict[int, dict] = {}
-    tries: dict[int, int] = {}
-    while len(results) < len(jobs):
-        todo = [i for i in range(len(jobs)) if i not in results]
-        for i in todo:
-            tries[i] = tries.get(i, 0) + 1
-        counter = ctx.Value("q", 0)
-        done_steps = sum(jobs[i].total_steps for i in results)
-        pool = ProcessPoolExecutor(max_workers=min(workers, len(todo)), mp_context=ctx,
-                                   initializer=_init_worker, initargs=(counter,))
-        broken: list[int] = []
-        try:
-            futures = {i: pool.submit(run or _run_in_worker, jobs[i]) for i in todo}
-            while futures:
-                time.sleep(0.5)
-                faults.point("eval.pool")  # tests: a signal to the parent while its workers run
-                bar.update(min(done_steps + counter.value, bar.total) - bar.n)
-                for i, f in list(futures.items()):
-                    if not f.done():
-                        continue
-                    del futures[i]
-                    err = f.exception()
-                    if err is None:
-                        results[i] = f.result()
-                    elif isinstance(err, BrokenProcessPool):
-                        broken.append(i)
-                    else:  # fail fast: the job's own error
-                        raise err
-        except BaseException:  # an error, Ctrl-C or SIGTERM: do not leave workers running
-            for proc in list(getattr(pool, "_processes", {}).values()):
-                proc.terminate()
-            pool.shutdown(wait=False, cancel_futures=True)
-            raise
-        finally:
-            pool.shutdown(wait=True)
-        twice = [i for i in broken if tries[i] >= 2]
-        if twice:  # a broken pool fails every job it was running: name them all
-            names = ", ".join(f"{jobs[i].policy.label} @ {jobs[i].scene}" for i in twice)
-            raise WorkerDied(f"an evaluation worker died twice (a crash or a kill, not an error of a job) while "
-                             f"running {names}; {len(results)} of {len(jobs)} jobs had finished; run again, or with "
-                             "--workers 1 to see the crash")
-        if broken:
-            import warnings
-
-            names = ", ".join(f"{jobs[i].policy.label} @ {jobs[i].scene}" for i in broken)
-            warnings.warn(f"an evaluation worker died; running again: {names}", RuntimeWarning, stacklevel=2)
-    bar.update(bar.total - bar.n)
-    return [results[i] for i in range(len(jobs))]
 
 
 # --------------------------------------------------------------------------- outputs
