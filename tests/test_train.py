@@ -163,10 +163,12 @@ def test_resume_from_a_missing_run_fails_clearly(tmp_path):
 
 @pytest.mark.slow
 def test_short_training_beats_the_random_policy_on_position_coverage(tmp_path):
+    """4,096 frames of PPO on tiny_kitchen cover more positions than uniform random actions on the same
+    episodes (measured 2026-12-23: random 0.135; trained 0.271 after 2,048 frames, 0.339 after 4,096)."""
     from imap.factory import build_env
 
     over = ["env.scenes=tiny_kitchen", "env.num_envs=4", "env.num_workers=1", "train.steps_per_env=64",
-            "env.max_steps=100", "train.frames=8192", "train.eval_every=100000", "train.eval_episodes=6",
+            "env.max_steps=100", "train.frames=4096", "train.eval_every=100000", "train.eval_episodes=6",
             "train.eval_scenes=tiny_kitchen", "train.lr=3e-4", f"run_dir={tmp_path}"]
     cfg = load_config(CONF / "nav.yaml", over)
     run = train(cfg, progress=False)
