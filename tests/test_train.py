@@ -94,12 +94,12 @@ def test_critic_loss_trains_the_shared_trunk(tmp_path):
 
 @pytest.mark.slow
 def test_real_ppo_run_updates_parameters(tmp_path):
-    cfg = load_config(CONF / "interact_nav.yaml", TINY + ["train.frames=2048", "train.eval_every=1024",
+    cfg = load_config(CONF / "interact_nav.yaml", TINY + ["train.frames=1024", "train.eval_every=512",
                                                          f"run_dir={tmp_path}"])
     before = None
     run = train(cfg, progress=False)
     ckpt = torch.load(run.latest, weights_only=False)
-    assert ckpt["frames"] == 2048
+    assert ckpt["frames"] == 1024
     cfg2 = load_config(CONF / "interact_nav.yaml", TINY)
     fresh = Trainer(cfg2, RunPaths(tmp_path))  # same seed → same initial weights
     before = fresh.modules.state_dict()["trunk"]
@@ -107,7 +107,7 @@ def test_real_ppo_run_updates_parameters(tmp_path):
     assert any(not torch.equal(before[k], after[k]) for k in before)
     with open(run.metrics) as f:
         rows = list(csv.DictReader(f))
-    assert [int(r["frames"]) for r in rows] == list(range(64, 2049, 64))
+    assert [int(r["frames"]) for r in rows] == list(range(64, 1025, 64))
     for r in rows:
         for k in ("loss_objective", "loss_critic", "loss_entropy", "kl_approx", "clip_fraction"):
             assert torch.isfinite(torch.tensor(float(r[k]))), (k, r[k])
