@@ -289,16 +289,15 @@ def test_occlusion_shelf_hides_the_back_row_until_a_front_object_is_taken(shelf_
     assert obs["action_success"]
     shelf_world.step(A["rotate_left"]), shelf_world.step(A["rotate_left"]), shelf_world.step(A["rotate_left"])
     shelf_world.step(A["rotate_right"]), shelf_world.step(A["rotate_right"]), shelf_world.step(A["rotate_right"])
-    # drop it away from the shelf by teleporting (the held object moves with the agent) and look again
-    seen = set()
-    for i, j in k.grid.reachable_cells:
-        x, y = k.grid.cell_center(int(i), int(j))
-        for yaw in range(12):
-            for pitch in (0, 1, 2):
-                shelf_world.agent.x, shelf_world.agent.y = x, y
-                shelf_world.agent.yaw_steps, shelf_world.agent.pitch_steps = yaw, pitch
-                seen |= set(np.unique(shelf_world.observe()["instance"])) & hidden
-    assert len(seen) >= 1
+    # drop it away from the shelf by teleporting (the held object moves with the agent) and look again,
+    # until one pose shows a hidden object
+    def sees_hidden(i, j, yaw, pitch) -> bool:
+        shelf_world.agent.x, shelf_world.agent.y = k.grid.cell_center(int(i), int(j))
+        shelf_world.agent.yaw_steps, shelf_world.agent.pitch_steps = yaw, pitch
+        return bool(set(np.unique(shelf_world.observe()["instance"])) & hidden)
+
+    assert any(sees_hidden(i, j, yaw, pitch) for i, j in k.grid.reachable_cells for yaw in range(12)
+               for pitch in (0, 1, 2))
 
 
 @pytest.mark.slow
