@@ -92,7 +92,7 @@ def _one_line_warning(message, category, filename, lineno, file=None, line=None)
 
 
 def _main(argv, state: "_OutState") -> None:
-    from imap.eval.protocols import DEFAULTS, PROTOCOLS
+    from imap.eval.defaults import DEFAULTS, PROTOCOLS
 
     p = argparse.ArgumentParser(prog="imap-eval", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("protocol", help=f"one of {', '.join(PROTOCOLS)}")
@@ -140,9 +140,7 @@ def _main(argv, state: "_OutState") -> None:
 
 
 def _run(args, DEFAULTS, PROTOCOLS, state: "_OutState"):
-    from imap.eval.policies import resolve_policies
-    from imap.eval.protocols import EvalSettings, run_protocol
-    from imap.sim.render import RenderDeviceError
+    # the arguments that need no torch are checked before the heavy imports (a bad one: ~1 s, not ~10)
     from imap.sim.scenes import resolve_scenes
 
     if args.protocol not in PROTOCOLS:
@@ -160,6 +158,12 @@ def _run(args, DEFAULTS, PROTOCOLS, state: "_OutState"):
 
         require_ray("imap-eval --ray")
     _check_categories(args.categories, args.protocol, scenes)
+    if args.video < 0:
+        raise ValueError(f"--video takes a number of episodes to film (>= 1; --video alone: 1), got {args.video}")
+    from imap.eval.policies import resolve_policies
+    from imap.eval.protocols import EvalSettings, run_protocol
+    from imap.sim.render import RenderDeviceError
+
     if args.protocol == "ceiling":
         if args.policies or args.include:
             raise ValueError("the ceiling protocol evaluates the world, not policies: drop --policies/--include")
@@ -186,8 +190,6 @@ def _run(args, DEFAULTS, PROTOCOLS, state: "_OutState"):
             mapping_options(config.get("mapping", {}))
         except ValueError as err:
             raise ValueError(f"--config {args.config}: {err}") from None
-    if args.video < 0:
-        raise ValueError(f"--video takes a number of episodes to film (>= 1; --video alone: 1), got {args.video}")
     s = EvalSettings(args.protocol, policies, None, seed=args.seed, scenes=scenes,
                      episodes=args.episodes or d["episodes"], steps=args.steps or d["steps"],
                      workers=args.workers,

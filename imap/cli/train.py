@@ -33,17 +33,20 @@ from imap.sim.render import RenderDeviceError
 
 
 def _fails() -> tuple:
-    """The errors that end ``imap-train`` with one line (not a traceback)."""
-    from imap.rl.checkpoint import CheckpointError
-    from imap.rl.trainer import RunDirError, WorkerDied
+    """The errors that end ``imap-train`` with one line (not a traceback). Light on purpose: a config
+    error is refused before torch is imported (~1 s, not ~8), so the trainer's modules are not imported
+    to name their errors — a RunDirError can only come from imap.rl.rundir once it is imported, and a
+    CheckpointError is a ValueError."""
+    from imap.rl.stops import WorkerDied
 
-    return (ValueError, FileNotFoundError, ConfigError, CheckpointError, RenderDeviceError, RunDirError, OSError,
-            WorkerDied)
+    rundir = sys.modules.get("imap.rl.rundir")
+    return (ValueError, FileNotFoundError, ConfigError, RenderDeviceError, OSError, WorkerDied,
+            *((rundir.RunDirError,) if rundir is not None else ()))
 
 
 def _exit(err: BaseException, config) -> None:
     """``sys.exit`` with the one line for ``err`` (an interrupt: what was kept and how to resume)."""
-    from imap.rl.trainer import TrainingInterrupted, WorkerDied
+    from imap.rl.stops import TrainingInterrupted, WorkerDied
 
     if isinstance(err, WorkerDied):
         if err.removed or err.checkpoint_frames is None:
@@ -140,7 +143,7 @@ def multirun(configs: list[str], overrides: list[str], rollout: bool = False, pr
                 try:
                     root = run_one(config, job_overrides, rollout=rollout, progress=progress)
                 except BaseException as err:  # SystemExit passes through Hydra: the sweep stops with one line
-                    from imap.rl.trainer import TrainingInterrupted
+                    from imap.rl.stops import TrainingInterrupted
 
                     if isinstance(err, (TrainingInterrupted, *_fails())):
                         _exit(err, config)
@@ -232,7 +235,7 @@ def main(argv=None) -> None:
 
 
 def _main(args, configs: list[str], overrides: list[str]) -> None:
-    from imap.rl.trainer import TrainingInterrupted
+    from imap.rl.stops import TrainingInterrupted
 
     from imap.config import check_run_config
 

@@ -1,11 +1,25 @@
 """Evaluation of exploration policies: the protocols behind ``imap-eval`` (coverage, voxels, occlusion),
-the baselines they compare (random, scripted frontier explorer) and trained checkpoints."""
+the baselines they compare (random, scripted frontier explorer) and trained checkpoints.
 
-from imap.eval.policies import (BUILTINS, CheckpointPolicy, EvalPolicy, FrontierPolicy, PolicySpec, RandomPolicy,
-                                build_policy, resolve_policies, resolve_policy, shipped_checkpoints)
-from imap.eval.protocols import DEFAULTS, PROTOCOLS, EvalSettings, run_protocol
-from imap.eval.runner import Job, run_job
+The names below are imported on first use (PEP 562), so that ``imap.eval.defaults`` — what
+``imap-eval`` checks its arguments against — loads without torch or SAPIEN, and a bad argument is
+refused in about a second.
+"""
 
-__all__ = ["BUILTINS", "CheckpointPolicy", "DEFAULTS", "EvalPolicy", "EvalSettings", "FrontierPolicy", "Job",
-           "PROTOCOLS", "PolicySpec", "RandomPolicy", "build_policy", "resolve_policies", "resolve_policy",
-           "run_job", "run_protocol", "shipped_checkpoints"]
+from importlib import import_module
+
+_WHERE = {
+    **dict.fromkeys(["BUILTINS", "CheckpointPolicy", "EvalPolicy", "FrontierPolicy", "PolicySpec", "RandomPolicy",
+                     "build_policy", "resolve_policies", "resolve_policy", "shipped_checkpoints"], "imap.eval.policies"),
+    **dict.fromkeys(["DEFAULTS", "PROTOCOLS"], "imap.eval.defaults"),
+    **dict.fromkeys(["EvalSettings", "run_protocol"], "imap.eval.protocols"),
+    **dict.fromkeys(["Job", "run_job"], "imap.eval.runner"),
+}
+
+__all__ = sorted(_WHERE)
+
+
+def __getattr__(name: str):
+    if name in _WHERE:
+        return getattr(import_module(_WHERE[name]), name)
+    raise AttributeError(f"module 'imap.eval' has no attribute {name!r}")
