@@ -3,7 +3,8 @@
     .venv/bin/python scripts/lean_install.py dev,dist      # what scripts/bootstrap.sh runs
 
 pip cannot leave out or replace a dependency of a dependency, so this lets pip resolve the install
-(``pip install --dry-run --report``), edits the resolved set, and installs that set with ``--no-deps``:
+(``pip install --dry-run --report``), edits the resolved set, and installs that set with ``--no-deps``
+(each file by the URL and hash pip resolved, so the indexes are read once):
 
 - ``opencv-python`` (a requirement of SAPIEN, 287 MiB with its Qt and X11 libraries) is replaced by
   ``opencv-python-headless`` of the same version (172 MiB): the same ``cv2`` module without the GUI,
@@ -23,6 +24,7 @@ import json
 import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 try:
@@ -86,20 +88,27 @@ def main() -> None:
         except md.PackageNotFoundError:
             continue
         pip("uninstall", "--quiet", "--yes", old)
+    t0 = time.perf_counter()
     items = {canonicalize_name(i["metadata"]["name"]): i for i in resolved(extras)}
+    t1 = time.perf_counter()
     keep = kept(tuple(e for e in extras.split(",") if e), items)
     args = []
     for name, item in sorted(items.items()):
         if name == "imap-mapping" or name not in keep:
             continue
-        version = item["metadata"]["version"]
-        args.append(f"{SWAP[name]}=={version}" if name in SWAP else f"{name}=={version}")
+        if name in SWAP:
+            args.append(f"{SWAP[name]}=={item['metadata']['version']}")
+        else:  # the file pip resolved, by its URL and hash: no second look-up on the indexes
+            info = item["download_info"]
+            digest = info.get("archive_info", {}).get("hash")
+            args.append(info["url"] + (f"#{digest}" if digest else ""))
     left_out = sorted(set(items) - keep)
     print(f"[lean_install] {len(args)} distributions; left out: {', '.join(left_out) or 'none'}; "
           f"replaced: {', '.join(f'{a} by {b}' for a, b in SWAP.items() if a in items) or 'none'}", file=sys.stderr)
     if args:
         pip("install", "--quiet", "--no-deps", *args)
     pip("install", "--quiet", "--no-deps", "-e", f"{ROOT}[{extras}]" if extras else str(ROOT))
+    print(f"[lean_install] resolution {t1 - t0:.0f} s, installation {time.perf_counter() - t1:.0f} s", file=sys.stderr)
 
 
 if __name__ == "__main__":

@@ -23,7 +23,7 @@ LAYERS: list[tuple[str, tuple[str, ...]]] = [
     ("composition", ("imap.conf_compose",)),  # Hydra on the schema, under imap.config
     ("foundations", ("imap", "imap.keys", "imap.config", "imap.viz", "imap.geometry", "imap.faults", "imap.signals",
                      "imap.stats")),
-    ("libraries", ("imap.sim", "imap.mapping", "imap.planning", "imap.io")),
+    ("libraries", ("imap.sim", "imap.mapping", "imap.planning", "imap.io", "imap.process_pool")),
     ("env", ("imap.envs",)),
     ("transforms and models", ("imap.transforms", "imap.models")),
     ("assembly", ("imap.factory", "imap.policy_base", "imap.distributed")),

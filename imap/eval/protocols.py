@@ -30,11 +30,10 @@ from pathlib import Path
 import numpy as np
 
 from imap import faults
-from imap.process_pool import WorkerDied, report, run_in_pool
+from imap.eval.defaults import CLAIM_SETTINGS, DEFAULTS, PROTOCOLS  # noqa: F401 (re-exported)
 from imap.eval.policies import PolicySpec
 from imap.eval.runner import Job, run_job
-
-from imap.eval.defaults import CLAIM_SETTINGS, DEFAULTS, PROTOCOLS  # noqa: E402,F401 (re-exported)
+from imap.process_pool import WorkerDied, report, run_in_pool
 
 
 @dataclass
