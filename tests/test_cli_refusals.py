@@ -21,6 +21,7 @@ HEAVY = ("torch", "sapien", "open3d")
     ("imap.cli.eval", ["voxelz"], "imap-eval: unknown protocol 'voxelz'"),
     ("imap.cli.eval", ["coverage", "--steps", "0"], "imap-eval: --steps must be >= 1, got 0"),
     ("imap.cli.eval", ["voxels", "--video", "-2"], "imap-eval: --video takes a number of episodes"),
+    ("imap.cli.eval", ["voxels", "--scenes", "tiny_kitchen", "--categories", "Foo"], "imap-eval: unknown --categories Foo"),
     ("imap.cli.replay", ["--policy", "random", "--steps", "0"], "imap-replay: --steps must be >= 1, got 0"),
 ])
 def test_a_bad_argument_is_refused_before_the_heavy_imports(module, args, message):
