@@ -39,9 +39,9 @@ def train_world() -> KitchenWorld:
 # (longest-first scheduling). Seconds of each file in the clean-clone run of 2026-12-23
 # (docs/data/suite/2026-12-23b_clean_clone_114a1fa_junit.xml); a file not listed keeps its place
 # after these, and a stale figure only costs balance, never a test.
-LONGEST_FILES = {"test_distributed.py": 142, "test_train.py": 142, "test_faults.py": 67, "test_world.py": 44,
-                 "test_config_hydra.py": 43, "test_eval.py": 41, "test_run_safety.py": 40, "test_sb3.py": 38,
-                 "test_memory.py": 20, "test_transforms.py": 18}
+LONGEST_FILES = {"test_distributed.py": 242, "test_train.py": 150, "test_faults.py": 87, "test_run_safety.py": 78,
+                 "test_sb3.py": 64, "test_eval.py": 61, "test_config_hydra.py": 57, "test_world.py": 33,
+                 "test_memory.py": 33, "test_transforms.py": 30}
 
 
 def pytest_collection_modifyitems(session, config, items):

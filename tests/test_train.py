@@ -3,11 +3,8 @@
 from __future__ import annotations
 
 import csv
-import os
-import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -124,35 +121,8 @@ def test_real_ppo_run_updates_parameters(tmp_path):
     assert sum(float(r["reward_nav"]) > 0 for r in rows) > len(rows) / 2
 
 
-@pytest.mark.slow
-def test_resume_after_kill_minus_9(tmp_path):
-    args = [sys.executable, "-m", "imap.cli.train", str(CONF / "interact_nav.yaml"), *TINY, "train.frames=640",
-            "train.eval_every=100000", f"run_dir={tmp_path}", "--no-progress"]
-    proc = subprocess.Popen(args, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    deadline = time.time() + 300
-    latest = None
-    while time.time() < deadline:
-        runs = list(tmp_path.glob("interact_nav__*/checkpoints/latest.pt"))
-        if runs and torch.load(runs[0], weights_only=False)["frames"] >= 192:
-            latest = runs[0]
-            break
-        assert proc.poll() is None, proc.stderr.read()
-        time.sleep(0.5)
-    assert latest is not None, "no checkpoint within 300 s"
-    os.kill(proc.pid, signal.SIGKILL)
-    proc.wait()
-    run_dir = latest.parents[1]
-    killed_at = torch.load(latest, weights_only=False)["frames"]
-    assert killed_at < 640
-    out = subprocess.run([sys.executable, "-m", "imap.cli.train", str(CONF / "interact_nav.yaml"),
-                          f"resume={run_dir}", "--no-progress"], cwd=ROOT, capture_output=True, text=True)
-    assert out.returncode == 0, out.stderr[-2000:]
-    final = torch.load(latest, weights_only=False)
-    assert final["frames"] == 640 and final["batches"] == 640 // 64
-    with open(run_dir / "metrics.csv") as f:
-        frames = [int(r["frames"]) for r in csv.DictReader(f)]
-    assert frames == sorted(set(frames)), "duplicated or out-of-order metric rows"
-    assert frames[-1] == 640 and killed_at in frames
+# kill -9 mid-run and an exact resume (every batch once in metrics.csv and TensorBoard):
+# tests/test_run_safety.py::test_kill_9_second_process_and_ctrl_c_lose_and_duplicate_nothing
 
 
 def test_resume_from_a_missing_run_fails_clearly(tmp_path):
