@@ -37,7 +37,7 @@ def train_world() -> KitchenWorld:
 # The README's test command runs the files on two processes (pytest-xdist, --dist loadfile), handed
 # out in collection order: the longest files first, so that the last file to finish is a short one
 # (longest-first scheduling). Seconds of each file in the clean-clone run of 2026-12-23
-# (docs/data/suite/2026-12-23b_clean_clone_114a1fa_junit.xml); a file not listed keeps its place
+# (docs/data/suite/2026-12-23d_clean_clone_f82717c_junit.xml; test_train.py less its removed kill -9 test); a file not listed keeps its place
 # after these, and a stale figure only costs balance, never a test.
 LONGEST_FILES = {"test_distributed.py": 242, "test_train.py": 150, "test_faults.py": 87, "test_run_safety.py": 78,
                  "test_sb3.py": 64, "test_eval.py": 61, "test_config_hydra.py": 57, "test_world.py": 33,
