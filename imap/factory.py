@@ -47,7 +47,7 @@ from imap.config import dataclass_options
 from imap.envs import KitchenEnv
 from imap.envs.kitchen_env import world_config
 from imap.schema import MappingSection, ModelSection, RewardSection, WorldOptions, choices
-from imap.transforms import MapCompleteness, MapRecording, PanopticMapping, make_transforms
+from imap.transforms import make_transforms
 
 #: Large arrays that no training step reads (the policy sees ``rgb`` and ``affordance``): dropped
 #: before they reach the collector.
@@ -186,6 +186,8 @@ def build_env(cfg: Mapping[str, Any] | None = None, *, num_envs: int, seed: int,
 def _mapping_stage(map_opts: dict, mapper: dict) -> tuple:
     """``(LearnedSegments or None, PanopticMapping, MapCompleteness)`` of the mapping section (with the
     entry point's ``mapper`` options over its own); ``segmentation: learned`` loads the model file."""
+    from imap.transforms.mapping import MapCompleteness, PanopticMapping  # Open3D: only when an env maps
+
     segmented = map_opts["segmentation"] == "learned"
     panoptic = PanopticMapping({**map_opts["mapper"], **mapper}, segmented=segmented)
     completeness = MapCompleteness(panoptic, map_opts["completeness_every"])
@@ -217,6 +219,8 @@ def _add_sources_and_sinks(chain, env_opts: dict, mapping: tuple, record_dir, me
         chain.insert(1, LearnedAffordance(net, thresholds, channels=world.affordances))
     if mapping[0] is not None and record_dir is not None:  # frames, meshes, OC, PC, completeness, reward
         from torchrl.envs.transforms import ExcludeTransform
+
+        from imap.transforms.recording import MapRecording
 
         at = next((k for k, t in enumerate(chain) if isinstance(t, ExcludeTransform)), len(chain))
         chain.insert(at, MapRecording(*mapping, record_dir, mesh_every=mesh_every, label=label))

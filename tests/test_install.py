@@ -34,7 +34,8 @@ def test_the_kept_set_follows_requirements_less_the_dropped_edges():
 
 def test_open3d_and_imaps_modules_import_without_the_left_out_distributions():
     """The modules of every left-out distribution blocked: `import open3d` and imap's mapping, env,
-    trainer, evaluation, ROS and viewer modules still import (Open3D needs dash and plotly, which stay)."""
+    trainer, evaluation, ROS and viewer modules still import (Open3D needs dash and plotly, which stay);
+    the env, trainer and evaluation modules do not import Open3D before a mapper is built."""
     blocked = {"ipywidgets", "nbformat", "configargparse", "IPython", "jedi", "widgetsnbextension",
                "prompt_toolkit", "traitlets", "jupyter_core", "parso", "stack_data", "pexpect"}
     code = f"""
@@ -44,12 +45,16 @@ class Block(importlib.abc.MetaPathFinder):
         if name.split('.')[0] in {blocked!r}:
             raise ImportError('left out by lean_install: ' + name)
 sys.meta_path.insert(0, Block())
+import imap.envs, imap.factory, imap.rl.trainer, imap.eval.protocols, imap.io.ros, imap.viz
+print('open3d before a mapper:', 'open3d' in sys.modules)
 import open3d, open3d.core, open3d.t.geometry, cv2
-import imap.mapping, imap.envs, imap.rl.trainer, imap.eval.protocols, imap.io.ros, imap.viz, imap.transforms.video
+import imap.mapping.mapper, imap.transforms.mapping, imap.transforms.video
 print('ok')
 """
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=300)
     assert out.returncode == 0 and out.stdout.strip().endswith("ok"), out.stderr[-2000:]
+    # and Open3D (with the dash and plotly it imports, ~1 s a process) only once something maps
+    assert "open3d before a mapper: False" in out.stdout, out.stdout
 
 
 def test_a_bootstrapped_venv_has_the_headless_opencv_only():

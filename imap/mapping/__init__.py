@@ -12,34 +12,34 @@ Examples:
     0
 """
 
-from imap.mapping.config import REWARD_ONLY, MappingConfig
-from imap.mapping.frame import OBJECT_KINDS, Frame, ObjectKind, ObjectState, ObjectStates
-from imap.mapping.integrator import TsdfIntegrator
-from imap.mapping.manager import MapManager
-from imap.mapping.mapper import (
-    BACKGROUND_NEW_VOXELS,
-    BACKGROUND_OBSERVED_VOXELS,
-    FREE_VOXELS,
-    NEW_FREE_VOXELS,
-    NEW_VOXELS,
-    OBJECTS,
-    OBSERVED_VOXELS,
-    PanopticMapper,
-)
-from imap.mapping.metrics import (
-    accuracy,
-    completeness,
-    distance_to_mesh,
-    evaluate_object,
-    mesh_area,
-    primitive_mesh,
-    sample_mesh_points,
-)
-from imap.mapping.freespace import FreeSpaceGrid
-from imap.mapping.quality_grid import QualityGrid, QualityMapConfig
-from imap.mapping.store import BlockStore
-from imap.mapping.submap import ChangeState, Submap, SubmapCollection, palette_color
-from imap.mapping.tracker import FrameData, IdTracker
+from importlib import import_module
+
+# name -> module, imported on first use (PEP 562): `import imap.mapping` (or one light module of it,
+# e.g. `imap.mapping.config`) does not load Open3D (~1 s with the dash and plotly it imports) — a
+# process that builds no mapper (a collector worker of a run without mapping, a CLI refusing an
+# argument) never pays for it
+_WHERE = {
+    **dict.fromkeys(["REWARD_ONLY", "MappingConfig"], "imap.mapping.config"),
+    **dict.fromkeys(["OBJECT_KINDS", "Frame", "ObjectKind", "ObjectState", "ObjectStates"], "imap.mapping.frame"),
+    "TsdfIntegrator": "imap.mapping.integrator",
+    "MapManager": "imap.mapping.manager",
+    **dict.fromkeys(["BACKGROUND_NEW_VOXELS", "BACKGROUND_OBSERVED_VOXELS", "FREE_VOXELS", "NEW_FREE_VOXELS",
+                     "NEW_VOXELS", "OBJECTS", "OBSERVED_VOXELS", "PanopticMapper"], "imap.mapping.mapper"),
+    **dict.fromkeys(["accuracy", "completeness", "distance_to_mesh", "evaluate_object", "mesh_area",
+                     "primitive_mesh", "sample_mesh_points"], "imap.mapping.metrics"),
+    "FreeSpaceGrid": "imap.mapping.freespace",
+    **dict.fromkeys(["QualityGrid", "QualityMapConfig"], "imap.mapping.quality_grid"),
+    "BlockStore": "imap.mapping.store",
+    **dict.fromkeys(["ChangeState", "Submap", "SubmapCollection", "palette_color"], "imap.mapping.submap"),
+    **dict.fromkeys(["FrameData", "IdTracker"], "imap.mapping.tracker"),
+}
+
+
+def __getattr__(name: str):
+    if name in _WHERE:
+        return getattr(import_module(_WHERE[name]), name)
+    raise AttributeError(f"module 'imap.mapping' has no attribute {name!r}")
+
 
 __all__ = [
     "BACKGROUND_NEW_VOXELS",

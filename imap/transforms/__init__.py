@@ -5,20 +5,33 @@ Each transform does one job and edits its specs; :func:`make_transforms` chains 
 
 from __future__ import annotations
 
-from typing import Any, Mapping
+from importlib import import_module
+from typing import TYPE_CHECKING, Any, Mapping
 
 from torchrl.data import Unbounded
 from torchrl.envs.transforms import (ActionMask, Compose, ExcludeTransform, InitTracker, RewardSum, StepCounter,
                                      TensorDictPrimer)
 
 from imap import keys
-from imap.transforms.mapping import MapCompleteness, PanopticMapping
 from imap.transforms.metrics import CoverageMetrics
 from imap.transforms.observation import AffordanceObservation
-from imap.mapping.quality_grid import QualityMapConfig
-from imap.transforms.quality_map import QualityMap
-from imap.transforms.recording import MapRecording
 from imap.transforms.reward import InteractionNavigationReward
+
+if TYPE_CHECKING:
+    from imap.transforms.mapping import PanopticMapping
+
+# the mapping side (Open3D) imported on first use (PEP 562), as in imap.mapping: an env without a
+# mapper does not load it
+_WHERE = {"MapCompleteness": "imap.transforms.mapping", "PanopticMapping": "imap.transforms.mapping",
+          "QualityMapConfig": "imap.mapping.quality_grid", "QualityMap": "imap.transforms.quality_map",
+          "MapRecording": "imap.transforms.recording"}
+
+
+def __getattr__(name: str):
+    if name in _WHERE:
+        return getattr(import_module(_WHERE[name]), name)
+    raise AttributeError(f"module 'imap.transforms' has no attribute {name!r}")
+
 
 __all__ = ["AffordanceObservation", "CoverageMetrics", "InteractionNavigationReward", "MapCompleteness", "PanopticMapping",
            "QualityMap", "QualityMapConfig", "MapRecording", "make_transforms", "memory_primer"]
