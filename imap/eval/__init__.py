@@ -6,7 +6,7 @@ The names below are imported on first use (PEP 562), so that ``imap.eval.default
 refused in about a second.
 """
 
-from importlib import import_module
+from imap import lazy_getattr
 
 _WHERE = {
     **dict.fromkeys(["BUILTINS", "CheckpointPolicy", "EvalPolicy", "FrontierPolicy", "PolicySpec", "RandomPolicy",
@@ -19,7 +19,4 @@ _WHERE = {
 __all__ = sorted(_WHERE)
 
 
-def __getattr__(name: str):
-    if name in _WHERE:
-        return getattr(import_module(_WHERE[name]), name)
-    raise AttributeError(f"module 'imap.eval' has no attribute {name!r}")
+__getattr__ = lazy_getattr(__name__, _WHERE)

@@ -12,7 +12,7 @@ Examples:
     0
 """
 
-from importlib import import_module
+from imap import lazy_getattr
 
 # name -> module, imported on first use (PEP 562): `import imap.mapping` (or one light module of it,
 # e.g. `imap.mapping.config`) does not load Open3D (~1 s with the dash and plotly it imports) — a
@@ -35,10 +35,7 @@ _WHERE = {
 }
 
 
-def __getattr__(name: str):
-    if name in _WHERE:
-        return getattr(import_module(_WHERE[name]), name)
-    raise AttributeError(f"module 'imap.mapping' has no attribute {name!r}")
+__getattr__ = lazy_getattr(__name__, _WHERE)
 
 
 __all__ = [

@@ -5,14 +5,13 @@ Each transform does one job and edits its specs; :func:`make_transforms` chains 
 
 from __future__ import annotations
 
-from importlib import import_module
 from typing import TYPE_CHECKING, Any, Mapping
 
 from torchrl.data import Unbounded
 from torchrl.envs.transforms import (ActionMask, Compose, ExcludeTransform, InitTracker, RewardSum, StepCounter,
                                      TensorDictPrimer)
 
-from imap import keys
+from imap import keys, lazy_getattr
 from imap.transforms.metrics import CoverageMetrics
 from imap.transforms.observation import AffordanceObservation
 from imap.transforms.reward import InteractionNavigationReward
@@ -27,10 +26,7 @@ _WHERE = {"MapCompleteness": "imap.transforms.mapping", "PanopticMapping": "imap
           "MapRecording": "imap.transforms.recording"}
 
 
-def __getattr__(name: str):
-    if name in _WHERE:
-        return getattr(import_module(_WHERE[name]), name)
-    raise AttributeError(f"module 'imap.transforms' has no attribute {name!r}")
+__getattr__ = lazy_getattr(__name__, _WHERE)
 
 
 __all__ = ["AffordanceObservation", "CoverageMetrics", "InteractionNavigationReward", "MapCompleteness", "PanopticMapping",
