@@ -32,6 +32,7 @@ env:
   movement: continuous
   affordance: gt
   affordance_model: null
+  affordance_runtime: torch
   agent_radius: 0.2
   take_threshold: 0.3
   put_threshold: 0.1
@@ -48,6 +49,7 @@ mapping:
   completeness_every: 0
   segmentation: gt
   segmentation_model: null
+  segmentation_runtime: torch
   mapper:
     frame: object
     object_voxel_size: 0.01
