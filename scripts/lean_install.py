@@ -13,7 +13,7 @@ pip cannot leave out or replace a dependency of a dependency, so this lets pip r
   they pull: IPython, jedi, jupyter-core, ... 54 MiB) are left out: ``import open3d`` and every API imap
   uses work without them (tests/test_install.py). Dash and plotly stay: ``import open3d`` imports them.
 
-``pip check`` names the two left-out requirements afterwards; nothing else differs from a plain
+``pip check`` then names what was left out (SAPIEN's ``opencv-python``; Open3D's three extras); nothing else differs from a plain
 ``pip install -e .[EXTRAS]``. ``pip install imap-mapping`` (no script) installs the full set.
 """
 
