@@ -13,10 +13,9 @@ from __future__ import annotations
 import importlib.metadata as md
 import os
 
-from packaging.requirements import Requirement
 from packaging.utils import canonicalize_name
 
-from lean_install import DROP, SWAP
+from lean_install import DROP, SWAP, reachable
 
 DISTS = {canonicalize_name(d.metadata["Name"]): d for d in md.distributions()}
 # a venv of scripts/lean_install.py (bootstrap.sh) holds the SWAP targets; a plain `pip install` the originals
@@ -35,22 +34,9 @@ def size_bytes(name: str) -> int:
 
 
 def closure(root: str, extras: tuple[str, ...] = ()) -> set[str]:
-    """Distributions ``root[extras]`` installs (markers evaluated for this platform)."""
-    seen: set[tuple[str, tuple[str, ...]]] = set()
-    todo = [(canonicalize_name(root), extras)]
-    while todo:
-        name, ex = todo.pop()
-        if (name, ex) in seen or name not in DISTS:
-            continue
-        seen.add((name, ex))
-        for r in DISTS[name].requires or []:
-            req = Requirement(r)
-            dep = canonicalize_name(req.name)
-            if LEAN and (name, dep) in DROP:
-                continue
-            if req.marker is None or any(req.marker.evaluate({"extra": e}) for e in ("", *ex)):
-                todo.append((SWAP.get(dep, dep) if LEAN else dep, tuple(sorted(req.extras))))
-    return {n for n, _ in seen}
+    """Distributions ``root[extras]`` installs here (markers evaluated for this platform)."""
+    return reachable(root, extras, lambda name: (DISTS[name].requires or []) if name in DISTS else None,
+                     swap=SWAP if LEAN else None, drop=DROP if LEAN else set())
 
 
 def main() -> None:

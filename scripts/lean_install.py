@@ -61,23 +61,38 @@ def requirements(name: str, report: dict[str, dict]) -> list[str]:
         return []
 
 
-def kept(extras: tuple[str, ...], report: dict[str, dict]) -> set[str]:
-    """Distributions reachable from imap-mapping[extras] without the DROP edges (markers evaluated)."""
+def reachable(root: str, extras: tuple[str, ...], requires, swap: dict[str, str] | None = None,
+              drop: set[tuple[str, str]] = DROP) -> set[str]:
+    """Distributions reachable from ``root[extras]`` (markers evaluated for this platform).
+
+    ``requires(name)`` gives a distribution's Requires-Dist lines, or None where it is absent (it is then
+    not counted); ``drop`` edges are not followed; ``swap`` renames a dependency before it is walked.
+    The one walk of the requirement graph: kept() below and scripts/install_size.py both use it.
+    """
+    swap = swap or {}
     seen: set[tuple[str, tuple[str, ...]]] = set()
-    todo = [("imap-mapping", extras)]
+    todo = [(canonicalize_name(root), extras)]
     while todo:
         name, ex = todo.pop()
         if (name, ex) in seen:
             continue
+        lines = requires(name)
+        if lines is None:
+            continue
         seen.add((name, ex))
-        for line in requirements(name, report):
+        for line in lines:
             req = Requirement(line)
             dep = canonicalize_name(req.name)
-            if (name, dep) in DROP:
+            if (name, dep) in drop:
                 continue
             if req.marker is None or any(req.marker.evaluate({"extra": e}) for e in ("", *ex)):
-                todo.append((dep, tuple(sorted(req.extras))))
+                todo.append((swap.get(dep, dep), tuple(sorted(req.extras))))
     return {n for n, _ in seen}
+
+
+def kept(extras: tuple[str, ...], report: dict[str, dict]) -> set[str]:
+    """Distributions reachable from imap-mapping[extras] without the DROP edges (markers evaluated)."""
+    return reachable("imap-mapping", extras, lambda name: requirements(name, report))
 
 
 def main() -> None:
