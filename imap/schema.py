@@ -102,8 +102,8 @@ class WorldOptions:
     placement: str = "spread"
     lying_fraction: float = 0.0  # share of the objects that can lie stably placed upside down / on their side
     put_yaw: str = "kept"  # kept: yaw relative to the agent kept from take to put (the original); turned: half round
-    # what a put reward is keyed by: surface (each receptacle surface) or counter_run (the original's
-    # AI2-THOR CounterTop: a wall's counter-module tops are one)
+    # what a put reward is keyed by: surface (each receptacle surface), counter_run (the original's
+    # AI2-THOR CounterTop: a wall's counter-module tops are one) or object (each object's first put)
     put_receptacles: str = "surface"
     # imap (take: pickupable but not held; put: open receptacle surfaces) or original (envs/thor.py: take
     # incl. the held object; put: whole non-pickupable receptacles)

@@ -36,8 +36,9 @@ def _take_and_put(w: KitchenWorld, surface: int) -> float:
 
 def test_counter_run_pays_one_put_per_counter_run():
     """Two tops of one counter run: with ``counter_run`` the second put pays nothing (one
-    ``CounterTop``), with ``surface`` it pays again; another receptacle pays in both."""
-    for rule, second in (("counter_run", 0.0), ("surface", 1.0)):
+    ``CounterTop``), with ``surface`` it pays again; another receptacle pays in both — but not with
+    ``object``, where only the first put of the (same) object pays."""
+    for rule, second, third in (("counter_run", 0.0, 1.0), ("surface", 1.0, 1.0), ("object", 0.0, 0.0)):
         w = _world(put_receptacles=rule)
         try:
             runs = w.kitchen.counter_runs()
@@ -49,7 +50,7 @@ def test_counter_run_pays_one_put_per_counter_run():
                          and w._surface_open[s.index])
             assert _take_and_put(w, a) == 1.0
             assert _take_and_put(w, b) == second, rule
-            assert _take_and_put(w, other) == 1.0
+            assert _take_and_put(w, other) == third, rule
         finally:
             w.close()
 
@@ -123,7 +124,7 @@ def test_grid_movement_snaps_to_cell_centres():
             w.close()
 
 
-@pytest.mark.parametrize("option,value,allowed", [("put_receptacles", "thor", "surface, counter_run"),
+@pytest.mark.parametrize("option,value,allowed", [("put_receptacles", "thor", "surface, counter_run, object"),
                                                   ("affordance_channels", "gt", "imap, original"),
                                                   ("movement", "snap", "continuous, grid")])
 def test_bad_rule_is_one_line(option, value, allowed):

@@ -30,7 +30,7 @@ NAV_ACTIONS = ("move_ahead", "rotate_left", "rotate_right", "look_up", "look_dow
 INTERACT_ACTIONS = ("take", "put")
 OPEN_CLOSE_ACTIONS = ("open", "close")
 PUT_YAWS = ("kept", "turned")
-PUT_RECEPTACLES = ("surface", "counter_run")
+PUT_RECEPTACLES = ("surface", "counter_run", "object")
 AFFORDANCE_CHANNELS = ("imap", "original")
 MOVEMENTS = ("continuous", "grid")
 AFFORDANCES = ("gt", "learned")
@@ -111,7 +111,9 @@ class WorldConfig(WorldOptions):
             ``"counter_run"`` (the original's AI2-THOR granularity: the tops of the counter modules
             along one wall are one receptacle, as a ``CounterTop`` spans a counter run; every other
             surface stays its own). The original keys by ``(action, objectId)``
-            (``envs/thor.py`` l. 136-143).
+            (``envs/thor.py`` l. 136-143). ``"object"`` (not the original's): the first put of each
+            object pays, wherever it goes, so a re-take followed by a put elsewhere pays nothing
+            (issue 22's re-take loop).
         affordance_channels: ``"imap"`` (``take``: pickupable pixels except the held object's;
             ``put``: pixels of open receptacle *surfaces*, plates and bowls included, except the
             held object's) or ``"original"`` (``envs/thor.py`` l. 231-236: ``take`` marks every
@@ -307,9 +309,10 @@ class KitchenWorld:
         self.visited = np.zeros(k.grid.num_reachable, dtype=bool)
         self.visited[k.grid.cell_index[k.grid.cell_of(x, y)]] = True
         self.interacted = np.zeros(k.num_ids, dtype=bool)
-        # receptacles already put onto (reward_puts): one per surface, or per counter run
+        # what has been put already (reward_puts): receptacles (one per surface, or per counter run),
+        # or the objects themselves (put_receptacles "object": keyed by the object's id)
         self._put_key = k.counter_runs() if self.cfg.put_receptacles == "counter_run" else np.arange(len(k.surfaces))
-        self.put_onto = np.zeros(len(k.surfaces), dtype=bool)
+        self.put_onto = np.zeros(k.num_ids if self.cfg.put_receptacles == "object" else len(k.surfaces), dtype=bool)
         self.steps = 0
         self._surface_open = k.surface_open()
         self._open_parts = k.open_parts()
@@ -392,10 +395,10 @@ class KitchenWorld:
             success = bool(self.held) and plan is not None
             if success:
                 surface, T_world_obj = plan
+                key = self.held if cfg.put_receptacles == "object" else self._put_key[surface]
                 self.hand.put(self.kitchen, surface, T_world_obj, cfg.settle_steps)
                 self._surface_open = self.kitchen.surface_open(self._open_parts)
-                key = self._put_key[surface]
-                new_interaction = float(cfg.reward_puts and not self.put_onto[key])  # first put onto it
+                new_interaction = float(cfg.reward_puts and not self.put_onto[key])  # first put onto it (of it)
                 self.put_onto[key] = True
         else:  # open / close
             opening = name == "open"
