@@ -44,6 +44,27 @@ def _no_leftovers(parent: Path) -> None:
     assert not [p.name for p in parent.iterdir() if "imap-eval" in p.name], list(parent.iterdir())
 
 
+# --------------------------------------------------------------------------- a bare env stopped in a reset
+_BARE_RESET = """
+import signal, sys
+signal.signal(signal.SIGTERM, lambda s, f: sys.exit(143))  # a script's own handler: SystemExit in the reset
+from imap.envs.kitchen_env import KitchenEnv
+env = KitchenEnv({"scenes": "tiny_kitchen"}, num_envs=1, seed=0)
+env.reset()
+print("the fault did not fire")
+"""
+
+
+def test_a_bare_env_stopped_through_sys_exit_inside_a_reset_exits_cleanly():
+    """Issue 27: a KitchenEnv whose owner leaves through ``sys.exit`` while a reset is under way (the
+    scene built, the episode not) must not crash in SAPIEN's teardown (an earlier probe: rc -11)."""
+    env = dict(os.environ, IMAP_FAULT="env.reset:SIGTERM", PYTHONWARNINGS="ignore::DeprecationWarning")
+    p = subprocess.run([sys.executable, "-c", _BARE_RESET], cwd=ROOT, env=env, capture_output=True, text=True,
+                       timeout=240)
+    assert p.returncode == 143, (p.returncode, p.stderr[-2000:])
+    assert "did not fire" not in p.stdout and "Traceback" not in p.stderr
+
+
 # --------------------------------------------------------------------------- imap-eval: a signal at each phase
 @pytest.mark.parametrize("fault", [
     "cli.start:SIGTERM",  # the entry point, its imports done
