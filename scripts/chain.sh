@@ -8,14 +8,15 @@
 #        when interrupted), with the unfinished run's checkpoints/latest.pt as latest.pt (on a new
 #        machine, without $ROOT, the run is rebuilt from there and resumed) and a finished run's
 #        policy as policy.pt (then measured from there); with EVAL=voxels the fixed measure (the voxels protocol on the eval
-#        kitchens, 2 episodes x 1024 steps, $EVAL_CONFIG's world) goes to $DATA/eval/$GROUP/NAME/
+#        kitchens, 2 episodes x 1024 steps, $EVAL_CONFIG's world) goes to $DATA/eval/$GROUP/NAME/; with
+#        EVAL=coverage the coverage protocol at its defaults (the eval kitchens, 10 episodes x 1024 steps)
 #   LOOK   the scripted pair frontier / frontier_look on the same episodes, into $DATA/eval/$GROUP/frontier/
 #   VERDICT:NAME  issue 22's verdict measure of the finished run NAME (scripts/verdict22.sh: 5 episodes x
 #          1024 steps on the eval and the test kitchens) into $DATA/eval/$GROUP/verdict/NAME_{eval,test}/
 #   BENCH  the training-speed benchmark (clutter, GRU and voxel gain beside the plain config), alone on
 #          the machine, into $DATA/bench/<date>/train_memory_voxel.txt
 # Environment: GROUP (required), FRAMES (1,000,000), ROOT (runs/$GROUP), DATA (docs/data), EVAL (empty:
-# no measure; voxels), EVAL_CONFIG (conf/clutter/nav.yaml), BENCH_CODE (PYTHONPATH of the benchmark).
+# no measure; voxels; coverage), EVAL_CONFIG (conf/clutter/nav.yaml), BENCH_CODE (PYTHONPATH of the benchmark).
 # An interrupted training (rc 130/143) stops the chain; a failed step (rc 1) goes on to the next.
 set -u
 cd "$(dirname "$0")/.."
@@ -26,6 +27,7 @@ ROOT=${ROOT:-runs/$GROUP}
 DATA=${DATA:-docs/data}
 EVAL=${EVAL:-}
 EVAL_CONFIG=${EVAL_CONFIG:-conf/clutter/nav.yaml}
+case "$EVAL" in ""|voxels|coverage) ;; *) echo "chain.sh: EVAL must be empty, voxels or coverage, got $EVAL" >&2; exit 2 ;; esac
 MEASURE=(--scenes eval --episodes 2 --steps 1024 --no-record --workers 2 --no-progress --overwrite)
 for spec in "$@"; do  # every spec checked before any work starts
   case "$spec" in
@@ -101,6 +103,9 @@ for spec in "$@"; do
     [ -n "$dir" ] || dir="$DATA/runs/$GROUP/$name/policy.pt"  # finished on another machine
     if [ $rc -eq 0 ] && [ "$EVAL" = "voxels" ] && [ ! -f "$DATA/eval/$GROUP/$name/summary.json" ]; then
       $PY/imap-eval voxels --config "$EVAL_CONFIG" --policies "$dir" "${MEASURE[@]}" \
+        --out "$DATA/eval/$GROUP/$name" || rc=$?
+    elif [ $rc -eq 0 ] && [ "$EVAL" = "coverage" ] && [ ! -f "$DATA/eval/$GROUP/$name/summary.json" ]; then
+      $PY/imap-eval coverage --policies "$dir" --scenes eval --workers 2 --no-progress --overwrite \
         --out "$DATA/eval/$GROUP/$name" || rc=$?
     fi
   fi
