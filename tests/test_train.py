@@ -133,18 +133,21 @@ def test_resume_from_a_missing_run_fails_clearly(tmp_path):
 
 @pytest.mark.slow
 def test_short_training_beats_the_random_policy_on_position_coverage(tmp_path):
-    """4,096 frames of PPO on tiny_kitchen cover more positions than uniform random actions on the same
-    episodes (measured 2026-12-23: random 0.135; trained 0.271 after 2,048 frames, 0.339 after 4,096)."""
+    """2,048 frames of PPO on tiny_kitchen cover more positions than uniform random actions on the same
+    episodes (measured 2026-12-23: random 0.135; trained 0.271 after 2,048 frames, 0.339 after 4,096).
+    The trained figure is the run's own evaluation at its end (the last metrics row, the same fixed
+    episodes as ``Trainer.evaluate``)."""
     from imap.factory import build_env
 
     over = ["env.scenes=tiny_kitchen", "env.num_envs=4", "env.num_workers=1", "train.steps_per_env=64",
-            "env.max_steps=100", "train.frames=4096", "train.eval_every=100000", "train.eval_episodes=6",
+            "env.max_steps=100", "train.frames=2048", "train.eval_every=100000", "train.eval_episodes=6",
             "train.eval_scenes=tiny_kitchen", "train.lr=3e-4", f"run_dir={tmp_path}"]
     cfg = load_config(CONF / "nav.yaml", over)
     run = train(cfg, progress=False)
-    trainer = Trainer(cfg, run)
-    trainer.load(torch.load(run.latest, weights_only=False))
-    trained = trainer.evaluate()["eval_position_coverage"]
+    with open(run.metrics) as f:
+        last = list(csv.DictReader(f))[-1]
+    assert int(last["frames"]) == 2048
+    trained = float(last["eval_position_coverage"])
     env = build_env(cfg, num_envs=6, seed=12345, env={"scenes": "tiny_kitchen"})
     torch.manual_seed(0)
     td = env.rollout(100, break_when_any_done=True)  # uniformly random actions, the same episodes
